@@ -114,6 +114,11 @@ fn real_footage_every_view_at_80x24_and_160x48() {
         let s = screen(&mut d, w, h);
         assert!(s.contains("30/59"), "{s}");
         assert!(s.contains("▀") || s.contains("▄"), "no picture drawn:\n{s}");
+        // The posed character beside it, on a braille canvas.
+        assert!(
+            s.contains("┐┌ facereel-") && s.chars().any(|c| ('\u{2801}'..='\u{28ff}').contains(&c)),
+            "no character drawn:\n{s}"
+        );
         insta::assert_snapshot!(format!("player_{w}x{h}"), s);
         key(&mut d, KeyCode::Char('4'));
         insta::assert_snapshot!(format!("models_{w}x{h}"), screen(&mut d, w, h));

@@ -34,13 +34,15 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             blink_model,
             special_model,
             l2w_model,
+            character,
         } => {
             let models = crate::tui::TrackModels {
                 blink: blink_model,
                 special: special_model,
                 l2w: l2w_model,
             };
-            return crate::tui::run(&db, crate::tui::ImageMode::parse(&images)?, models);
+            let mode = crate::tui::ImageMode::parse(&images)?;
+            return crate::tui::run(&db, mode, models, character.as_deref());
         }
         Command::Init { labels, min_takes } => {
             let set = match labels {

@@ -262,6 +262,9 @@ pub enum Command {
         /// The other targets from this landmarks-to-weights model.
         #[arg(long)]
         l2w_model: Option<PathBuf>,
+        /// The character the player poses with each frame's weights (default: models/character-default.json).
+        #[arg(long)]
+        character: Option<PathBuf>,
     },
     /// Export the labelled data set: eye and face crops as PNG, split by actor, with a manifest.
     Export(export_cmd::ExportArgs),

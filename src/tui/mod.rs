@@ -26,6 +26,7 @@ use std::sync::mpsc::{Receiver, Sender};
 use std::time::{Duration, Instant};
 
 use crate::catalog::{current_user, Catalog};
+use crate::character::Character;
 use state::{App, Picture, RESERVED_KEYS};
 use update::{update, want_picture, Effect, Msg};
 pub use worker::TrackModels;
@@ -397,15 +398,21 @@ pub fn picker(mode: ImageMode) -> Picker {
 }
 
 /// Run the TUI in this terminal until the user quits.
-pub fn run(db: &Path, mode: ImageMode, models: TrackModels) -> Result<i32> {
+pub fn run(
+    db: &Path,
+    mode: ImageMode,
+    models: TrackModels,
+    character: Option<&Path>,
+) -> Result<i32> {
     if !std::io::stdout().is_terminal() || !std::io::stdin().is_terminal() {
         bail!(
             "`facereel tui` needs a terminal; for scripts use `facereel status --json` \
              and `facereel clips --json`"
         );
     }
-    // Fail on a bad catalog before the screen is taken over.
+    // Fail on a bad catalog, character or model before the screen is taken over.
     drop(Catalog::open(db)?);
+    let character = player_character(character, models.l2w.as_deref())?;
     let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
     let picker = picker(mode);
     // The folders of the models given are listed too.
@@ -418,10 +425,37 @@ pub fn run(db: &Path, mode: ImageMode, models: TrackModels) -> Result<i32> {
             dirs.push(d.to_path_buf());
         }
     }
-    let res = Driver::open_with(db, picker, true, dirs, models)
-        .and_then(|mut d| event_loop(&mut terminal, &mut d));
+    let res = Driver::open_with(db, picker, true, dirs, models).and_then(|mut d| {
+        d.app.character = Some(character);
+        event_loop(&mut terminal, &mut d)
+    });
     ratatui::restore();
     res.map(|_| 0)
+}
+
+/// The character the player draws: the one given, else the default; an l2w
+/// model made for another character is refused, since its weights would pose
+/// the wrong face.
+pub fn player_character(path: Option<&Path>, l2w: Option<&Path>) -> Result<Character> {
+    let c = match path {
+        Some(p) => Character::load(p)?,
+        None => Character::default_character()?,
+    };
+    if let Some(m) = l2w {
+        let net = crate::l2w::infer::Landmarks2Weights::load(m)
+            .with_context(|| format!("--l2w-model {}", m.display()))?;
+        if let Some(h) = net.character_hash().filter(|h| *h != c.hash()) {
+            bail!(
+                "--l2w-model {} was trained for another character (hash {}) than {} ({}): \
+                 pass the character it was trained for with --character",
+                m.display(),
+                &h[..h.len().min(12)],
+                c.name,
+                &c.hash()[..12]
+            );
+        }
+    }
+    Ok(c)
 }
 
 fn event_loop(terminal: &mut ratatui::DefaultTerminal, d: &mut Driver) -> Result<()> {

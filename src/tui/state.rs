@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use super::data::{Edit, Snapshot};
 use crate::catalog::Clip;
+use crate::character::Character;
 use crate::labels::{LabelSet, Target};
 use crate::retarget::runtime::FrameWeights;
 
@@ -209,6 +210,8 @@ pub struct App {
     pub picture_cells: (u16, u16),
     /// Blendshape names in display order (ARKit's).
     pub blendshapes: Vec<String>,
+    /// The character the player poses with each frame's weights.
+    pub character: Option<Character>,
     pub hashes_requested: bool,
     pub quit: bool,
 }
@@ -268,6 +271,7 @@ impl App {
             blendshapes: crate::retarget::BlendshapeSet::arkit52()
                 .map(|s| s.blendshapes)
                 .unwrap_or_default(),
+            character: Character::default_character().ok(),
             hashes_requested: false,
             quit: false,
         }

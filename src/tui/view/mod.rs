@@ -2,6 +2,7 @@
 //! size of the player's picture area, which the next picture is made for.
 
 mod bars;
+mod character;
 mod clips;
 mod models;
 mod overview;

@@ -1,5 +1,5 @@
-//! Player: the frame with its landmarks, the weights of that frame as bars,
-//! and a timeline that marks trims, exclusions and the frames whose
+//! Player: the frame with its landmarks, the character posed with that
+//! frame's weights, the weights as bars, and a timeline that marks trims, exclusions and the frames whose
 //! prediction disagrees with the clip's label.
 
 use ratatui::layout::{Constraint, Layout, Rect};
@@ -9,6 +9,7 @@ use ratatui::widgets::{Block, Paragraph};
 use ratatui::Frame;
 
 use super::bars::WeightBars;
+use super::character::CharacterFace;
 use crate::tui::state::App;
 
 pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
@@ -33,8 +34,22 @@ pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
     ])
     .areas(area);
     let bars_w = (content.width * 45 / 100).max(36).min(content.width);
-    let [pic_area, bars_area] =
+    let [left, bars_area] =
         Layout::horizontal([Constraint::Min(0), Constraint::Length(bars_w)]).areas(content);
+    // The character beside the frame: about as wide as a face is for the
+    // height there is (cells are twice as tall as wide), at most 40%.
+    let char_w = if app.character.is_some() {
+        let w = (left.height as u32 * 17 / 10).min(left.width as u32 * 2 / 5) as u16;
+        if w >= 14 {
+            w
+        } else {
+            0
+        }
+    } else {
+        0
+    };
+    let [pic_area, char_area] =
+        Layout::horizontal([Constraint::Min(0), Constraint::Length(char_w)]).areas(left);
 
     let title = format!(
         " clip {} · {} · {}{} ",
@@ -51,14 +66,27 @@ pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
         None => f.render_widget(Paragraph::new("decoding…").dim(), inner),
     }
 
-    let targets = app.targets(&clip);
-    let bars_block = Block::bordered().title(" weights  █ smoothed │ raw ◆ label ");
-    let bars_inner = bars_block.inner(bars_area);
-    f.render_widget(bars_block, bars_area);
     let frame_w = p
         .track
         .as_ref()
         .and_then(|t| t.frames.get(p.frame as usize));
+    if let (Some(ch), true) = (&app.character, char_w > 0) {
+        let block = Block::bordered().title(format!(" {} ", ch.name));
+        let inner = block.inner(char_area);
+        f.render_widget(block, char_area);
+        f.render_widget(
+            CharacterFace {
+                character: ch,
+                weights: frame_w.filter(|w| w.face).map(|w| &w.weights),
+            },
+            inner,
+        );
+    }
+
+    let targets = app.targets(&clip);
+    let bars_block = Block::bordered().title(" weights  █ smoothed │ raw ◆ label ");
+    let bars_inner = bars_block.inner(bars_area);
+    f.render_widget(bars_block, bars_area);
     match frame_w {
         Some(w) if w.face => f.render_widget(
             WeightBars {
