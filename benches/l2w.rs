@@ -10,7 +10,8 @@ use facereel::l2w::data::SynthSet;
 use facereel::l2w::grouping::Grouping;
 use facereel::l2w::infer::Landmarks2Weights;
 use facereel::l2w::{Aligned, Variant};
-use facereel::synth::{write::write, Camera, Generator, Noise, PoseSource};
+use facereel::synth::write::{write, Sources};
+use facereel::synth::{Camera, Generator, Noise, PoseSource};
 use facereel::train::l2w::net::L2wNet;
 use facereel::train::l2w::{export, throughput, L2wConfig, Prepared};
 use std::time::Instant;
@@ -26,7 +27,11 @@ fn main() {
         Noise::default(),
     )
     .unwrap();
-    write(&gen, &data, 2000, 0, false, "bench", &mut |_| {}).unwrap();
+    let from = Sources {
+        pose: "the default",
+        noise: "the default",
+    };
+    write(&gen, &data, 2000, 0, false, from, &mut |_| {}).unwrap();
     let set = SynthSet::load(&data).unwrap();
     let grouping = Grouping::default_grouping().unwrap();
     let p = Prepared::new(&set, &grouping, [0.8, 0.1, 0.1]).unwrap();

@@ -8,7 +8,8 @@ use super::progress::Progress;
 use crate::catalog::{Catalog, ClipFilter};
 use crate::character::Character;
 use crate::face::record::flags;
-use crate::synth::{write, Camera, Generator, Noise, PoseSource};
+use crate::l2w::aligned_landmarks;
+use crate::synth::{jitter, write, Camera, Generator, Noise, PoseSource};
 
 #[derive(Args, Debug)]
 pub struct SynthArgs {
@@ -27,8 +28,10 @@ pub struct SynthArgs {
     #[arg(long, default_value = "auto", value_parser = ["auto", "catalog", "default"])]
     pub pose: String,
     /// Landmark noise: mean point error over the eye-corner distance (NME).
-    #[arg(long, default_value_t = 0.05)]
-    pub noise_nme: f64,
+    /// Default: measured on the catalog's footage (the face stage's
+    /// frame-to-frame jitter), else 0.01.
+    #[arg(long)]
+    pub noise_nme: Option<f64>,
     /// Replace a non-empty --out, once the new set is complete.
     #[arg(long)]
     pub force: bool,
@@ -62,6 +65,80 @@ fn catalog_poses(db: &Path) -> Result<(Vec<[f32; 3]>, usize)> {
         }
     }
     Ok((poses, clips))
+}
+
+/// Runs of aligned landmarks over consecutive distinct source pictures of
+/// every decoded clip, for measuring the face stage's jitter: a frame that
+/// repeats the picture before it (a source below 30 fps) adds nothing, and a
+/// frame without a good face ends a run.
+fn catalog_landmark_runs(db: &Path) -> Result<Vec<Vec<jitter::Points>>> {
+    let cat = Catalog::open(db)?;
+    let mut runs = Vec::new();
+    for c in cat.clips(&ClipFilter::default())? {
+        if c.status != "decoded" {
+            continue;
+        }
+        let pts: Vec<i64> = cat
+            .frames(c.id, 0, u32::MAX)?
+            .iter()
+            .map(|f| f.src_pts)
+            .collect();
+        let mut faces = vec![None; pts.len()];
+        for f in cat.faces(c.id, 0, u32::MAX)? {
+            if let Some(slot) = faces.get_mut(f.idx as usize) {
+                *slot = f
+                    .record
+                    .filter(|r| f.found && r.flags & (flags::POOR_FIT | flags::AT_BORDER) == 0);
+            }
+        }
+        let mut run: Vec<jitter::Points> = Vec::new();
+        for (i, face) in faces.iter().enumerate() {
+            if i > 0 && pts[i] == pts[i - 1] {
+                continue;
+            }
+            match face.as_ref().map(aligned_landmarks).transpose()? {
+                Some(p) => run.push(p),
+                None => runs.push(std::mem::take(&mut run)),
+            }
+        }
+        runs.push(run);
+    }
+    runs.retain(|r| r.len() >= 3);
+    Ok(runs)
+}
+
+/// The landmark noise to add and where it came from.
+fn noise_for(db: &Path, asked: Option<f64>) -> Result<(Noise, String)> {
+    if let Some(nme) = asked {
+        return Ok((
+            Noise {
+                nme,
+                ..Noise::default()
+            },
+            "--noise-nme".into(),
+        ));
+    }
+    let measured = if db.exists() {
+        jitter::measure(&catalog_landmark_runs(db)?)
+    } else {
+        None
+    };
+    Ok(match measured {
+        Some(m) => {
+            let from = format!(
+                "measured on the catalog: {} triples of consecutive pictures",
+                m.triples
+            );
+            (m.noise, from)
+        }
+        None => (
+            Noise::default(),
+            format!(
+                "the default (fewer than {} consecutive face pictures in the catalog to measure)",
+                jitter::MIN_TRIPLES
+            ),
+        ),
+    })
 }
 
 pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
@@ -99,17 +176,15 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
             }
         }
     };
-    let noise = Noise {
-        nme: a.noise_nme,
-        ..Noise::default()
-    };
+    let (noise, noise_from) = noise_for(db, a.noise_nme)?;
     let gen = Generator::new(character, poses, Camera::default(), noise)?;
     eprintln!(
-        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, into {}",
+        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} from {noise_from}, into {}",
         a.samples,
         gen.character.name,
         gen.character.blendshapes.len(),
         a.seed,
+        gen.noise.nme,
         a.out.display()
     );
     let progress = Progress::new(a.samples, "samples");
@@ -121,7 +196,10 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         a.samples,
         a.seed,
         a.force,
-        &pose_from,
+        write::Sources {
+            pose: &pose_from,
+            noise: &noise_from,
+        },
         &mut |n| {
             progress.inc(n - last);
             last = n;

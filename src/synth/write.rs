@@ -103,15 +103,22 @@ fn clean_dead_temps(parent: &Path, stem: &str) {
     }
 }
 
-/// Generate `count` samples with `seed` into `out`. `pose_from` says where
-/// the poses were measured (it goes into the manifest).
+/// Where the poses and the landmark noise of a set came from, in words,
+/// for its manifest.
+#[derive(Clone, Copy, Debug)]
+pub struct Sources<'a> {
+    pub pose: &'a str,
+    pub noise: &'a str,
+}
+
+/// Generate `count` samples with `seed` into `out`.
 pub fn write(
     gen: &Generator,
     out: &Path,
     count: u64,
     seed: u64,
     force: bool,
-    pose_from: &str,
+    from: Sources,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Outcome> {
     if count == 0 {
@@ -146,7 +153,7 @@ pub fn write(
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    let result = write_into(gen, &tmp, count, seed, pose_from, progress);
+    let result = write_into(gen, &tmp, count, seed, from, progress);
     let (files, active_counts) = match result {
         Ok(v) => v,
         Err(e) => {
@@ -187,7 +194,7 @@ fn write_into(
     dir: &Path,
     count: u64,
     seed: u64,
-    pose_from: &str,
+    from: Sources,
     progress: &mut dyn FnMut(u64),
 ) -> Result<(Vec<ArrayFile>, [u64; MAX_ACTIVE + 1])> {
     let targets = gen.character.blendshapes.len() as u64;
@@ -223,7 +230,7 @@ fn write_into(
     let pose = match &gen.poses {
         PoseSource::Catalog { poses, mean, std } => serde_json::json!({
             "kind": "catalog",
-            "from": pose_from,
+            "from": from.pose,
             "frames": poses.len(),
             "sampling": "each sample takes the pose of one face record, drawn uniformly",
             "mean_deg": mean,
@@ -231,7 +238,7 @@ fn write_into(
         }),
         PoseSource::Default { mean, std } => serde_json::json!({
             "kind": "default",
-            "from": pose_from,
+            "from": from.pose,
             "sampling": "independent Gaussians per axis, clipped at 2.5 standard deviations",
             "mean_deg": mean,
             "std_deg": std,
@@ -268,6 +275,7 @@ fn write_into(
         "noise": {
             "model": "per landmark, isotropic Gaussian in image pixels; sigma = nme x outer-eye-corner distance x region scale, normalised so the mean point error is nme",
             "nme": gen.noise.nme,
+            "from": from.noise,
             "region_scale": {
                 "jaw 0-16": gen.noise.region_scale[0],
                 "brows 17-26": gen.noise.region_scale[1],
