@@ -15,8 +15,8 @@
 //!   one MLP for every target.
 //! - **None**: one MLP over all the points the regions use.
 //!
-//! Leaky ReLU (slope 0.01) and Glorot-uniform weights as §4.2 (the
-//! convolutions: Kaiming-uniform, see [`conv`]). The last
+//! Leaky ReLU (slope 0.01) and Glorot-uniform weights as §4.2, zero
+//! biases (see [`glorot_conv`] for the convolutions). The last
 //! layer's bias starts at -3 (sigmoid 0.05): most weights of a sample are 0.
 //!
 //! Everything is built from operations burn-onnx 0.22 lowers: a region's
@@ -114,12 +114,24 @@ fn bias(n: usize, device: &Device) -> Param<Tensor<2>> {
     Initializer::Constant { value: LAST_BIAS }.init([1, n], device)
 }
 
-/// burn 0.22's Conv1d gives its initializer no fan-out, which Glorot needs,
-/// so the convolutions keep burn's default (Kaiming-uniform) initializer.
+/// A convolution with Glorot-uniform weights and a zero bias. burn 0.22's
+/// Conv1d asks its initializer for the bias with no fan-out, which Glorot
+/// needs (it panics), so the layer is made without a bias and given one.
+fn glorot_conv(config: Conv1dConfig, device: &Device) -> Conv1d {
+    let cout = config.channels_out;
+    let mut c = config
+        .with_initializer(glorot())
+        .with_bias(false)
+        .init(device);
+    c.bias = Some(Initializer::Zeros.init([cout], device));
+    c
+}
+
 fn conv(cin: usize, cout: usize, device: &Device) -> Conv1d {
-    Conv1dConfig::new(cin, cout, 3)
-        .with_padding(PaddingConfig1d::Explicit(1, 1))
-        .init(device)
+    glorot_conv(
+        Conv1dConfig::new(cin, cout, 3).with_padding(PaddingConfig1d::Explicit(1, 1)),
+        device,
+    )
 }
 
 /// A region's encoder. The last layer is a linear layer over the whole
@@ -141,7 +153,7 @@ impl RegionConv {
             select_y: coordinate(points, 1, device),
             conv1: conv(2, d.conv, device),
             conv2: conv(d.conv, d.conv, device),
-            fc: Conv1dConfig::new(d.conv, d.region, points.len()).init(device),
+            fc: glorot_conv(Conv1dConfig::new(d.conv, d.region, points.len()), device),
         }
     }
 
@@ -388,6 +400,26 @@ impl L2wNet {
 mod tests {
     use super::*;
     use crate::character::Character;
+
+    #[test]
+    fn convolutions_start_glorot_uniform_with_zero_bias() {
+        let device = Device::flex();
+        device.seed(3);
+        let (cin, cout) = (32, 64);
+        let c = conv(cin, cout, &device);
+        let w: Vec<f32> = c.weight.val().into_data().to_vec().unwrap();
+        let bound = (6.0 / ((cin + cout) * 3) as f32).sqrt();
+        let max = w.iter().fold(0f32, |m, v| m.max(v.abs()));
+        assert!(
+            max <= bound && max > 0.9 * bound,
+            "max {max}, bound {bound}"
+        );
+        // Uniform on [-b, b]: standard deviation b / sqrt(3).
+        let sd = (w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32).sqrt();
+        assert!((sd - bound / 3f32.sqrt()).abs() < 0.05 * bound, "sd {sd}");
+        let b: Vec<f32> = c.bias.as_ref().unwrap().val().into_data().to_vec().unwrap();
+        assert_eq!(b, vec![0.0; cout]);
+    }
 
     #[test]
     fn every_variant_gives_one_weight_per_target_in_the_characters_order() {
