@@ -68,6 +68,10 @@ fn synth_is_reproducible_keeps_the_rules_and_replaces_atomically() {
     let v = jsonschema::validator_for(&schema).unwrap();
     let errs: Vec<String> = v.iter_errors(&m).map(|e| e.to_string()).collect();
     assert!(errs.is_empty(), "{errs:?}");
+    // No footage to measure the landmark noise on: the default level, said so.
+    assert_eq!(m["noise"]["nme"], Noise::default().nme);
+    let from = m["noise"]["from"].as_str().unwrap();
+    assert!(from.starts_with("the default"), "{from}");
     let ch = Character::default_character().unwrap();
     assert_eq!(m["character"]["sha256"], ch.hash());
     assert_eq!(m["pose"]["kind"], "default");
@@ -195,6 +199,55 @@ fn real_footage_poses_drive_synth_and_synthetic_landmarks_look_real() {
     let m = manifest(&out);
     assert_eq!(m["pose"]["kind"], "catalog");
     assert_eq!(m["pose"]["frames"], records.len());
+    // The landmark noise is the face stage's frame-to-frame jitter on this
+    // footage: measured (two seconds of a talking face), small beside the
+    // 0.05 error against hand-placed points, and not zero (integer points).
+    let noise = &m["noise"];
+    let from = noise["from"].as_str().unwrap();
+    assert!(from.starts_with("measured on the catalog"), "{from}");
+    let nme = noise["nme"].as_f64().unwrap();
+    assert!((0.002..0.03).contains(&nme), "measured NME {nme}");
+    // It is what the library measures on the same records.
+    let pts: Vec<i64> = cat
+        .frames(1, 0, 10_000)
+        .unwrap()
+        .iter()
+        .map(|f| f.src_pts)
+        .collect();
+    let faces = cat.faces(1, 0, 10_000).unwrap();
+    let (mut runs, mut run) = (Vec::new(), Vec::new());
+    for (i, f) in faces.iter().enumerate() {
+        if i > 0 && pts[i] == pts[i - 1] {
+            continue;
+        }
+        let bad =
+            facereel::face::record::flags::POOR_FIT | facereel::face::record::flags::AT_BORDER;
+        match f.record.as_ref().filter(|r| f.found && r.flags & bad == 0) {
+            Some(r) => run.push(facereel::l2w::aligned_landmarks(r).unwrap()),
+            None => runs.push(std::mem::take(&mut run)),
+        }
+    }
+    runs.push(run);
+    let mine = facereel::synth::jitter::measure(&runs).unwrap();
+    assert!(
+        (mine.noise.nme - nme).abs() < 1e-9,
+        "{} vs {nme}",
+        mine.noise.nme
+    );
+    // Asked for, a level is taken as given.
+    let given = env.path("given");
+    env.ok(&[
+        "synth",
+        "--out",
+        given.to_str().unwrap(),
+        "--samples",
+        "10",
+        "--noise-nme",
+        "0.02",
+    ]);
+    let g = manifest(&given);
+    assert_eq!(g["noise"]["nme"], 0.02);
+    assert_eq!(g["noise"]["from"], "--noise-nme");
     let mean_yaw = records.iter().map(|r| r.pose.yaw as f64).sum::<f64>() / records.len() as f64;
     assert!((m["pose"]["mean_deg"][0].as_f64().unwrap() - mean_yaw).abs() < 1e-3);
     // The drawn poses are the catalog's, one record each.
