@@ -336,6 +336,58 @@ struct AblationRow {
     real_landmark_similarity: Option<f64>,
 }
 
+/// The reference row: no network, every frame given each target's mean
+/// weight over the training split (what a network that ignores its input
+/// learns at best).
+#[cfg(feature = "train")]
+fn mean_row(
+    set: &crate::l2w::data::SynthSet,
+    train: &std::ops::Range<usize>,
+    test: &[usize],
+    character: &Character,
+    faces: &[eval::Face],
+) -> Result<AblationRow> {
+    use crate::character::similarity::{character_landmarks, landmark_similarity};
+    use crate::face::align::Template;
+    let t = set.targets.len();
+    let mut mean = vec![0f64; t];
+    for i in train.clone() {
+        for (m, w) in mean.iter_mut().zip(set.sample_weights(i)) {
+            *m += f64::from(*w);
+        }
+    }
+    let mean: Vec<f32> = mean
+        .iter()
+        .map(|m| (m / train.len().max(1) as f64) as f32)
+        .collect();
+    let pred: Vec<f32> = test.iter().flat_map(|_| mean.iter().copied()).collect();
+    let mse = crate::train::l2w::weight_errors(set, test, &pred).mse;
+    let real = if faces.is_empty() {
+        None
+    } else {
+        // The set's targets are the character's, in its order (checked by hash).
+        let posed = character_landmarks(character, &mean)?;
+        let template = Template::default_template()?;
+        let mut sum = 0.0;
+        for f in faces {
+            sum += landmark_similarity(&f.record.landmarks, &posed, &template)?;
+        }
+        Some(sum / faces.len() as f64)
+    };
+    Ok(AblationRow {
+        variant: "per-target mean (no network)".into(),
+        model: String::new(),
+        parameters: None,
+        test_weight_mse: mse,
+        real_frames: if real.is_some() {
+            faces.len() as u64
+        } else {
+            0
+        },
+        real_landmark_similarity: real,
+    })
+}
+
 #[cfg(feature = "train")]
 pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
     use crate::l2w::data::SynthSet;
@@ -386,7 +438,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
             Some(train_l2w(&p, &config, &out, &ckpt, false, &mut progress_events())?.parameters)
         } else {
             eprintln!("using {} (pass --retrain to train it again)", out.display());
-            None
+            Some(p.parameter_count(&config))
         };
         // Held-out synthetic error through ort: what a user of the model gets.
         let mut net = Landmarks2Weights::load(&out)?;
@@ -419,6 +471,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
             real_landmark_similarity: real.map(|r| r.mean),
         });
     }
+    rows.push(mean_row(&set, &p.splits[0], &test, &character, &faces)?);
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(0);

@@ -112,6 +112,11 @@ impl<'a> Prepared<'a> {
         })
     }
 
+    /// Trainable parameters of the network `config` builds on this data.
+    pub fn parameter_count(&self, config: &L2wConfig) -> usize {
+        self.net(config, &Device::flex()).num_params()
+    }
+
     fn net(&self, config: &L2wConfig, device: &Device) -> L2wNet {
         L2wNet::new(
             config.variant,
