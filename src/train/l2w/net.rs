@@ -407,7 +407,7 @@ mod tests {
         device.seed(3);
         let (cin, cout) = (32, 64);
         let c = conv(cin, cout, &device);
-        let w: Vec<f32> = c.weight.val().into_data().to_vec().unwrap();
+        let w: Vec<f32> = c.weight.val().into_data().try_to_vec::<f32>().unwrap();
         let bound = (6.0 / ((cin + cout) * 3) as f32).sqrt();
         let max = w.iter().fold(0f32, |m, v| m.max(v.abs()));
         assert!(
@@ -417,7 +417,14 @@ mod tests {
         // Uniform on [-b, b]: standard deviation b / sqrt(3).
         let sd = (w.iter().map(|v| v * v).sum::<f32>() / w.len() as f32).sqrt();
         assert!((sd - bound / 3f32.sqrt()).abs() < 0.05 * bound, "sd {sd}");
-        let b: Vec<f32> = c.bias.as_ref().unwrap().val().into_data().to_vec().unwrap();
+        let b: Vec<f32> = c
+            .bias
+            .as_ref()
+            .unwrap()
+            .val()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
         assert_eq!(b, vec![0.0; cout]);
     }
 
