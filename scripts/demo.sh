@@ -5,7 +5,8 @@
 # 30 fps with the face stage (landmarks, iris, alignment, pose per frame),
 # print the coverage status, export the labelled data set of aligned crops
 # to .cache/sample/dataset, train and evaluate a small blink model, train the
-# landmarks-to-weights network on synthetic data of the default character, retarget clips with
+# landmarks-to-weights network on synthetic data of the default character and score it on the
+# sample's faces, list the models, retarget clips with
 # both, and, on a terminal, open the TUI on the sample catalog with them. The catalog
 # is rebuilt every run at .cache/sample/facereel.db; open it yourself with --db afterwards.
 set -euo pipefail
@@ -47,6 +48,12 @@ echo
 # head poses drawn from the sample's own faces, then a short training run.
 "$BIN" synth --out "$OUT/synth" --samples 30000 --seed 0 --force
 "$BIN" train l2w --data "$OUT/synth" --out "$OUT/l2w.onnx" --seed 0 --epochs 8 --restart
+echo
+# Its landmark similarity on the sample's real faces (stored as an evaluation run), and the
+# models the catalog now knows, with their kinds.
+"$BIN" eval-retarget --all --l2w-model "$OUT/l2w.onnx"
+echo
+"$BIN" models list
 echo
 MODELS=(--blink-model "$OUT/blink.onnx" --l2w-model "$OUT/l2w.onnx")
 "$BIN" retarget 1 "${MODELS[@]}" --format csv --out "$OUT/clip1-weights.csv"

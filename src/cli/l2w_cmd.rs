@@ -43,7 +43,7 @@ pub struct AblationArgs {
     /// Folder for the three models (l2w-none.onnx, l2w-conv.onnx, l2w-full.onnx).
     #[arg(long, default_value = "models/ablation")]
     pub out_dir: PathBuf,
-    #[arg(long, default_value_t = 12)]
+    #[arg(long, default_value_t = 30)]
     pub epochs: usize,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -245,7 +245,7 @@ pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
     use crate::l2w::grouping::Grouping;
     use crate::l2w::Variant;
     use crate::train::fit::default_checkpoint_dir;
-    use crate::train::l2w::{train_l2w, L2wConfig, Prepared, DEFAULT_LR};
+    use crate::train::l2w::{train_l2w, L2wConfig, Prepared, DEFAULT_LR, DEFAULT_LR_HALVE_EVERY};
     use anyhow::Context;
 
     let Some(data) = &a.data else {
@@ -274,7 +274,7 @@ pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
         epochs: a.epochs,
         batch: a.batch,
         lr: a.lr.unwrap_or(DEFAULT_LR),
-        lr_halve_every: a.lr_halve_every,
+        lr_halve_every: a.lr_halve_every.unwrap_or(DEFAULT_LR_HALVE_EVERY),
         beta1: a.beta1,
         beta2: a.beta2,
         eps: a.eps,

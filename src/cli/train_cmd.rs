@@ -46,9 +46,10 @@ pub struct TrainArgs {
     /// Learning rate (default 5e-5 as §4.2 for the classifiers, 1e-3 for l2w).
     #[arg(long)]
     pub lr: Option<f64>,
-    /// Halve the learning rate every N epochs (0: never).
-    #[arg(long, default_value_t = 3)]
-    pub lr_halve_every: usize,
+    /// Halve the learning rate every N epochs (0: never; default 3 as §4.2
+    /// for the classifiers, 6 for l2w).
+    #[arg(long)]
+    pub lr_halve_every: Option<usize>,
     #[arg(long, default_value_t = 0.5)]
     pub beta1: f32,
     #[arg(long, default_value_t = 0.999)]
@@ -125,7 +126,7 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
         epochs: a.epochs,
         batch: a.batch,
         lr: a.lr.unwrap_or(5e-5),
-        lr_halve_every: a.lr_halve_every,
+        lr_halve_every: a.lr_halve_every.unwrap_or(3),
         beta1: a.beta1,
         beta2: a.beta2,
         eps: a.eps,

@@ -57,6 +57,12 @@ pub struct L2wConfig {
 /// schedule has taken the rate to nothing (README-net.md has the figures).
 pub const DEFAULT_LR: f64 = 1e-3;
 
+/// Epochs between halvings of the learning rate. §4.2 halves every 3; from
+/// 1e-3 that leaves the grouped network still learning when the rate has
+/// gone (on 30,000 samples, 20 epochs: held-out weight MSE 0.0067 halving
+/// every 3, 0.0062 every 6).
+pub const DEFAULT_LR_HALVE_EVERY: usize = 6;
+
 impl L2wConfig {
     pub fn new(variant: Variant) -> L2wConfig {
         L2wConfig {
@@ -65,7 +71,7 @@ impl L2wConfig {
             epochs: 12,
             batch: 16,
             lr: DEFAULT_LR,
-            lr_halve_every: 3,
+            lr_halve_every: DEFAULT_LR_HALVE_EVERY,
             beta1: 0.5,
             beta2: 0.999,
             eps: 1e-10,
