@@ -18,6 +18,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::augment::{augment, Rng};
+use super::checkpoint::{self, read_state, Progress, RunState};
 use super::net::{BlinkPair, NetShape, ResNet18};
 use crate::eval::metrics::{self, FramePrediction};
 use crate::export::memory::{CropSet, FrameSample};
@@ -114,20 +115,22 @@ pub struct EpochReport {
     pub val_accuracy: Option<f64>,
 }
 
-/// What a checkpoint folder's `state.json` holds: the commit point of a checkpoint.
+/// What a checkpoint folder's `state.json` holds (`train::checkpoint`).
 #[derive(Clone, Debug, Serialize, Deserialize)]
 struct State {
     config: TrainConfig,
     dataset_hash: String,
-    epochs_done: usize,
-    model_file: String,
-    optim_file: String,
-    best_file: Option<String>,
-    best_epoch: Option<usize>,
-    best_loss: Option<f64>,
-    bad_epochs: usize,
-    stopped_early: bool,
-    history: Vec<EpochReport>,
+    #[serde(flatten)]
+    progress: Progress,
+}
+
+impl RunState for State {
+    fn progress(&self) -> &Progress {
+        &self.progress
+    }
+    fn progress_mut(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
 }
 
 /// Progress of a run, for a bar or a log.
@@ -401,51 +404,13 @@ pub fn load_module(config: &TrainConfig, path: &Path, device: &Device) -> Result
         })
 }
 
-/// A checkpoint folder's state, if it has one.
-fn read_state(dir: &Path) -> Result<Option<State>> {
-    let p = dir.join("state.json");
-    match std::fs::read(&p) {
-        Ok(b) => Ok(Some(serde_json::from_slice(&b).with_context(|| {
-            format!(
-                "{} is damaged: remove the folder to start over",
-                p.display()
-            )
-        })?)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(anyhow!("cannot read {}: {e}", p.display())),
-    }
-}
-
 /// The best network of a checkpoint folder and its settings, for tests and tools.
 pub fn load_best(dir: &Path) -> Result<(TrainConfig, ResNet18)> {
-    let state = read_state(dir)?
+    let state: State = read_state(dir)?
         .ok_or_else(|| anyhow!("{} holds no training checkpoint", dir.display()))?;
-    let file = state.best_file.as_ref().unwrap_or(&state.model_file);
+    let file = state.progress.best_model();
     let net = load_module(&state.config, &dir.join(file), &Device::flex())?;
     Ok((state.config, net.valid()))
-}
-
-/// Remove checkpoint files the state no longer names.
-fn prune(dir: &Path, state: &State) {
-    let keep: Vec<&str> = [
-        Some(state.model_file.as_str()),
-        Some(state.optim_file.as_str()),
-        state.best_file.as_deref(),
-    ]
-    .into_iter()
-    .flatten()
-    .collect();
-    if let Ok(entries) = std::fs::read_dir(dir) {
-        for e in entries.flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            // Temporary files are those of a write a kill cut short.
-            let stale = name.ends_with(".bpk") || name.contains(".tmp-");
-            if stale && name != "state.json" && !keep.contains(&name.as_str()) {
-                // Best effort: a stale file only costs space.
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
 }
 
 /// Train on `set`'s train split, validating on its validation split, with
@@ -482,56 +447,41 @@ pub fn fit(
     let mut net = ResNet18::new(config.shape(), &device);
     let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
 
-    std::fs::create_dir_all(ckpt).with_context(|| format!("cannot create {}", ckpt.display()))?;
-    let mut state = match read_state(ckpt)? {
-        Some(s) if resume => {
-            if !s.config.same_run(config) || s.dataset_hash != set.provenance.dataset_hash {
-                bail!(
-                    "the checkpoint in {} comes from other settings or data ({}); resume with the same flags, or remove the folder to start over",
-                    ckpt.display(),
-                    serde_json::to_string(&s.config)?
-                );
-            }
-            net = load_module(config, &ckpt.join(&s.model_file), &device)?;
-            let ob = std::fs::read(ckpt.join(&s.optim_file))
-                .with_context(|| format!("cannot read {}", s.optim_file))?;
-            optim = optim
-                .from_bytes(Bytes::from_bytes_vec(ob))
-                .map_err(|e| anyhow!("{} is damaged: {e:?}", s.optim_file))?;
+    let resumed = checkpoint::open(ckpt, resume, |s: &State| {
+        (!s.config.same_run(config) || s.dataset_hash != set.provenance.dataset_hash).then(|| {
+            format!(
+                "other settings or data: {}",
+                serde_json::to_string(&s.config).unwrap_or_default()
+            )
+        })
+    })?;
+    let mut state = match resumed {
+        Some(s) => {
+            net = load_module(config, &ckpt.join(&s.progress.model_file), &device)?;
+            optim = checkpoint::load_optimizer(optim, ckpt, &s.progress)?;
             on(Event::Resumed {
-                epochs_done: s.epochs_done,
+                epochs_done: s.progress.epochs_done,
             });
             State {
                 config: config.clone(),
                 ..s
             }
         }
-        Some(_) => bail!(
-            "{} already holds a training checkpoint: pass --resume to continue it, or --restart to start over",
-            ckpt.display()
-        ),
         None => State {
             config: config.clone(),
             dataset_hash: set.provenance.dataset_hash.clone(),
-            epochs_done: 0,
-            model_file: String::new(),
-            optim_file: String::new(),
-            best_file: None,
-            best_epoch: None,
-            best_loss: None,
-            bad_epochs: 0,
-            stopped_early: false,
-            history: Vec::new(),
+            progress: Progress::default(),
         },
     };
-    let resumed_from = (state.epochs_done > 0).then_some(state.epochs_done);
+    let done = state.progress.epochs_done;
+    let resumed_from = (done > 0).then_some(done);
     let abort_after: Option<u64> = std::env::var(ABORT_AFTER_ENV)
         .ok()
         .and_then(|v| v.parse().ok());
     let mut batches_here = 0u64;
 
-    while state.epochs_done < config.epochs && !state.stopped_early {
-        let epoch = state.epochs_done;
+    while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {
+        let epoch = state.progress.epochs_done;
         let lr = config.lr_at(epoch);
         let mut order = train_items.clone();
         Rng::derive(config.seed, epoch as u64, 1).shuffle(&mut order);
@@ -603,45 +553,32 @@ pub fn fit(
         };
         // Without a validation split the training loss picks the best epoch.
         let score = val_loss.unwrap_or(report.train_loss);
-        let better = state.best_loss.is_none_or(|b| score < b);
-        let tag = format!("epoch-{:04}", epoch + 1);
-        let model_file = format!("{tag}.model.bpk");
-        let optim_file = format!("{tag}.optim.bpk");
-        save_module(&net, &ckpt.join(&model_file))?;
-        let ob = optim
-            .into_bytes()
-            .map_err(|e| anyhow!("cannot serialise the optimiser state: {e:?}"))?;
-        write_atomic(&ckpt.join(&optim_file), &ob)?;
-        state.model_file = model_file.clone();
-        state.optim_file = optim_file;
-        if better {
-            state.best_loss = Some(score);
-            state.best_epoch = Some(epoch + 1);
-            state.best_file = Some(model_file);
-            state.bad_epochs = 0;
-        } else {
-            state.bad_epochs += 1;
-        }
-        state.epochs_done = epoch + 1;
-        state.stopped_early = config.patience > 0 && state.bad_epochs >= config.patience;
-        state.history.push(report.clone());
-        // state.json is the commit point: until it is renamed into place the
-        // previous epoch's checkpoint stays the one a resume reads.
-        write_atomic(
-            &ckpt.join("state.json"),
-            &serde_json::to_vec_pretty(&state)?,
+        checkpoint::commit_epoch(
+            ckpt,
+            &mut state,
+            &net,
+            &optim,
+            report.clone(),
+            score,
+            config.patience,
         )?;
-        prune(ckpt, &state);
         on(Event::EpochEnd(&report));
     }
-    let best_file = state.best_file.clone().unwrap_or(state.model_file.clone());
-    let best = load_module(config, &ckpt.join(best_file), &Device::flex())?.valid();
+    let best = load_module(
+        config,
+        &ckpt.join(state.progress.best_model()),
+        &Device::flex(),
+    )?
+    .valid();
     Ok(Fitted {
         config: config.clone(),
         net: best,
-        best_epoch: state.best_epoch.unwrap_or(state.epochs_done),
-        history: state.history,
-        stopped_early: state.stopped_early,
+        best_epoch: state
+            .progress
+            .best_epoch
+            .unwrap_or(state.progress.epochs_done),
+        history: state.progress.history,
+        stopped_early: state.progress.stopped_early,
         resumed_from,
         train_items: train_items.len() as u64,
         val_frames: val.len() as u64,

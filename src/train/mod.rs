@@ -3,6 +3,7 @@
 //! exporting them to ONNX for ort. Behind the `train` cargo feature.
 
 pub mod augment;
+pub mod checkpoint;
 pub mod fit;
 pub mod l2w;
 pub mod net;

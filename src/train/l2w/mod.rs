@@ -13,7 +13,7 @@ pub mod net;
 use anyhow::{anyhow, bail, Context, Result};
 use burn::module::Module;
 use burn::optim::GradientsParams;
-use burn::tensor::{Bytes, Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor, TensorData};
 use burn_onnx::export::{AxisSpec, InputSpec, OnnxExporter};
 use serde::{Deserialize, Serialize};
 use std::ops::Range;
@@ -28,9 +28,8 @@ use crate::l2w::{Variant, NORMALISATION};
 use crate::models::infer::KIND_KEY;
 use crate::models::onnx_meta;
 use crate::train::augment::Rng;
-use crate::train::fit::{
-    adam, lr_at, paper_loss, read_record, save_module, write_atomic, EpochReport, Event,
-};
+use crate::train::checkpoint::{self, Progress, RunState};
+use crate::train::fit::{adam, lr_at, paper_loss, read_record, EpochReport, Event};
 
 /// Every setting of a run. Optimiser defaults are §4.2's.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -139,15 +138,17 @@ struct State {
     config: L2wConfig,
     dataset_hash: String,
     grouping_hash: String,
-    epochs_done: usize,
-    model_file: String,
-    optim_file: String,
-    best_file: Option<String>,
-    best_epoch: Option<usize>,
-    best_loss: Option<f64>,
-    bad_epochs: usize,
-    stopped_early: bool,
-    history: Vec<EpochReport>,
+    #[serde(flatten)]
+    progress: Progress,
+}
+
+impl RunState for State {
+    fn progress(&self) -> &Progress {
+        &self.progress
+    }
+    fn progress_mut(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
 }
 
 pub struct Fitted {
@@ -250,20 +251,6 @@ pub fn weight_errors(set: &SynthSet, idx: &[usize], pred: &[f32]) -> WeightError
     }
 }
 
-fn read_state(dir: &Path) -> Result<Option<State>> {
-    let p = dir.join("state.json");
-    match std::fs::read(&p) {
-        Ok(b) => Ok(Some(serde_json::from_slice(&b).with_context(|| {
-            format!(
-                "{} is damaged: remove the folder to start over",
-                p.display()
-            )
-        })?)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(anyhow!("cannot read {}: {e}", p.display())),
-    }
-}
-
 fn load_net(p: &Prepared<'_>, config: &L2wConfig, path: &Path, device: &Device) -> Result<L2wNet> {
     p.net(config, device)
         .try_load_record(read_record(path)?)
@@ -297,55 +284,36 @@ pub fn fit(
     device.seed(config.seed);
     let mut net = p.net(config, &device);
     let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
-    std::fs::create_dir_all(ckpt).with_context(|| format!("cannot create {}", ckpt.display()))?;
-    let mut state = match read_state(ckpt)? {
-        Some(s) if resume => {
-            if !s.config.same_run(config)
-                || s.dataset_hash != p.set.dataset_hash
-                || s.grouping_hash != p.grouping.hash
-            {
-                bail!(
-                    "the checkpoint in {} is of another run (other settings, data set or grouping table): resume with the same settings, or pass --restart",
-                    ckpt.display()
-                );
-            }
-            net = load_net(p, config, &ckpt.join(&s.model_file), &device)?;
-            let ob = std::fs::read(ckpt.join(&s.optim_file))
-                .with_context(|| format!("cannot read {}", s.optim_file))?;
-            optim = optim
-                .from_bytes(Bytes::from_bytes_vec(ob))
-                .map_err(|e| anyhow!("{} is damaged: {e:?}", s.optim_file))?;
+    let resumed = checkpoint::open(ckpt, resume, |s: &State| {
+        (!s.config.same_run(config)
+            || s.dataset_hash != p.set.dataset_hash
+            || s.grouping_hash != p.grouping.hash)
+            .then(|| "other settings, data set or grouping table".to_string())
+    })?;
+    let mut state = match resumed {
+        Some(s) => {
+            net = load_net(p, config, &ckpt.join(&s.progress.model_file), &device)?;
+            optim = checkpoint::load_optimizer(optim, ckpt, &s.progress)?;
             on(Event::Resumed {
-                epochs_done: s.epochs_done,
+                epochs_done: s.progress.epochs_done,
             });
             State {
                 config: config.clone(),
                 ..s
             }
         }
-        Some(_) => bail!(
-            "{} already holds a training checkpoint: pass --resume to continue it, or --restart to start over",
-            ckpt.display()
-        ),
         None => State {
             config: config.clone(),
             dataset_hash: p.set.dataset_hash.clone(),
             grouping_hash: p.grouping.hash.clone(),
-            epochs_done: 0,
-            model_file: String::new(),
-            optim_file: String::new(),
-            best_file: None,
-            best_epoch: None,
-            best_loss: None,
-            bad_epochs: 0,
-            stopped_early: false,
-            history: Vec::new(),
+            progress: Progress::default(),
         },
     };
-    let resumed_from = (state.epochs_done > 0).then_some(state.epochs_done);
+    let done = state.progress.epochs_done;
+    let resumed_from = (done > 0).then_some(done);
     let t = p.set.targets.len();
-    while state.epochs_done < config.epochs && !state.stopped_early {
-        let epoch = state.epochs_done;
+    while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {
+        let epoch = state.progress.epochs_done;
         let lr = lr_at(config.lr, config.lr_halve_every, epoch);
         let mut order = train.clone();
         Rng::derive(config.seed, epoch as u64, 1).shuffle(&mut order);
@@ -397,52 +365,32 @@ pub fn fit(
             val_accuracy: None,
         };
         let score = report.val_loss.unwrap_or(report.train_loss);
-        let better = state.best_loss.is_none_or(|b| score < b);
-        let tag = format!("epoch-{:04}", epoch + 1);
-        let model_file = format!("{tag}.model.bpk");
-        let optim_file = format!("{tag}.optim.bpk");
-        save_module(&net, &ckpt.join(&model_file))?;
-        let ob = optim
-            .into_bytes()
-            .map_err(|e| anyhow!("cannot serialise the optimiser state: {e:?}"))?;
-        write_atomic(&ckpt.join(&optim_file), &ob)?;
-        let previous = [
-            std::mem::replace(&mut state.model_file, model_file.clone()),
-            std::mem::replace(&mut state.optim_file, optim_file),
-        ];
-        let mut stale: Vec<String> = previous.into_iter().filter(|f| !f.is_empty()).collect();
-        if better {
-            state.best_loss = Some(score);
-            state.best_epoch = Some(epoch + 1);
-            if let Some(old) = state.best_file.replace(model_file) {
-                stale.push(old);
-            }
-            state.bad_epochs = 0;
-        } else {
-            state.bad_epochs += 1;
-        }
-        state.epochs_done = epoch + 1;
-        state.stopped_early = config.patience > 0 && state.bad_epochs >= config.patience;
-        state.history.push(report.clone());
-        write_atomic(
-            &ckpt.join("state.json"),
-            &serde_json::to_vec_pretty(&state)?,
+        checkpoint::commit_epoch(
+            ckpt,
+            &mut state,
+            &net,
+            &optim,
+            report.clone(),
+            score,
+            config.patience,
         )?;
-        // Only after the commit point: files the state no longer names.
-        for f in stale {
-            if Some(&f) != state.best_file.as_ref() && f != state.model_file {
-                let _ = std::fs::remove_file(ckpt.join(f));
-            }
-        }
         on(Event::EpochEnd(&report));
     }
-    let best = state.best_file.clone().unwrap_or(state.model_file.clone());
-    let net = load_net(p, config, &ckpt.join(best), &Device::flex())?.valid();
+    let net = load_net(
+        p,
+        config,
+        &ckpt.join(state.progress.best_model()),
+        &Device::flex(),
+    )?
+    .valid();
     Ok(Fitted {
         net,
-        best_epoch: state.best_epoch.unwrap_or(state.epochs_done),
-        history: state.history,
-        stopped_early: state.stopped_early,
+        best_epoch: state
+            .progress
+            .best_epoch
+            .unwrap_or(state.progress.epochs_done),
+        history: state.progress.history,
+        stopped_early: state.progress.stopped_early,
         resumed_from,
     })
 }
