@@ -96,8 +96,8 @@ pub fn load_optimizer(optim: ModuleOptimizer, dir: &Path, p: &Progress) -> Resul
 }
 
 /// Write a finished epoch and commit it: the network and the optimiser,
-/// then the state with the epoch's report, the best epoch (lowest `score`)
-/// and early stopping after `patience` epochs without a better one (0:
+/// then the state with the epoch's report, the best epoch (lowest
+/// validation loss; without a validation split, training loss) and early stopping after `patience` epochs without a better one (0:
 /// never); last, files the state no longer names are removed.
 pub fn commit_epoch<S: RunState, M: Module>(
     dir: &Path,
@@ -105,9 +105,9 @@ pub fn commit_epoch<S: RunState, M: Module>(
     net: &M,
     optim: &ModuleOptimizer,
     report: EpochReport,
-    score: f64,
     patience: usize,
 ) -> Result<()> {
+    let score = report.val_loss.unwrap_or(report.train_loss);
     let tag = format!("epoch-{:04}", report.epoch);
     let model_file = format!("{tag}.model.bpk");
     let optim_file = format!("{tag}.optim.bpk");

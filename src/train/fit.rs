@@ -551,15 +551,12 @@ pub fn fit(
             val_mae,
             val_accuracy,
         };
-        // Without a validation split the training loss picks the best epoch.
-        let score = val_loss.unwrap_or(report.train_loss);
         checkpoint::commit_epoch(
             ckpt,
             &mut state,
             &net,
             &optim,
             report.clone(),
-            score,
             config.patience,
         )?;
         on(Event::EpochEnd(&report));

@@ -364,14 +364,12 @@ pub fn fit(
             val_mae: errs.map(|e| e.mae),
             val_accuracy: None,
         };
-        let score = report.val_loss.unwrap_or(report.train_loss);
         checkpoint::commit_epoch(
             ckpt,
             &mut state,
             &net,
             &optim,
             report.clone(),
-            score,
             config.patience,
         )?;
         on(Event::EpochEnd(&report));
