@@ -7,6 +7,8 @@ use clap::Args;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
+#[cfg(feature = "train")]
+use super::progress::epoch_events;
 use super::progress::Progress;
 use super::table::Table;
 use crate::catalog::{Catalog, NewEvalRun, StoredPrediction};
@@ -197,46 +199,18 @@ pub fn ablation(_db: &Path, _a: AblationArgs) -> Result<i32> {
     bail!("this facereel was built without training (cargo feature `train`): build it with `cargo build --release`")
 }
 
+/// One line per finished epoch of an l2w run.
 #[cfg(feature = "train")]
-fn progress_events() -> impl FnMut(crate::train::fit::Event<'_>) {
-    use crate::train::fit::Event;
-    let mut bar: Option<Progress> = None;
-    move |ev| match ev {
-        Event::Resumed { epochs_done } => eprintln!("resuming after epoch {epochs_done}"),
-        Event::EpochStart {
-            epoch,
-            batches,
-            items,
-        } => {
-            let b = Progress::new(batches, "batches");
-            b.set_message(format!("epoch {epoch}"));
-            if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-                eprintln!("epoch {epoch}: {items} samples in {batches} batches");
-            }
-            bar = Some(b);
-        }
-        Event::Batch { loss, .. } => {
-            if let Some(b) = &bar {
-                b.inc(1);
-                b.set_message(format!("loss {loss:.5}"));
-            }
-        }
-        Event::EpochEnd(r) => {
-            if let Some(b) = bar.take() {
-                b.finish();
-            }
-            eprintln!(
-                "epoch {}: lr {:.2e}, train loss {:.5}, validation loss {}, weight MAE {}, {:.0} samples/s, {:.1} s",
-                r.epoch,
-                r.lr,
-                r.train_loss,
-                r.val_loss.map_or("-".into(), |v| format!("{v:.5}")),
-                r.val_mae.map_or("-".into(), |v| format!("{v:.4}")),
-                r.samples_per_s,
-                r.seconds
-            );
-        }
-    }
+fn l2w_epoch_line(r: &crate::train::fit::EpochReport) -> String {
+    format!(
+        "lr {:.2e}, train loss {:.5}, validation loss {}, weight MAE {}, {:.0} samples/s, {:.1} s",
+        r.lr,
+        r.train_loss,
+        r.val_loss.map_or("-".into(), |v| format!("{v:.5}")),
+        r.val_mae.map_or("-".into(), |v| format!("{v:.4}")),
+        r.samples_per_s,
+        r.seconds
+    )
 }
 
 #[cfg(feature = "train")]
@@ -294,7 +268,14 @@ pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
         set.targets.len(),
         ckpt.display()
     );
-    let s = train_l2w(&p, &config, &out, &ckpt, a.resume, &mut progress_events())?;
+    let s = train_l2w(
+        &p,
+        &config,
+        &out,
+        &ckpt,
+        a.resume,
+        &mut epoch_events("samples", config.epochs, l2w_epoch_line),
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&s)?);
         return Ok(0);
@@ -435,7 +416,17 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
                     .with_context(|| format!("cannot remove {}", ckpt.display()))?;
             }
             eprintln!("training {} into {}", v.title(), out.display());
-            Some(train_l2w(&p, &config, &out, &ckpt, false, &mut progress_events())?.parameters)
+            Some(
+                train_l2w(
+                    &p,
+                    &config,
+                    &out,
+                    &ckpt,
+                    false,
+                    &mut epoch_events("samples", config.epochs, l2w_epoch_line),
+                )?
+                .parameters,
+            )
         } else {
             eprintln!("using {} (pass --retrain to train it again)", out.display());
             Some(p.parameter_count(&config))

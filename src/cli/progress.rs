@@ -52,3 +52,43 @@ impl Progress {
         }
     }
 }
+
+/// A training run's events as a bar per epoch and one line per finished
+/// epoch: `items` names what the run trains on ("crops", "samples"),
+/// `line` says what an epoch's report means for that run.
+#[cfg(feature = "train")]
+pub fn epoch_events<'a>(
+    items: &'static str,
+    epochs: usize,
+    line: impl Fn(&crate::train::fit::EpochReport) -> String + 'a,
+) -> impl FnMut(crate::train::fit::Event<'_>) + 'a {
+    use crate::train::fit::Event;
+    let mut bar: Option<Progress> = None;
+    move |ev| match ev {
+        Event::Resumed { epochs_done } => eprintln!("resuming after epoch {epochs_done}"),
+        Event::EpochStart {
+            epoch,
+            batches,
+            items: n,
+        } => {
+            let b = Progress::new(batches, "batches");
+            b.set_message(format!("epoch {epoch}/{epochs}"));
+            if !std::io::stderr().is_terminal() {
+                eprintln!("epoch {epoch}: {n} {items} in {batches} batches");
+            }
+            bar = Some(b);
+        }
+        Event::Batch { loss, .. } => {
+            if let Some(b) = &bar {
+                b.inc(1);
+                b.set_message(format!("loss {loss:.5}"));
+            }
+        }
+        Event::EpochEnd(r) => {
+            if let Some(b) = bar.take() {
+                b.finish();
+            }
+            eprintln!("epoch {}: {}", r.epoch, line(r));
+        }
+    }
+}

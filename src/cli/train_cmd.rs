@@ -100,13 +100,14 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
     if a.kind == "l2w" {
         return super::l2w_cmd::train(a);
     }
+    use super::progress::epoch_events;
     use super::progress::Progress;
     use super::table::Table;
     use crate::catalog::Catalog;
     use crate::export::memory::{self, Selection};
     use crate::export::{self, Options, SplitBy};
     use crate::models::kind::ModelKind;
-    use crate::train::fit::{default_checkpoint_dir, Event, TrainConfig};
+    use crate::train::fit::{default_checkpoint_dir, TrainConfig};
     use crate::train::run::train_model;
     use anyhow::Context;
 
@@ -177,44 +178,24 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
     if val_n == 0 {
         eprintln!("warning: the validation split is empty: the training loss picks the best epoch and early stopping watches it (add actors, or change --ratios)");
     }
-    let mut bar: Option<Progress> = None;
-    let summary = train_model(&set, &config, &out, &ckpt, a.resume, &mut |ev| match ev {
-        Event::Resumed { epochs_done } => {
-            eprintln!("resuming after epoch {epochs_done}");
-        }
-        Event::EpochStart {
-            epoch,
-            batches,
-            items,
-        } => {
-            let b = Progress::new(batches, "batches");
-            b.set_message(format!("epoch {epoch}/{}", config.epochs));
-            if !std::io::IsTerminal::is_terminal(&std::io::stderr()) {
-                eprintln!("epoch {epoch}: {items} crops in {batches} batches");
-            }
-            bar = Some(b);
-        }
-        Event::Batch { loss, .. } => {
-            if let Some(b) = &bar {
-                b.inc(1);
-                b.set_message(format!("loss {loss:.4}"));
-            }
-        }
-        Event::EpochEnd(r) => {
-            if let Some(b) = bar.take() {
-                b.finish();
-            }
-            eprintln!(
-                "epoch {}: train loss {:.4}, validation loss {}, accuracy {}, {:.1} crops/s, {:.1} s",
-                r.epoch,
-                r.train_loss,
-                r.val_loss.map_or("-".into(), |v| format!("{v:.4}")),
-                r.val_accuracy.map_or("-".into(), |v| format!("{v:.3}")),
-                r.samples_per_s,
-                r.seconds
-            );
-        }
-    })?;
+    let line = |r: &crate::train::fit::EpochReport| {
+        format!(
+            "train loss {:.4}, validation loss {}, accuracy {}, {:.1} crops/s, {:.1} s",
+            r.train_loss,
+            r.val_loss.map_or("-".into(), |v| format!("{v:.4}")),
+            r.val_accuracy.map_or("-".into(), |v| format!("{v:.3}")),
+            r.samples_per_s,
+            r.seconds
+        )
+    };
+    let summary = train_model(
+        &set,
+        &config,
+        &out,
+        &ckpt,
+        a.resume,
+        &mut epoch_events("crops", config.epochs, line),
+    )?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
         return Ok(0);
