@@ -3,7 +3,8 @@
 //! small synthetic set of the default character, a Full-Grouping network
 //! trained on it for a few epochs, its ONNX export, the model-kind checks,
 //! and, on real footage (py-feat's WolfgangLanger_Pexels.mp4), smiles
-//! against a neutral stretch and the landmark-similarity evaluation.
+//! against a neutral stretch, the landmark-similarity evaluation and the
+//! ablation table recomputed from its models.
 
 mod common;
 
@@ -470,4 +471,130 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
         .unwrap();
     eprintln!("smile frames: network {smile_label:.3}, neutral character {base:.3}");
     assert!(smile_label < base, "{smile_label} vs {base}");
+}
+
+#[test]
+fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
+    use facereel::character::similarity::{character_landmarks, landmark_similarity};
+    use facereel::character::Character;
+    use facereel::face::align::Template;
+    let t = trained();
+    let env = Env::new();
+    let w = real("WolfgangLanger_Pexels.mp4");
+    env.import_segment(w.to_str().unwrap(), "ana", "open", "0.0", "1.5");
+    env.ok(&["decode", "--workers", "2", "--no-iris"]);
+    let cat = facereel::catalog::Catalog::open(&env.db()).unwrap();
+    let faces = facereel::l2w::eval::catalog_faces(&cat, &[]).unwrap();
+    assert!(faces.len() > 30, "{} faces", faces.len());
+
+    let out = env.path("ablation");
+    let args = [
+        "l2w-ablation",
+        "--data",
+        t.data.to_str().unwrap(),
+        "--out-dir",
+        out.to_str().unwrap(),
+        "--epochs",
+        "2",
+        "--ratios",
+        "0.8,0.1,0.1",
+    ];
+    let rows = env.json(&args);
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 4, "{rows:?}");
+
+    // The table's numbers, recomputed here from the data set's files and
+    // the written models (test split: the last 600 of 6000 samples).
+    let lm = floats(&t.data.join("landmarks.f32"));
+    let wt = floats(&t.data.join("weights.f32"));
+    let manifest: Value =
+        serde_json::from_str(&std::fs::read_to_string(t.data.join("manifest.json")).unwrap())
+            .unwrap();
+    let names: Vec<String> = manifest["character"]["targets"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap().to_string())
+        .collect();
+    let n = names.len();
+    let test: Vec<usize> = (5400..6000).collect();
+    let aligned = |i: usize| -> Aligned {
+        std::array::from_fn(|k| [lm[i * 136 + 2 * k], lm[i * 136 + 2 * k + 1]])
+    };
+    let character = Character::default_character().unwrap();
+    let template = Template::default_template().unwrap();
+    // Mean similarity of the faces to the character posed with each one's weights.
+    let real_mean = |weights: &[Vec<f32>]| {
+        faces
+            .iter()
+            .zip(weights)
+            .map(|(f, w)| {
+                let posed = character_landmarks(&character, w).unwrap();
+                landmark_similarity(&f.record.landmarks, &posed, &template).unwrap()
+            })
+            .sum::<f64>()
+            / faces.len() as f64
+    };
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-4 * b.abs().max(1e-9);
+    for (row, v) in rows.iter().zip(["none", "conv", "full"]) {
+        let path = out.join(format!("l2w-{v}.onnx"));
+        let mut net = Landmarks2Weights::load(&path).unwrap();
+        assert_eq!(net.metadata()["facereel.variant"], v);
+        assert!(row["parameters"].as_u64().unwrap() > 1000, "{row}");
+        let order: Vec<usize> = names
+            .iter()
+            .map(|t| net.targets().iter().position(|x| x == t).unwrap())
+            .collect();
+        let mut se = 0f64;
+        for &i in &test {
+            let p = net.predict_batch(&[aligned(i)]).unwrap().remove(0);
+            for (k, &o) in order.iter().enumerate() {
+                se += (f64::from(p[o]) - f64::from(wt[i * n + k])).powi(2);
+            }
+        }
+        let mse = se / (test.len() * n) as f64;
+        let got = row["test_weight_mse"].as_f64().unwrap();
+        assert!(close(got, mse), "{v}: table {got}, recomputed {mse}");
+        assert_eq!(row["real_frames"], faces.len());
+        let per_face: Vec<Vec<f32>> = faces
+            .iter()
+            .map(|f| {
+                let a = facereel::l2w::aligned_landmarks(&f.record).unwrap();
+                let p = net.predict_batch(&[a]).unwrap().remove(0);
+                order.iter().map(|&o| p[o]).collect()
+            })
+            .collect();
+        let real = real_mean(&per_face);
+        let got = row["real_landmark_similarity"].as_f64().unwrap();
+        assert!(close(got, real), "{v}: table {got}, recomputed {real}");
+    }
+    // The reference row: each target's mean over the training split.
+    let mean: Vec<f32> = (0..n)
+        .map(|k| ((0..4800).map(|i| f64::from(wt[i * n + k])).sum::<f64>() / 4800.0) as f32)
+        .collect();
+    let se: f64 = test
+        .iter()
+        .flat_map(|&i| (0..n).map(move |k| (i, k)))
+        .map(|(i, k)| (f64::from(mean[k]) - f64::from(wt[i * n + k])).powi(2))
+        .sum();
+    let reference = &rows[3];
+    let mse = se / (test.len() * n) as f64;
+    assert!(close(reference["test_weight_mse"].as_f64().unwrap(), mse));
+    let real = real_mean(&vec![mean.clone(); faces.len()]);
+    assert!(close(
+        reference["real_landmark_similarity"].as_f64().unwrap(),
+        real
+    ));
+
+    // Run again: the models are reused, not retrained, and the table is the same.
+    let stamp = |v: &str| {
+        std::fs::metadata(out.join(format!("l2w-{v}.onnx")))
+            .unwrap()
+            .modified()
+            .unwrap()
+    };
+    let before: Vec<_> = ["none", "conv", "full"].map(stamp).to_vec();
+    let again = env.json(&args);
+    assert_eq!(&again, &Value::Array(rows.clone()));
+    assert_eq!(["none", "conv", "full"].map(stamp).to_vec(), before);
 }
