@@ -471,6 +471,48 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
         .unwrap();
     eprintln!("smile frames: network {smile_label:.3}, neutral character {base:.3}");
     assert!(smile_label < base, "{smile_label} vs {base}");
+
+    // `models list` and the TUI's Models view show the run by its metric.
+    let dir = t.model.parent().unwrap();
+    let list = env.ok(&["models", "list", "--dir", dir.to_str().unwrap()]);
+    let line = list.lines().find(|l| l.contains("l2w.onnx")).unwrap();
+    assert!(
+        line.contains(" l2w ") && line.contains(&format!("landmark similarity {mean:.3}")),
+        "{list}"
+    );
+    let mut d = facereel::tui::Driver::open_in(
+        &env.db(),
+        ratatui_image::picker::Picker::halfblocks(),
+        false,
+        vec![dir.to_path_buf()],
+    )
+    .unwrap();
+    d.dispatch(facereel::tui::update::Msg::Key(KeyEvent::new(
+        KeyCode::Char('4'),
+        KeyModifiers::NONE,
+    )));
+    let want = std::fs::canonicalize(&t.model).unwrap();
+    for _ in 0..d.app.data.models.len() {
+        let m = &d.app.data.models[d.app.model_selected];
+        if std::fs::canonicalize(&m.path).ok().as_ref() == Some(&want) {
+            break;
+        }
+        d.dispatch(facereel::tui::update::Msg::Key(KeyEvent::new(
+            KeyCode::Char('j'),
+            KeyModifiers::NONE,
+        )));
+    }
+    assert_eq!(d.app.data.models[d.app.model_selected].kind, "l2w");
+    term.draw(|f| facereel::tui::view::draw(f, &mut d.app))
+        .unwrap();
+    let buf = term.backend().buffer();
+    let text: String = (0..48)
+        .map(|y| (0..160).map(|x| buf[(x, y)].symbol()).collect::<String>() + "\n")
+        .collect();
+    assert!(
+        text.contains(&format!("landmark similarity {mean:.3}")) && text.contains("per label"),
+        "{text}"
+    );
 }
 
 #[test]

@@ -45,6 +45,17 @@ fn catalog(db: &Path) -> Option<Catalog> {
 }
 
 fn eval_line(r: &EvalRun) -> String {
+    if r.kind == "l2w" {
+        return format!(
+            "{} {} ({} frames): landmark similarity {}",
+            r.at,
+            r.split,
+            r.frames,
+            r.metrics["mean"]
+                .as_f64()
+                .map_or("-".to_string(), |v| format!("{v:.3}"))
+        );
+    }
     let acc: Vec<String> = r.metrics["outputs"]
         .as_array()
         .map(|a| {

@@ -3,7 +3,7 @@
 //! predicted state, and the per-actor results.
 
 use ratatui::layout::{Constraint, Layout, Rect};
-use ratatui::style::{Color, Style};
+use ratatui::style::{Color, Style, Stylize};
 use ratatui::text::Line;
 use ratatui::widgets::{Block, Cell, Paragraph, Row, Table, TableState};
 use ratatui::Frame;
@@ -124,6 +124,10 @@ fn draw_run(f: &mut Frame, run: &EvalRun, n: usize, selected: usize, area: Rect)
     let block = Block::bordered().title(title);
     let inner = block.inner(area);
     f.render_widget(block, area);
+    if run.kind == "l2w" {
+        draw_similarity(f, run, inner);
+        return;
+    }
     let m = &run.metrics;
     let outputs: Vec<&Value> = m["outputs"]
         .as_array()
@@ -227,4 +231,45 @@ fn draw_run(f: &mut Frame, run: &EvalRun, n: usize, selected: usize, area: Rect)
             .block(Block::new().title("per actor")),
         actors,
     );
+}
+
+/// A landmarks-to-weights run (`facereel eval-retarget`): the landmark
+/// similarity over all frames, per clip and per label.
+fn draw_similarity(f: &mut Frame, run: &EvalRun, area: Rect) {
+    let m = &run.metrics;
+    let [head, tables] = Layout::vertical([Constraint::Length(1), Constraint::Min(1)]).areas(area);
+    f.render_widget(
+        Paragraph::new(format!(
+            "landmark similarity {} (template px², lower is better)",
+            num(&m["mean"])
+        ))
+        .bold(),
+        head,
+    );
+    let [clips, labels] =
+        Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(tables);
+    for (key, title, area) in [("per_clip", "clip", clips), ("per_label", "label", labels)] {
+        let rows = m[key].as_array().into_iter().flatten().map(|g| {
+            Row::new(vec![
+                Cell::from(g["key"].as_str().unwrap_or("?").to_string()),
+                Cell::from(g["frames"].to_string()),
+                Cell::from(num(&g["mean"])),
+                Cell::from(num(&g["median"])),
+            ])
+        });
+        f.render_widget(
+            Table::new(
+                rows,
+                [
+                    Constraint::Min(8),
+                    Constraint::Length(7),
+                    Constraint::Length(8),
+                    Constraint::Length(8),
+                ],
+            )
+            .header(Row::new([title, "frames", "mean", "median"]).style(Style::new().bold()))
+            .block(Block::new().title(format!("per {title}"))),
+            area,
+        );
+    }
 }
