@@ -472,8 +472,12 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
     eprintln!("smile frames: network {smile_label:.3}, neutral character {base:.3}");
     assert!(smile_label < base, "{smile_label} vs {base}");
 
-    // `models list` and the TUI's Models view show the run by its metric.
-    let dir = t.model.parent().unwrap();
+    // `models list` and the TUI's Models view show the run by its metric
+    // (the model copied to a folder of its own: other tests write refused
+    // models beside the shared one; runs are found by the file's SHA-256).
+    let dir = env.path("models");
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::copy(&t.model, dir.join("l2w.onnx")).unwrap();
     let list = env.ok(&["models", "list", "--dir", dir.to_str().unwrap()]);
     let line = list.lines().find(|l| l.contains("l2w.onnx")).unwrap();
     assert!(
@@ -484,14 +488,14 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
         &env.db(),
         ratatui_image::picker::Picker::halfblocks(),
         false,
-        vec![dir.to_path_buf()],
+        vec![dir.clone()],
     )
     .unwrap();
     d.dispatch(facereel::tui::update::Msg::Key(KeyEvent::new(
         KeyCode::Char('4'),
         KeyModifiers::NONE,
     )));
-    let want = std::fs::canonicalize(&t.model).unwrap();
+    let want = std::fs::canonicalize(dir.join("l2w.onnx")).unwrap();
     for _ in 0..d.app.data.models.len() {
         let m = &d.app.data.models[d.app.model_selected];
         if std::fs::canonicalize(&m.path).ok().as_ref() == Some(&want) {

@@ -67,6 +67,7 @@ enum Work {
     /// Requests served at once, on this thread (tests and benchmarks).
     Inline {
         pictures: Box<Option<Pictures>>,
+        models: Box<Option<worker::LoadedModels>>,
         replies: Vec<Reply>,
     },
 }
@@ -130,6 +131,7 @@ impl Driver {
         } else {
             Work::Inline {
                 pictures: Box::new(None),
+                models: Box::new(None),
                 replies: Vec::new(),
             }
         };
@@ -270,8 +272,12 @@ impl Driver {
                 // A dead worker has already reported why.
                 let _ = tx.send(r);
             }
-            Work::Inline { pictures, replies } => {
-                let reply = inline(&self.cat, pictures, r, &self.track_models);
+            Work::Inline {
+                pictures,
+                models,
+                replies,
+            } => {
+                let reply = inline(&self.cat, pictures, models, r, &self.track_models);
                 replies.push(reply);
             }
         }
@@ -341,6 +347,7 @@ fn first(s: &str) -> char {
 fn inline(
     cat: &Catalog,
     pictures: &mut Option<Pictures>,
+    loaded: &mut Option<worker::LoadedModels>,
     r: Request,
     models: &TrackModels,
 ) -> Reply {
@@ -348,9 +355,8 @@ fn inline(
         Ok(match r {
             Request::Track(clip) => {
                 let faces = worker::clip_faces(cat, clip)?;
-                Reply::Track(std::sync::Arc::new(worker::track(
-                    cat, clip, &faces, models,
-                )?))
+                let m = worker::loaded(loaded, models)?;
+                Reply::Track(std::sync::Arc::new(worker::track(cat, clip, &faces, m)?))
             }
             Request::Picture {
                 clip,

@@ -64,36 +64,62 @@ pub struct TrackModels {
     pub l2w: Option<PathBuf>,
 }
 
+/// The player's models, loaded once and kept for every clip opened.
+pub struct LoadedModels {
+    classifiers: Option<Classifiers>,
+    l2w: Option<Landmarks2Weights>,
+    /// ARKit's names: the l2w targets the player shows.
+    keep: std::collections::BTreeSet<String>,
+}
+
+impl LoadedModels {
+    pub fn load(models: &TrackModels) -> Result<LoadedModels> {
+        let classifiers = if models.blink.is_some() || models.special.is_some() {
+            Some(Classifiers::load(
+                models.blink.as_deref(),
+                models.special.as_deref(),
+            )?)
+        } else {
+            None
+        };
+        let l2w = models
+            .l2w
+            .as_deref()
+            .map(|p| {
+                Landmarks2Weights::load(p).with_context(|| format!("--l2w-model {}", p.display()))
+            })
+            .transpose()?;
+        let keep = crate::retarget::BlendshapeSet::arkit52()?
+            .blendshapes
+            .into_iter()
+            .collect();
+        Ok(LoadedModels {
+            classifiers,
+            l2w,
+            keep,
+        })
+    }
+}
+
 /// Retarget every frame of a clip, from its start, as `facereel retarget`
 /// does (with the same models, when given).
 pub fn track(
     cat: &Catalog,
     clip: i64,
     faces: &[Option<FaceRecord>],
-    models: &TrackModels,
+    models: &mut LoadedModels,
 ) -> Result<Track> {
     let mut rt = Retargeter::new(RetargetConfig::default(), ReasonableArray::default_array()?);
-    let outputs = if models.blink.is_some() || models.special.is_some() {
-        Classifiers::load(models.blink.as_deref(), models.special.as_deref())?
-            .clip_outputs(cat, clip)?
-    } else {
-        Default::default()
+    let outputs = match models.classifiers.as_mut() {
+        Some(c) => c.clip_outputs(cat, clip)?,
+        None => Default::default(),
     };
-    let mut l2w = models
-        .l2w
-        .as_deref()
-        .map(|p| Landmarks2Weights::load(p).with_context(|| format!("--l2w-model {}", p.display())))
-        .transpose()?;
-    let keep: std::collections::BTreeSet<String> = crate::retarget::BlendshapeSet::arkit52()?
-        .blendshapes
-        .into_iter()
-        .collect();
     let mut frames = Vec::with_capacity(faces.len());
     for (i, f) in faces.iter().enumerate() {
-        let others = match (l2w.as_mut(), f) {
+        let others = match (models.l2w.as_mut(), f) {
             (Some(net), Some(rec)) => {
                 let mut w = net.predict(&aligned_landmarks(rec)?)?;
-                w.retain(|k, _| keep.contains(k));
+                w.retain(|k, _| models.keep.contains(k));
                 Some(w)
             }
             _ => None,
@@ -102,6 +128,19 @@ pub fn track(
         frames.push(rt.frame_with(f.as_ref(), m, others.as_ref()));
     }
     Ok(Track { clip, frames })
+}
+
+/// The models, loaded on first use; a load that failed is tried again on
+/// the next clip (the error is shown for this one).
+pub fn loaded<'a>(
+    slot: &'a mut Option<LoadedModels>,
+    models: &TrackModels,
+) -> Result<&'a mut LoadedModels> {
+    if slot.is_none() {
+        *slot = Some(LoadedModels::load(models)?);
+    }
+    slot.as_mut()
+        .ok_or_else(|| anyhow::anyhow!("internal: models not loaded"))
 }
 
 /// Pictures kept before the one asked for: a jump decodes from the keyframe
@@ -237,6 +276,7 @@ pub fn spawn(db: PathBuf, models: TrackModels) -> (Sender<Request>, Receiver<Rep
 fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &TrackModels) {
     let mut pictures: Option<Pictures> = None;
     let mut faces: Option<(i64, Vec<Option<FaceRecord>>)> = None;
+    let mut loaded_models: Option<LoadedModels> = None;
     while let Ok(first) = rx.recv() {
         // Take everything waiting; of the picture requests only the last counts.
         let mut batch = vec![first];
@@ -254,7 +294,7 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
             let reply = match req {
                 Request::Track(clip) => (|| {
                     let f = clip_faces(cat, clip)?;
-                    let t = track(cat, clip, &f, models)?;
+                    let t = track(cat, clip, &f, loaded(&mut loaded_models, models)?)?;
                     faces = Some((clip, f));
                     Ok(Reply::Track(Arc::new(t)))
                 })(),
