@@ -31,6 +31,9 @@ pub struct PtsReader {
     current: Option<i64>,
     eof: bool,
     converter: RgbConverter,
+    /// Pictures before this offset pts are not wanted: the decoder may drop
+    /// the ones no other picture refers to (see [`PtsReader::decode_until`]).
+    unwanted_before: i64,
     /// Seeks done so far (for the benchmark and tests).
     pub seeks: u64,
 }
@@ -57,13 +60,14 @@ impl PtsReader {
             current: None,
             eof: false,
             converter: RgbConverter::new(),
+            unwanted_before: i64::MIN,
             seeks: 0,
         })
     }
 
     /// The upright RGB picture whose offset pts is `pts`.
     pub fn picture(&mut self, pts: i64) -> Result<image::RgbImage> {
-        self.decode_until(pts, &mut |_, _| Ok(()))?;
+        self.decode_until(pts, pts, &mut |_, _| Ok(()))?;
         Ok(self
             .converter
             .convert(&self.frame, self.rotation)?
@@ -76,10 +80,27 @@ impl PtsReader {
     }
 
     /// Decode up to the picture at `pts`, handing `visit` every picture on
-    /// the way (a caller may keep the ones before it: a step back is then
-    /// free). Ends with that picture in hand; an error if the stream has no
-    /// picture at exactly `pts`.
+    /// the way from `wanted_from` (a caller may keep the ones before `pts`: a
+    /// step back is then free). Before `wanted_from` the decoder drops the
+    /// pictures no other picture refers to (non-reference B-frames): after a
+    /// seek to a keyframe seconds back they cost time and show nothing, and
+    /// every picture that is shown decodes exactly as without the skip. Ends
+    /// with that picture in hand; an error if the stream has no picture at
+    /// exactly `pts`.
     pub fn decode_until(
+        &mut self,
+        pts: i64,
+        wanted_from: i64,
+        visit: &mut dyn FnMut(i64, &ff::frame::Video) -> Result<()>,
+    ) -> Result<()> {
+        self.unwanted_before = wanted_from.min(pts);
+        let res = self.decode_to(pts, visit);
+        self.unwanted_before = i64::MIN;
+        self.decoder.skip_frame(ff::Discard::Default);
+        res
+    }
+
+    fn decode_to(
         &mut self,
         pts: i64,
         visit: &mut dyn FnMut(i64, &ff::frame::Video) -> Result<()>,
@@ -100,7 +121,9 @@ impl PtsReader {
                     bail!("no picture at pts {pts} (the next one is at {p})");
                 }
                 Some(p) => {
-                    visit(p, &self.frame)?;
+                    if p >= self.unwanted_before {
+                        visit(p, &self.frame)?;
+                    }
                     if p == pts {
                         return Ok(());
                     }
@@ -149,6 +172,14 @@ impl PtsReader {
             match packet.read(&mut self.input) {
                 Ok(()) => {
                     if packet.stream() == self.stream_index {
+                        let unwanted = packet
+                            .pts()
+                            .is_some_and(|p| p + self.ts_offset < self.unwanted_before);
+                        self.decoder.skip_frame(if unwanted {
+                            ff::Discard::NonReference
+                        } else {
+                            ff::Discard::Default
+                        });
                         // A damaged packet is skipped, as in the 30 fps decoder.
                         let _ = self.decoder.send_packet(&packet);
                     }

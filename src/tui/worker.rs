@@ -215,10 +215,7 @@ impl Pictures {
         let keep_from = self.pts[idx.saturating_sub(KEEP_BEFORE) as usize];
         let rotation = self.reader.rotation();
         let (by_pts, conv, cache) = (&self.by_pts, &mut self.converter, &mut self.cache);
-        self.reader.decode_until(pts, &mut |p, frame| {
-            if p < keep_from {
-                return Ok(());
-            }
+        self.reader.decode_until(pts, keep_from, &mut |p, frame| {
             let Some(ids) = by_pts.get(&p) else {
                 return Ok(());
             };
