@@ -85,8 +85,7 @@ fn main() {
         faces += 1;
         let t = Instant::now();
         let rect = mapping.apply(d);
-        let gray = rgb_to_gray_like_dlib(&img);
-        let lm = predictor.predict(&gray, rect);
+        let lm = predictor.predict_rgb(&img, rect);
         t_lm += t.elapsed().as_secs_f64();
         let t = Instant::now();
         let s = Similarity::fit(&lm, &tpts).unwrap();
@@ -115,7 +114,7 @@ fn main() {
     println!("  decode + RGB     {:7.2}", ms(t_dec, frames));
     println!("  detect           {:7.2}", ms(t_det, frames));
     println!(
-        "  landmarks        {:7.2}  (incl. grey conversion)",
+        "  landmarks        {:7.2}  (grey read from the RGB frame)",
         ms(t_lm, faces)
     );
     println!("  align + crops    {:7.2}", ms(t_align, faces));

@@ -107,11 +107,14 @@ fn dlib_reference(images: &[String], upsample: u32, threshold: f64, dump: &Path)
     serde_json::from_slice(&out.stdout).expect("dlib_reference.py output")
 }
 
-fn gray_of(rgb_dump: &str) -> image::GrayImage {
-    let rgb = image::open(rgb_dump)
+fn rgb_of(rgb_dump: &str) -> image::RgbImage {
+    image::open(rgb_dump)
         .expect("reading dlib's decoded pixels")
-        .to_rgb8();
-    rgb_to_gray_like_dlib(&rgb)
+        .to_rgb8()
+}
+
+fn gray_of(rgb_dump: &str) -> image::GrayImage {
+    rgb_to_gray_like_dlib(&rgb_of(rgb_dump))
 }
 
 fn distances(a: &[[f32; 2]], b: &[[f64; 2]]) -> Vec<f64> {
@@ -140,9 +143,17 @@ fn check_parity(refs: &[RefImage]) -> usize {
     let mut faces = 0;
     let mut failures = Vec::new();
     for img in refs {
-        let gray = gray_of(&img.rgb);
+        let rgb = rgb_of(&img.rgb);
+        let gray = rgb_to_gray_like_dlib(&rgb);
         for face in &img.faces {
             let ours = p.predict(&gray, face.rect());
+            // The face stage reads the colour frame directly; it must see the same grey.
+            assert_eq!(
+                p.predict_rgb(&rgb, face.rect()),
+                ours,
+                "{}: points from the RGB picture differ from points on its grey",
+                img.image
+            );
             let d = distances(&ours, &face.points);
             let (m, x) = (mean(&d), max(&d));
             println!(

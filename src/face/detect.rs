@@ -570,24 +570,28 @@ fn letterbox(img: &RgbImage, region: Region, size: usize, out: &mut [f32]) -> Le
                 (a, b.max(a))
             })
             .collect();
-        // Integer sums: exact, and faster than float accumulation.
-        let mut row_acc = vec![[0u32; 3]; size];
+        // Integer sums: exact, and faster than float accumulation. Each band of rows is
+        // first summed column by column (one pass over the band, contiguous bytes the
+        // compiler vectorises), then each output pixel adds its few column sums: the same
+        // integers as adding its pixels one by one, at a fraction of the cost.
+        let (b0, b1) = (xlo as usize * 3, xhi as usize * 3);
+        let mut col_acc = vec![0u32; b1 - b0];
         for (oy, &(y0, y1)) in yr.iter().enumerate() {
-            for acc in row_acc.iter_mut() {
-                *acc = [0; 3];
-            }
+            col_acc.fill(0);
             let ny = (y1 - y0).max(1);
             for y in y0.max(ylo)..y1.min(yhi) {
-                let row = &raw[y as usize * w * 3..(y as usize + 1) * w * 3];
-                for (acc, &(a, b)) in row_acc.iter_mut().zip(&xb) {
-                    for p in row[a..b].chunks_exact(3) {
-                        acc[0] += p[0] as u32;
-                        acc[1] += p[1] as u32;
-                        acc[2] += p[2] as u32;
-                    }
+                let row = &raw[y as usize * w * 3 + b0..y as usize * w * 3 + b1];
+                for (acc, &p) in col_acc.iter_mut().zip(row) {
+                    *acc += u32::from(p);
                 }
             }
-            for (ox, (acc, &(x0, x1))) in row_acc.iter().zip(&xr).enumerate() {
+            for (ox, (&(a, b), &(x0, x1))) in xb.iter().zip(&xr).enumerate() {
+                let mut acc = [0u32; 3];
+                for p in col_acc[a - b0..b - b0].chunks_exact(3) {
+                    acc[0] += p[0];
+                    acc[1] += p[1];
+                    acc[2] += p[2];
+                }
                 // Bars count as black: divide by the whole footprint.
                 let k = 1.0 / ((ny * (x1 - x0).max(1)) as f32 * 127.5);
                 let o = (oy * size + ox) * 3;

@@ -9,7 +9,7 @@ use std::sync::Arc;
 use super::align::{Similarity, Template};
 use super::detect::{Detection, Detector, DetectorConfig};
 use super::iris::IrisModel;
-use super::landmarks::{rgb_to_gray_like_dlib, DlibRect, ShapePredictor};
+use super::landmarks::{DlibRect, ShapePredictor};
 use super::pose::head_pose;
 use super::record::{flags, FaceRecord};
 use super::TemplatePoint;
@@ -186,8 +186,7 @@ impl FaceStage {
         if rect.left < 0 || rect.top < 0 || rect.right >= w || rect.bottom >= h {
             fl |= flags::AT_BORDER;
         }
-        let gray = rgb_to_gray_like_dlib(img);
-        let landmarks = self.predictor.predict(&gray, rect);
+        let landmarks = self.predictor.predict_rgb(img, rect);
         let transform = Similarity::fit(&landmarks, &self.template)?;
         let fit_rms = {
             let s: f32 = landmarks

@@ -268,16 +268,14 @@ impl ShapePredictor {
     /// [`rgb_to_gray_like_dlib`], the grey dlib itself uses when handed an RGB image, or the
     /// points will differ from dlib's.
     pub fn predict(&self, gray: &image::GrayImage, rect: DlibRect) -> Vec<Point> {
-        let shape = self.run(gray, rect);
-        let to_img = Unnormalize::new(rect);
-        shape
-            .chunks_exact(2)
-            .map(|p| {
-                let (x, y) = to_img.apply(p[0], p[1]);
-                // dlib::point from a double vector: floor(v + 0.5).
-                [(x + 0.5).floor() as f32, (y + 0.5).floor() as f32]
-            })
-            .collect()
+        round_like_dlib(&self.run(gray, rect), rect)
+    }
+
+    /// As [`predict`](Self::predict) on [`rgb_to_gray_like_dlib`] of `img`, with the same
+    /// points: the trees read about 6,000 pixels of a frame, so turning only those to grey
+    /// is far cheaper than turning the whole picture (about a millisecond at 720p).
+    pub fn predict_rgb(&self, img: &image::RgbImage, rect: DlibRect) -> Vec<Point> {
+        round_like_dlib(&self.run(img, rect), rect)
     }
 
     /// As [`predict`](Self::predict), without the final rounding to whole pixels.
@@ -294,7 +292,7 @@ impl ShapePredictor {
     }
 
     /// The cascade, giving the final shape in the box-normalised frame.
-    fn run(&self, gray: &image::GrayImage, rect: DlibRect) -> Vec<f32> {
+    fn run<G: GreyPixels>(&self, gray: &G, rect: DlibRect) -> Vec<f32> {
         let to_img = Unnormalize::new(rect);
         let mut shape = self.initial_shape.clone();
         let mut pixels = vec![0f32; self.max_features];
@@ -335,6 +333,55 @@ impl ShapePredictor {
         }
         shape
     }
+}
+
+/// The final shape in image pixels, rounded as dlib's `full_object_detection` holds it.
+fn round_like_dlib(shape: &[f32], rect: DlibRect) -> Vec<Point> {
+    let to_img = Unnormalize::new(rect);
+    shape
+        .chunks_exact(2)
+        .map(|p| {
+            let (x, y) = to_img.apply(p[0], p[1]);
+            // dlib::point from a double vector: floor(v + 0.5).
+            [(x + 0.5).floor() as f32, (y + 0.5).floor() as f32]
+        })
+        .collect()
+}
+
+/// What the trees read: a grey value per pixel. A grey picture is read as is; an RGB
+/// picture is turned to grey pixel by pixel, as [`rgb_to_gray_like_dlib`] turns it.
+trait GreyPixels {
+    fn dims(&self) -> (usize, usize);
+    /// The grey value at `(x, y)`, which lies inside the picture.
+    fn grey(&self, x: usize, y: usize) -> u8;
+}
+
+impl GreyPixels for image::GrayImage {
+    fn dims(&self) -> (usize, usize) {
+        (self.width() as usize, self.height() as usize)
+    }
+    #[inline]
+    fn grey(&self, x: usize, y: usize) -> u8 {
+        self.as_raw()[y * self.width() as usize + x]
+    }
+}
+
+impl GreyPixels for image::RgbImage {
+    fn dims(&self) -> (usize, usize) {
+        (self.width() as usize, self.height() as usize)
+    }
+    #[inline]
+    fn grey(&self, x: usize, y: usize) -> u8 {
+        let i = 3 * (y * self.width() as usize + x);
+        let p = &self.as_raw()[i..i + 3];
+        grey_like_dlib(p[0], p[1], p[2])
+    }
+}
+
+/// dlib's grey of one RGB pixel: the integer mean, rounded down.
+#[inline]
+fn grey_like_dlib(r: u8, g: u8, b: u8) -> u8 {
+    ((u32::from(r) + u32::from(g) + u32::from(b)) / 3) as u8
 }
 
 /// The vector the leaves are read into, reserved once for as many floats as a file of
@@ -473,17 +520,16 @@ fn similarity_m(from: &[f32], to: &[f32]) -> [f32; 4] {
 
 /// The grey value under each feature pixel of one cascade, dlib's
 /// `extract_feature_pixel_values`.
-fn extract_pixels(
-    gray: &image::GrayImage,
+fn extract_pixels<G: GreyPixels>(
+    gray: &G,
     to_img: &Unnormalize,
     m: &[f32; 4],
     cascade: &Cascade,
     shape: &[f32],
     out: &mut [f32],
 ) {
-    let (width, height) = (gray.width() as usize, gray.height() as usize);
+    let (width, height) = gray.dims();
     let (wf, hf) = (width as f64, height as f64);
-    let raw = gray.as_raw();
     for ((o, &a), &[dx, dy]) in out.iter_mut().zip(&cascade.anchors).zip(&cascade.deltas) {
         let k = 2 * a as usize;
         // tform * delta + anchor, in f32 as dlib's matrix<float> expression evaluates it.
@@ -495,7 +541,7 @@ fn extract_pixels(
         // the truncating cast is the floor. (Written so that NaN lands outside too.)
         let (x, y) = (ix + 0.5, iy + 0.5);
         *o = if x >= 0.0 && y >= 0.0 && x < wf && y < hf {
-            f32::from(raw[y as usize * width + x as usize])
+            f32::from(gray.grey(x as usize, y as usize))
         } else {
             0.0
         };
@@ -510,7 +556,7 @@ pub fn rgb_to_gray_like_dlib(img: &image::RgbImage) -> image::GrayImage {
     let data = img
         .as_raw()
         .chunks_exact(3)
-        .map(|p| ((u32::from(p[0]) + u32::from(p[1]) + u32::from(p[2])) / 3) as u8)
+        .map(|p| grey_like_dlib(p[0], p[1], p[2]))
         .collect();
     // The buffer has exactly width * height bytes, so this cannot fail.
     image::GrayImage::from_raw(img.width(), img.height(), data).unwrap_or_default()

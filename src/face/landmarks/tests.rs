@@ -476,6 +476,38 @@ fn grey_is_the_integer_mean_of_rgb() {
 }
 
 #[test]
+fn rgb_prediction_equals_prediction_on_dlibs_grey() {
+    // Channels that differ, so that any other grey (BT.601, one channel) reads other
+    // values, and boxes that reach past every edge of the picture.
+    let rgb = RgbImage::from_fn(64, 48, |x, y| {
+        image::Rgb([
+            ((x * 7 + y * 13) % 256) as u8,
+            ((x * 31 + y * 3) % 256) as u8,
+            ((x * y + 5) % 256) as u8,
+        ])
+    });
+    let gray = rgb_to_gray_like_dlib(&rgb);
+    let p = ShapePredictor::from_bytes(&fuzz_model().bytes()).unwrap();
+    for rect in [
+        RECT,
+        DlibRect {
+            left: -5,
+            top: 3,
+            right: 40,
+            bottom: 50,
+        },
+        DlibRect {
+            left: 30,
+            top: -20,
+            right: 90,
+            bottom: 70,
+        },
+    ] {
+        assert_eq!(p.predict_rgb(&rgb, rect), p.predict(&gray, rect));
+    }
+}
+
+#[test]
 fn predictor_can_be_shared_across_threads() {
     fn shareable<T: Send + Sync>() {}
     shareable::<ShapePredictor>();
