@@ -55,16 +55,36 @@ impl RgbFrame {
     }
 }
 
+/// Bytes past the last row given to the scaler when it writes straight into a picture's
+/// buffer: its SIMD writers may store a few pixels beyond a row's end, and on the last row
+/// those must land inside the allocation.
+const SCALER_SLACK: usize = 64;
+
+/// At most this many buffers are kept for reuse (the decode pass has about as many
+/// pictures in flight: a queue of four and one per worker).
+const SPARE_BUFFERS: usize = 8;
+
 /// Converts decoded pictures to RGB, reusing its scaler while the input format stays the same.
 #[derive(Default)]
 pub struct RgbConverter {
     scaler: Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
     out: Option<ff::frame::Video>,
+    /// Buffers of pictures the caller is done with (see [`RgbConverter::recycle`]).
+    spare: Vec<Vec<u8>>,
 }
 
 impl RgbConverter {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Give back the buffer of a picture no longer needed (`RgbImage::into_raw`), for a
+    /// later conversion to fill. At 720p a fresh buffer per frame costs more than the
+    /// copy into it: the kernel maps and zeroes 2.7 MB of new pages every time.
+    pub fn recycle(&mut self, buf: Vec<u8>) {
+        if self.spare.len() < SPARE_BUFFERS {
+            self.spare.push(buf);
+        }
     }
 
     /// Convert `frame` to upright RGB, applying `rotation` (clockwise degrees).
@@ -133,14 +153,27 @@ impl RgbConverter {
         let (Some((_, _, _, ctx)), Some(out)) = (self.scaler.as_mut(), self.out.as_mut()) else {
             return Err(anyhow!("internal: scaler missing"));
         };
-        ctx.run(frame, out)
-            .map_err(|e| anyhow!("RGB conversion failed: {e}"))?;
-        let stride = out.stride(0);
         let row = ow as usize * 3;
-        let plane = out.data(0);
-        let mut data = Vec::with_capacity(row * oh as usize);
-        for y in 0..oh as usize {
-            data.extend_from_slice(&plane[y * stride..y * stride + row]);
+        let len = row * oh as usize;
+        let mut data = self.spare.pop().unwrap_or_default();
+        if row % 16 == 0 {
+            // Rows whose length keeps every row start 16-byte aligned: the scaler writes
+            // straight into the picture's buffer (the same pixels as through a frame,
+            // without copying 2.7 MB a frame at 720p). A recycled buffer already holds
+            // `len` bytes, so only the slack is written here.
+            data.resize(len + SCALER_SLACK, 0);
+            scale_into(ctx, frame, &mut data, row, oh)?;
+            data.truncate(len);
+        } else {
+            ctx.run(frame, out)
+                .map_err(|e| anyhow!("RGB conversion failed: {e}"))?;
+            let stride = out.stride(0);
+            let plane = out.data(0);
+            data.clear();
+            data.reserve(len);
+            for y in 0..oh as usize {
+                data.extend_from_slice(&plane[y * stride..y * stride + row]);
+            }
         }
         Ok(RgbFrame {
             width: ow,
@@ -149,6 +182,54 @@ impl RgbConverter {
         }
         .rotated(rotation))
     }
+}
+
+/// Run the scaler on `frame` with `buf` as the single RGB24 plane, rows `row` bytes apart.
+/// The scaler's input format and size were checked against `frame` by the caller.
+fn scale_into(
+    ctx: &mut ff::software::scaling::Context,
+    frame: &ff::frame::Video,
+    buf: &mut [u8],
+    row: usize,
+    rows: u32,
+) -> Result<()> {
+    let needed = row * rows as usize + SCALER_SLACK;
+    if buf.len() < needed {
+        return Err(anyhow!(
+            "internal: RGB buffer of {} bytes for {needed}",
+            buf.len()
+        ));
+    }
+    let stride = std::ffi::c_int::try_from(row)
+        .map_err(|_| anyhow!("a picture row of {row} bytes is too long to convert"))?;
+    let dst = [
+        buf.as_mut_ptr(),
+        std::ptr::null_mut(),
+        std::ptr::null_mut(),
+        std::ptr::null_mut(),
+    ];
+    let dst_stride = [stride, 0, 0, 0];
+    // SAFETY: the input planes and strides are those of a decoded frame of the format
+    // and size the context was made for; the output is one packed RGB24 plane of
+    // `rows` rows of `row` bytes inside `buf`, with slack after the last row, and `buf`
+    // is not touched by anything else during the call.
+    let done = unsafe {
+        ff::ffi::sws_scale(
+            ctx.as_mut_ptr(),
+            (*frame.as_ptr()).data.as_ptr() as *const *const _,
+            (*frame.as_ptr()).linesize.as_ptr(),
+            0,
+            frame.height() as std::ffi::c_int,
+            dst.as_ptr(),
+            dst_stride.as_ptr(),
+        )
+    };
+    if done != rows as std::ffi::c_int {
+        return Err(anyhow!(
+            "RGB conversion failed: the scaler wrote {done} of {rows} rows"
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -182,5 +263,69 @@ mod tests {
         assert_eq!((r.width, r.height), (2, 3));
         assert_eq!(r.pixel(0, 0)[0], 2);
         assert_eq!(r.pixel(1, 2)[0], 3);
+    }
+}
+
+#[cfg(test)]
+mod scaler_tests {
+    use super::*;
+
+    /// A YUV 4:2:0 picture with a different pattern in each plane.
+    fn yuv(w: u32, h: u32) -> ff::frame::Video {
+        let mut f = ff::frame::Video::new(ff::format::Pixel::YUV420P, w, h);
+        for plane in 0..3 {
+            let stride = f.stride(plane);
+            let (pw, ph) = if plane == 0 {
+                (w as usize, h as usize)
+            } else {
+                (w.div_ceil(2) as usize, h.div_ceil(2) as usize)
+            };
+            let data = f.data_mut(plane);
+            for y in 0..ph {
+                for x in 0..pw {
+                    data[y * stride + x] = ((x * (7 + plane) + y * 13 + 40 * plane) % 256) as u8;
+                }
+            }
+        }
+        f
+    }
+
+    /// What the scaler gives through an RGB frame of its own, row by row.
+    fn through_a_frame(f: &ff::frame::Video) -> Vec<u8> {
+        let (w, h) = (f.width(), f.height());
+        let mut ctx = ff::software::scaling::Context::get(
+            f.format(),
+            w,
+            h,
+            ff::format::Pixel::RGB24,
+            w,
+            h,
+            ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND,
+        )
+        .unwrap();
+        let mut out = ff::frame::Video::new(ff::format::Pixel::RGB24, w, h);
+        ctx.run(f, &mut out).unwrap();
+        let row = w as usize * 3;
+        (0..h as usize)
+            .flat_map(|y| out.data(0)[y * out.stride(0)..y * out.stride(0) + row].to_vec())
+            .collect()
+    }
+
+    #[test]
+    fn conversion_into_reused_buffers_equals_conversion_through_a_frame() {
+        // 48 wide: rows of 144 bytes, written in place; 50 wide: 150 bytes, copied.
+        for (w, h) in [(48, 20), (50, 21), (1280, 720)] {
+            let f = yuv(w, h);
+            let want = through_a_frame(&f);
+            let mut conv = RgbConverter::new();
+            for _ in 0..3 {
+                let got = conv.convert(&f, 0).unwrap();
+                assert_eq!((got.width, got.height), (w, h));
+                assert!(got.data == want, "{w}x{h}: pixels differ");
+                // The next conversion gets a buffer of another size: resized, not misread.
+                conv.recycle(got.data);
+                conv.recycle(vec![7u8; 10]);
+            }
+        }
     }
 }
