@@ -116,10 +116,16 @@ fn decode_inner(
     } else {
         // The decoder and RGB conversion run here; the face stage runs on one
         // worker per analyzer; results come back in any order (rows are keyed
-        // by frame index). The bounded queue keeps memory flat.
+        // by frame index). The bounded queue keeps memory flat; workers hand
+        // each picture's buffer back for the next conversion to fill.
+        //
+        // A 30 fps frame that repeats the previous frame's source picture (every
+        // fourth frame of a 24 fps file) is the same pixels, so it gets a copy of
+        // that frame's record instead of a second, identical analysis.
+        type Done = (u32, Result<Option<FaceRecord>>, Vec<u8>);
         let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage)>(4);
         let job_rx = std::sync::Mutex::new(job_rx);
-        let (res_tx, res_rx) = std::sync::mpsc::channel::<(u32, Result<Option<FaceRecord>>)>();
+        let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
         std::thread::scope(|s| -> Result<()> {
             for a in analyzers.iter_mut() {
                 let (job_rx, res_tx) = (&job_rx, res_tx.clone());
@@ -129,39 +135,51 @@ fn decode_inner(
                         Err(_) => return,
                     };
                     let Ok((idx, img)) = job else { return };
-                    if res_tx.send((idx, a.analyze(&img))).is_err() {
+                    let face = a.analyze(&img);
+                    if res_tx.send((idx, face, img.into_raw())).is_err() {
                         return;
                     }
                 });
             }
             drop(res_tx);
             let mut rgb = RgbConverter::new();
-            let mut drain =
-                |writer: &mut crate::catalog::FrameWriter<'_>, block: bool| -> Result<()> {
-                    loop {
-                        let got = if block {
-                            match res_rx.recv() {
-                                Ok(r) => r,
-                                Err(_) => return Ok(()),
-                            }
-                        } else {
-                            match res_rx.try_recv() {
-                                Ok(r) => r,
-                                Err(_) => return Ok(()),
-                            }
-                        };
-                        let (idx, face) = got;
-                        let face = face.with_context(|| format!("face stage on frame {idx}"))?;
-                        if face.is_some() {
-                            found += 1;
+            let mut repeats = Repeats::default();
+            let drain = |writer: &mut crate::catalog::FrameWriter<'_>,
+                         rgb: &mut RgbConverter,
+                         repeats: &mut Repeats,
+                         found: &mut u64,
+                         block: bool|
+             -> Result<()> {
+                loop {
+                    let got = if block {
+                        match res_rx.recv() {
+                            Ok(r) => r,
+                            Err(_) => return Ok(()),
                         }
-                        writer.push_face(idx, face)?;
+                    } else {
+                        match res_rx.try_recv() {
+                            Ok(r) => r,
+                            Err(_) => return Ok(()),
+                        }
+                    };
+                    let (idx, face, buf) = got;
+                    rgb.recycle(buf);
+                    let face = face.with_context(|| format!("face stage on frame {idx}"))?;
+                    for i in repeats.analysed(idx, &face) {
+                        if face.is_some() {
+                            *found += 1;
+                        }
+                        writer.push_face(i, face.clone())?;
                     }
-                };
+                    if face.is_some() {
+                        *found += 1;
+                    }
+                    writer.push_face(idx, face)?;
+                }
+            };
             let result = (|| -> Result<()> {
                 while let Some(f) = dec.next_frame().with_context(|| file.path.clone())? {
                     let idx = f.slot.0;
-                    let img = rgb.convert(f.frame, f.rotation)?.into_image();
                     if !faces_only {
                         writer.push(FrameRow {
                             idx,
@@ -169,18 +187,30 @@ fn decode_inner(
                             src_time: f.src_time,
                         })?;
                     }
-                    job_tx
-                        .send((idx, img))
-                        .map_err(|_| anyhow!("the face stage stopped"))?;
+                    match repeats.frame(idx, f.src_index) {
+                        Repeat::New => {
+                            let img = rgb.convert(f.frame, f.rotation)?.into_image();
+                            job_tx
+                                .send((idx, img))
+                                .map_err(|_| anyhow!("the face stage stopped"))?;
+                        }
+                        Repeat::Waiting => {}
+                        Repeat::Known(face) => {
+                            if face.is_some() {
+                                found += 1;
+                            }
+                            writer.push_face(idx, face)?;
+                        }
+                    }
                     n += 1;
                     on_frame(n);
-                    drain(&mut writer, false)?;
+                    drain(&mut writer, &mut rgb, &mut repeats, &mut found, false)?;
                 }
                 Ok(())
             })();
             drop(job_tx);
             // Wait for the workers to finish what is queued, even after an error.
-            let rest = drain(&mut writer, true);
+            let rest = drain(&mut writer, &mut rgb, &mut repeats, &mut found, true);
             result.and(rest)
         })?;
     }
@@ -206,6 +236,58 @@ fn decode_inner(
     })
 }
 
+/// What to do with a 30 fps frame in the face pass.
+#[derive(Debug, PartialEq)]
+enum Repeat {
+    /// A source picture not seen before: analyse it.
+    New,
+    /// The previous picture again, its analysis still running: the record follows it.
+    Waiting,
+    /// The previous picture again, with its record.
+    Known(Option<FaceRecord>),
+}
+
+/// Frames that repeat the source picture of the frame before them. Repeats are
+/// always consecutive (the 30 fps grid holds a picture until the next one), so
+/// only the latest analysed picture is remembered.
+#[derive(Default)]
+struct Repeats {
+    /// Source index and frame index of the latest picture sent for analysis.
+    latest: Option<(u64, u32)>,
+    /// Its record, once back.
+    latest_face: Option<Option<FaceRecord>>,
+    /// Repeating frames waiting for the record of the frame they repeat.
+    waiting: std::collections::HashMap<u32, Vec<u32>>,
+}
+
+impl Repeats {
+    /// Frame `idx` shows source picture `src`.
+    fn frame(&mut self, idx: u32, src: u64) -> Repeat {
+        match self.latest {
+            Some((s, first)) if s == src => match &self.latest_face {
+                Some(face) => Repeat::Known(face.clone()),
+                None => {
+                    self.waiting.entry(first).or_default().push(idx);
+                    Repeat::Waiting
+                }
+            },
+            _ => {
+                self.latest = Some((src, idx));
+                self.latest_face = None;
+                Repeat::New
+            }
+        }
+    }
+
+    /// The record of frame `idx` is back: the frames that repeat it, which get it too.
+    fn analysed(&mut self, idx: u32, face: &Option<FaceRecord>) -> Vec<u32> {
+        if matches!(self.latest, Some((_, first)) if first == idx) {
+            self.latest_face = Some(face.clone());
+        }
+        self.waiting.remove(&idx).unwrap_or_default()
+    }
+}
+
 /// Decode frame `idx` of a clip as an upright RGB picture.
 pub fn frame_image(cat: &Catalog, clip: i64, idx: u32) -> Result<image::RgbImage> {
     let c = cat.clip(clip)?;
@@ -224,4 +306,27 @@ pub fn frame_image(cat: &Catalog, clip: i64, idx: u32) -> Result<image::RgbImage
         }
     }
     bail!("clip {clip} has no frame {idx}")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::{Repeat, Repeats};
+
+    #[test]
+    fn repeated_pictures_share_one_analysis_whenever_it_comes_back() {
+        let mut r = Repeats::default();
+        // Pictures 0, 0, 1, 2, 2, 2 on frames 0..6; picture 0's record comes back late,
+        // picture 2's between its repeats.
+        assert_eq!(r.frame(0, 0), Repeat::New);
+        assert_eq!(r.frame(1, 0), Repeat::Waiting);
+        assert_eq!(r.frame(2, 1), Repeat::New);
+        assert_eq!(r.analysed(0, &None), vec![1]);
+        assert_eq!(r.analysed(2, &None), Vec::<u32>::new());
+        assert_eq!(r.frame(3, 2), Repeat::New);
+        assert_eq!(r.frame(4, 2), Repeat::Waiting);
+        assert_eq!(r.analysed(3, &None), vec![4]);
+        assert_eq!(r.frame(5, 2), Repeat::Known(None));
+        // A later picture is analysed even when an earlier one had the same record.
+        assert_eq!(r.frame(6, 3), Repeat::New);
+    }
 }
