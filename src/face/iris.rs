@@ -249,28 +249,48 @@ fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f3
     let n = step.ceil().clamp(1.0, 8.0) as usize;
     let (s, c) = crop.angle.sin_cos();
     let plane = CROP * CROP;
+    // Sub-sample position in crop edge coordinates, centred on the crop: a along x
+    // (mirrored if asked), b along y. The rotation's products depend on the column or
+    // the row alone, so they are computed once per column and once per row; each
+    // sample then adds them exactly as the whole expression would.
+    let centred = |k: usize, i: usize| {
+        let x = k as f32 + (i as f32 + 0.5) / n as f32;
+        x / CROP as f32 - 0.5
+    };
+    let mut cols = Vec::with_capacity(CROP * n);
+    for u in 0..CROP {
+        for i in 0..n {
+            let a = if crop.mirror {
+                -centred(u, i)
+            } else {
+                centred(u, i)
+            };
+            cols.push((a * c, a * s));
+        }
+    }
+    let mut rows = Vec::with_capacity(CROP * n);
     for v in 0..CROP {
+        for j in 0..n {
+            let b = centred(v, j);
+            rows.push((b * s, b * c));
+        }
+    }
+    let k = 1.0 / (255.0 * (n * n) as f32);
+    for v in 0..CROP {
+        let row = &rows[v * n..(v + 1) * n];
         for u in 0..CROP {
+            let col = &cols[u * n..(u + 1) * n];
             let mut acc = [0.0f32; 3];
-            for j in 0..n {
-                for i in 0..n {
-                    // Sub-sample position in crop edge coordinates.
-                    let x = u as f32 + (i as f32 + 0.5) / n as f32;
-                    let y = v as f32 + (j as f32 + 0.5) / n as f32;
-                    let mut a = x / CROP as f32 - 0.5;
-                    let b = y / CROP as f32 - 0.5;
-                    if crop.mirror {
-                        a = -a;
-                    }
-                    let px = crop.center[0] + crop.side * (a * c - b * s);
-                    let py = crop.center[1] + crop.side * (a * s + b * c);
+            for &(bs, bc) in row {
+                for &(ac, as_) in col {
+                    let px = crop.center[0] + crop.side * (ac - bs);
+                    let py = crop.center[1] + crop.side * (as_ + bc);
                     let p = bilinear_clamped(raw, w, h, px, py);
                     acc[0] += p[0];
                     acc[1] += p[1];
                     acc[2] += p[2];
                 }
             }
-            let k = 1.0 / (255.0 * (n * n) as f32);
             for (ch, a) in acc.iter().enumerate() {
                 let idx = if channels_first {
                     ch * plane + v * CROP + u
@@ -284,6 +304,7 @@ fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f3
 }
 
 /// Bilinear sample at pixel-centre coordinates, clamped to the image.
+#[inline]
 fn bilinear_clamped(raw: &[u8], w: usize, h: usize, x: f32, y: f32) -> [f32; 3] {
     let x = if x.is_finite() {
         x.clamp(0.0, (w - 1) as f32)
@@ -295,14 +316,17 @@ fn bilinear_clamped(raw: &[u8], w: usize, h: usize, x: f32, y: f32) -> [f32; 3] 
     } else {
         0.0
     };
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+    // Both are finite and not negative here, where truncation is the floor (and
+    // needs no call into the maths library, which `floor` is without SSE4.1).
+    let (x0, y0) = (x as usize, y as usize);
     let (x1, y1) = ((x0 + 1).min(w - 1), (y0 + 1).min(h - 1));
     let (fx, fy) = (x - x0 as f32, y - y0 as f32);
-    let px = |xx: usize, yy: usize, ch: usize| raw[(yy * w + xx) * 3 + ch] as f32;
+    let (r0, r1) = (y0 * w, y1 * w);
     let mut o = [0.0f32; 3];
     for (ch, v) in o.iter_mut().enumerate() {
-        let top = px(x0, y0, ch) * (1.0 - fx) + px(x1, y0, ch) * fx;
-        let bot = px(x0, y1, ch) * (1.0 - fx) + px(x1, y1, ch) * fx;
+        let px = |i: usize| raw[i * 3 + ch] as f32;
+        let top = px(r0 + x0) * (1.0 - fx) + px(r0 + x1) * fx;
+        let bot = px(r1 + x0) * (1.0 - fx) + px(r1 + x1) * fx;
         *v = top * (1.0 - fy) + bot * fy;
     }
     o
@@ -338,6 +362,68 @@ mod tests {
     fn corners_too_close_are_an_error() {
         assert!(EyeCrop::from_corners([5.0, 5.0], [5.2, 5.0], false).is_err());
         assert!(EyeCrop::from_corners([f32::NAN, 5.0], [9.0, 5.0], false).is_err());
+    }
+
+    /// The crop as its definition reads, one sample at a time.
+    fn fill_crop_by_definition(img: &RgbImage, crop: &EyeCrop) -> Vec<f32> {
+        let (w, h) = (img.width() as f32, img.height() as f32);
+        let n = (crop.side / CROP as f32).ceil().clamp(1.0, 8.0) as usize;
+        let (s, c) = crop.angle.sin_cos();
+        let mut out = vec![0.0f32; 3 * CROP * CROP];
+        for v in 0..CROP {
+            for u in 0..CROP {
+                let mut acc = [0.0f32; 3];
+                for j in 0..n {
+                    for i in 0..n {
+                        let x = u as f32 + (i as f32 + 0.5) / n as f32;
+                        let y = v as f32 + (j as f32 + 0.5) / n as f32;
+                        let mut a = x / CROP as f32 - 0.5;
+                        let b = y / CROP as f32 - 0.5;
+                        if crop.mirror {
+                            a = -a;
+                        }
+                        let px = (crop.center[0] + crop.side * (a * c - b * s)).clamp(0.0, w - 1.0);
+                        let py = (crop.center[1] + crop.side * (a * s + b * c)).clamp(0.0, h - 1.0);
+                        let (x0, y0) = (px.floor(), py.floor());
+                        let (x1, y1) = ((x0 + 1.0).min(w - 1.0), (y0 + 1.0).min(h - 1.0));
+                        let (fx, fy) = (px - x0, py - y0);
+                        for (ch, acc) in acc.iter_mut().enumerate() {
+                            let at = |x: f32, y: f32| img.get_pixel(x as u32, y as u32)[ch] as f32;
+                            let top = at(x0, y0) * (1.0 - fx) + at(x1, y0) * fx;
+                            let bot = at(x0, y1) * (1.0 - fx) + at(x1, y1) * fx;
+                            *acc += top * (1.0 - fy) + bot * fy;
+                        }
+                    }
+                }
+                let k = 1.0 / (255.0 * (n * n) as f32);
+                for (ch, a) in acc.iter().enumerate() {
+                    out[ch * CROP * CROP + v * CROP + u] = a * k;
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn fill_crop_equals_its_definition() {
+        let img = RgbImage::from_fn(300, 200, |x, y| {
+            image::Rgb([
+                (x % 256) as u8,
+                ((x * y) % 251) as u8,
+                ((y * 3) % 256) as u8,
+            ])
+        });
+        // One sample per pixel, several, mirrored, turned, and past the image's edge.
+        for (a, b, mirror) in [
+            ([100.0, 100.0], [120.0, 104.0], false),
+            ([40.0, 60.0], [230.0, 20.0], true),
+            ([-10.0, 190.0], [60.0, 210.0], false),
+        ] {
+            let crop = EyeCrop::from_corners(a, b, mirror).unwrap();
+            let mut buf = vec![0.0f32; 3 * CROP * CROP];
+            fill_crop(&img, &crop, true, &mut buf);
+            assert!(buf == fill_crop_by_definition(&img, &crop), "{crop:?}");
+        }
     }
 
     #[test]
