@@ -28,13 +28,15 @@ impl RgbFrame {
     /// `hflip,vflip` and `transpose=cclock`).
     pub fn rotated(self, clockwise: u32) -> RgbFrame {
         let (w, h) = (self.width as usize, self.height as usize);
-        let src = &self.data;
-        let mut out = vec![0u8; src.len()];
         let (ow, oh) = match clockwise {
             90 | 270 => (h, w),
             180 => (w, h),
             _ => return self,
         };
+        // Allocated only once a turn is known to be needed: an upright frame (nearly
+        // all of them) would otherwise pay for zeroing a picture-sized buffer it drops.
+        let src = &self.data;
+        let mut out = vec![0u8; src.len()];
         for oy in 0..oh {
             for ox in 0..ow {
                 let (sx, sy) = match clockwise {
