@@ -6,7 +6,9 @@
 //!   WolfgangLanger_Pexels.mp4 scaled to 1280x720 by the ffmpeg CLI);
 //! - end to end, `facereel decode` (decode + face stage on two workers) frames/s
 //!   on the same clip, without the iris model (the goal's pipeline: decode +
-//!   detect + landmarks + alignment, goal >= 100 fps on 2 cores) and with it;
+//!   detect + landmarks + alignment, goal >= 100 fps on 2 cores) and with it,
+//!   and the same on a copy resampled to 30 fps before encoding (no repeated
+//!   pictures on the 30 fps grid);
 //! - the Rust landmark predictor against dlib's C++ predictor (PyPI dlib-bin,
 //!   scripts/dlib_reference.py) on the same boxes, ms per face, as a ratio (goal <= 1.0).
 
@@ -28,32 +30,41 @@ fn main() {
     assert!(src.exists(), "run scripts/setup.sh first");
     let dir = root.join(".cache/bench");
     std::fs::create_dir_all(&dir).unwrap();
-    let clip = dir.join("wolfgang_720p.mp4");
-    if !clip.exists() {
-        let ok = Command::new("ffmpeg")
-            .args([
-                "-v",
-                "error",
-                "-y",
-                "-nostdin",
-                "-i",
-                src.to_str().unwrap(),
-                "-vf",
-                "scale=1280:720",
-            ])
-            .args([
-                "-c:v",
-                "libx264",
-                "-preset",
-                "veryfast",
-                "-an",
-                clip.to_str().unwrap(),
-            ])
-            .status()
-            .unwrap()
-            .success();
-        assert!(ok);
-    }
+    // The source is 24 fps: on the 30 fps grid every fourth frame repeats a picture,
+    // whose record the decode pass copies instead of analysing again. The second clip
+    // is resampled to 30 fps before encoding, so every frame is a picture of its own:
+    // the figure for footage shot at 30 fps.
+    let make = |name: &str, vf: &str| {
+        let clip = dir.join(name);
+        if !clip.exists() {
+            let ok = Command::new("ffmpeg")
+                .args([
+                    "-v",
+                    "error",
+                    "-y",
+                    "-nostdin",
+                    "-i",
+                    src.to_str().unwrap(),
+                    "-vf",
+                    vf,
+                ])
+                .args([
+                    "-c:v",
+                    "libx264",
+                    "-preset",
+                    "veryfast",
+                    "-an",
+                    clip.to_str().unwrap(),
+                ])
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok);
+        }
+        clip
+    };
+    let clip = make("wolfgang_720p.mp4", "scale=1280:720");
+    let clip30 = make("wolfgang_720p30.mp4", "fps=30,scale=1280:720");
 
     let predictor = ShapePredictor::load(&ShapePredictor::default_path()).unwrap();
     let mut detector =
@@ -81,7 +92,10 @@ fn main() {
         let t = Instant::now();
         let dets = detector.detect(&img).unwrap();
         t_det += t.elapsed().as_secs_f64();
-        let Some(d) = dets.first() else { continue };
+        let Some(d) = dets.first() else {
+            rgb.recycle(img.into_raw());
+            continue;
+        };
         faces += 1;
         let t = Instant::now();
         let rect = mapping.apply(d);
@@ -108,6 +122,8 @@ fn main() {
         if first_frame.is_none() {
             first_frame = Some(img.clone());
         }
+        // As the decode pass does: the next conversion reuses the buffer.
+        rgb.recycle(img.into_raw());
     }
     let ms = |t: f64, n: u32| 1000.0 * t / n.max(1) as f64;
     println!("face stage, {frames} frames of real footage at 1280x720 ({faces} with a face), one thread, ms per frame:");
@@ -136,35 +152,51 @@ fn main() {
             .output()
             .unwrap();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        )
     };
     run(&["init"]);
     run(&["actor", "add", "a"]);
     run(&["session", "add", "s"]);
-    run(&[
-        "import",
-        clip.to_str().unwrap(),
-        "--actor",
-        "a",
-        "--session",
-        "s",
-        "--label",
-        "open",
-    ]);
+    for c in [&clip, &clip30] {
+        run(&[
+            "import",
+            c.to_str().unwrap(),
+            "--actor",
+            "a",
+            "--session",
+            "s",
+            "--label",
+            "open",
+        ]);
+    }
     // The goal's pipeline (decode + detect + landmarks + alignment; crops are
     // rebuilt on demand, not in this pass: their cost is in the table above),
-    // then the whole stage with the iris model.
-    for (what, extra) in [
-        ("without iris", &["--no-iris"][..]),
-        ("whole stage, with iris", &[][..]),
+    // then the whole stage with the iris model; clip 2 is the 30 fps one.
+    for (what, clip_id, extra) in [
+        ("without iris", "1", &["--no-iris"][..]),
+        ("whole stage, with iris", "1", &[][..]),
+        ("without iris, 30 fps source", "2", &["--no-iris"][..]),
+        ("whole stage, 30 fps source", "2", &[][..]),
     ] {
-        let mut args = vec!["decode", "1", "--force"];
+        let mut args = vec!["decode", clip_id, "--force"];
         args.extend_from_slice(extra);
         let t = Instant::now();
-        run(&args);
+        let out = run(&args);
         let secs = t.elapsed().as_secs_f64();
-        let fps = frames as f64 / secs;
+        // The frame count of this clip, from the decode's own report.
+        let n: f64 = out
+            .split_whitespace()
+            .zip(out.split_whitespace().skip(1))
+            .find(|(_, w)| *w == "frames")
+            .and_then(|(n, _)| n.parse().ok())
+            .unwrap_or(f64::NAN);
+        let fps = n / secs;
         println!(
-            "facereel decode + face stage {what}, 2 workers: {frames} frames in {secs:.2} s = {fps:.0} frames/s \
+            "facereel decode + face stage {what}, 2 workers: {n} frames in {secs:.2} s = {fps:.0} frames/s \
              (goal >= 100: {:.2}x; includes loading the models)",
             fps / 100.0
         );
