@@ -114,38 +114,48 @@ fn decode_inner(
             on_frame(n);
         }
     } else {
-        // The decoder and RGB conversion run here; the face stage runs on one
-        // worker per analyzer; results come back in any order (rows are keyed
-        // by frame index). The bounded queue keeps memory flat; workers hand
-        // each picture's buffer back for the next conversion to fill.
+        // The decoder runs here; RGB conversion and the face stage run on one
+        // worker per analyzer, each with its own converter (the picture is then
+        // read by the core that wrote it, and the buffers stay with the worker).
+        // Results come back in any order (rows are keyed by frame index). The
+        // bounded queue of decoded frames (references, not copies) keeps memory flat.
         //
         // A 30 fps frame that repeats the previous frame's source picture (every
         // fourth frame of a 24 fps file) is the same pixels, so it gets a copy of
         // that frame's record instead of a second, identical analysis.
-        type Done = (u32, Result<Option<FaceRecord>>, Vec<u8>);
-        let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage)>(4);
+        type Job = (u32, ffmpeg_next::frame::Video, u32);
+        type Done = (u32, Result<Option<FaceRecord>>);
+        let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<Job>(4);
         let job_rx = std::sync::Mutex::new(job_rx);
         let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
         std::thread::scope(|s| -> Result<()> {
             for a in analyzers.iter_mut() {
                 let (job_rx, res_tx) = (&job_rx, res_tx.clone());
-                s.spawn(move || loop {
-                    let job = match job_rx.lock() {
-                        Ok(rx) => rx.recv(),
-                        Err(_) => return,
-                    };
-                    let Ok((idx, img)) = job else { return };
-                    let face = a.analyze(&img);
-                    if res_tx.send((idx, face, img.into_raw())).is_err() {
-                        return;
+                s.spawn(move || {
+                    let mut rgb = RgbConverter::new();
+                    loop {
+                        let job = match job_rx.lock() {
+                            Ok(rx) => rx.recv(),
+                            Err(_) => return,
+                        };
+                        let Ok((idx, frame, rotation)) = job else {
+                            return;
+                        };
+                        let face = rgb.convert(&frame, rotation).and_then(|f| {
+                            let img = f.into_image();
+                            let face = a.analyze(&img);
+                            rgb.recycle(img.into_raw());
+                            face
+                        });
+                        if res_tx.send((idx, face)).is_err() {
+                            return;
+                        }
                     }
                 });
             }
             drop(res_tx);
-            let mut rgb = RgbConverter::new();
             let mut repeats = Repeats::default();
             let drain = |writer: &mut crate::catalog::FrameWriter<'_>,
-                         rgb: &mut RgbConverter,
                          repeats: &mut Repeats,
                          found: &mut u64,
                          block: bool|
@@ -162,8 +172,7 @@ fn decode_inner(
                             Err(_) => return Ok(()),
                         }
                     };
-                    let (idx, face, buf) = got;
-                    rgb.recycle(buf);
+                    let (idx, face) = got;
                     let face = face.with_context(|| format!("face stage on frame {idx}"))?;
                     for i in repeats.analysed(idx, &face) {
                         if face.is_some() {
@@ -189,9 +198,9 @@ fn decode_inner(
                     }
                     match repeats.frame(idx, f.src_index) {
                         Repeat::New => {
-                            let img = rgb.convert(f.frame, f.rotation)?.into_image();
+                            let frame = crate::media::share_frame(f.frame)?;
                             job_tx
-                                .send((idx, img))
+                                .send((idx, frame, f.rotation))
                                 .map_err(|_| anyhow!("the face stage stopped"))?;
                         }
                         Repeat::Waiting => {}
@@ -204,13 +213,13 @@ fn decode_inner(
                     }
                     n += 1;
                     on_frame(n);
-                    drain(&mut writer, &mut rgb, &mut repeats, &mut found, false)?;
+                    drain(&mut writer, &mut repeats, &mut found, false)?;
                 }
                 Ok(())
             })();
             drop(job_tx);
             // Wait for the workers to finish what is queued, even after an error.
-            let rest = drain(&mut writer, &mut rgb, &mut repeats, &mut found, true);
+            let rest = drain(&mut writer, &mut repeats, &mut found, true);
             result.and(rest)
         })?;
     }

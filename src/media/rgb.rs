@@ -186,6 +186,23 @@ impl RgbConverter {
     }
 }
 
+/// A second reference to a decoded picture (no pixels are copied), for another thread
+/// to convert while the decoder goes on to the next one.
+pub fn share_frame(frame: &ff::frame::Video) -> Result<ff::frame::Video> {
+    let mut out = ff::frame::Video::empty();
+    // SAFETY: both frames are valid; av_frame_ref makes `out` share `frame`'s buffers
+    // (taking references on them, or copying when they are not reference-counted) and
+    // copies its properties. `out` owns what it got and frees it when dropped.
+    let r = unsafe { ff::ffi::av_frame_ref(out.as_mut_ptr(), frame.as_ptr()) };
+    if r < 0 {
+        return Err(anyhow!(
+            "cannot hand a decoded picture to a worker: {}",
+            ff::Error::from(r)
+        ));
+    }
+    Ok(out)
+}
+
 /// Run the scaler on `frame` with `buf` as the single RGB24 plane, rows `row` bytes apart.
 /// The scaler's input format and size were checked against `frame` by the caller.
 fn scale_into(
@@ -311,6 +328,15 @@ mod scaler_tests {
         (0..h as usize)
             .flat_map(|y| out.data(0)[y * out.stride(0)..y * out.stride(0) + row].to_vec())
             .collect()
+    }
+
+    #[test]
+    fn a_shared_frame_outlives_the_original_with_the_same_pixels() {
+        let f = yuv(48, 20);
+        let want = through_a_frame(&f);
+        let shared = share_frame(&f).unwrap();
+        drop(f);
+        assert!(through_a_frame(&shared) == want);
     }
 
     #[test]
