@@ -208,7 +208,7 @@ fn decode_inner(
                             if face.is_some() {
                                 found += 1;
                             }
-                            writer.push_face(idx, face)?;
+                            writer.push_face(idx, *face)?;
                         }
                     }
                     n += 1;
@@ -252,8 +252,9 @@ enum Repeat {
     New,
     /// The previous picture again, its analysis still running: the record follows it.
     Waiting,
-    /// The previous picture again, with its record.
-    Known(Option<FaceRecord>),
+    /// The previous picture again, with its record (boxed: a record is large, the
+    /// other answers are nothing).
+    Known(Box<Option<FaceRecord>>),
 }
 
 /// Frames that repeat the source picture of the frame before them. Repeats are
@@ -274,7 +275,7 @@ impl Repeats {
     fn frame(&mut self, idx: u32, src: u64) -> Repeat {
         match self.latest {
             Some((s, first)) if s == src => match &self.latest_face {
-                Some(face) => Repeat::Known(face.clone()),
+                Some(face) => Repeat::Known(Box::new(face.clone())),
                 None => {
                     self.waiting.entry(first).or_default().push(idx);
                     Repeat::Waiting
@@ -334,7 +335,7 @@ mod tests {
         assert_eq!(r.frame(3, 2), Repeat::New);
         assert_eq!(r.frame(4, 2), Repeat::Waiting);
         assert_eq!(r.analysed(3, &None), vec![4]);
-        assert_eq!(r.frame(5, 2), Repeat::Known(None));
+        assert_eq!(r.frame(5, 2), Repeat::Known(Box::new(None)));
         // A later picture is analysed even when an earlier one had the same record.
         assert_eq!(r.frame(6, 3), Repeat::New);
     }
