@@ -47,6 +47,38 @@ pub fn export(net: Exportable<'_>, kind: ModelKind, props: &[(String, String)]) 
     Ok(onnx_meta::with_props(model.into_bytes(), props))
 }
 
+/// How far ONNX Runtime's outputs may be from burn's before an exported
+/// model is refused.
+pub const PARITY_TOLERANCE: f64 = 1e-4;
+
+/// Put an exported model written to `tmp` in place at `out` once `check`
+/// (the largest difference between ort's and burn's outputs, over `probe`)
+/// is within [`PARITY_TOLERANCE`]; otherwise remove it and say why (the
+/// checkpoint in `ckpt` stays). Returns the difference.
+pub fn accept_export(
+    check: Result<f64>,
+    probe: &str,
+    tmp: &std::path::Path,
+    out: &std::path::Path,
+    ckpt: &std::path::Path,
+) -> Result<f64> {
+    use anyhow::Context;
+    let worst = match check {
+        Ok(w) if w <= PARITY_TOLERANCE => w,
+        Ok(w) => {
+            let _ = std::fs::remove_file(tmp);
+            anyhow::bail!("the exported model differs from the trained network by {w:e} (more than {PARITY_TOLERANCE:e}) on {probe}; the checkpoint in {} is kept", ckpt.display());
+        }
+        Err(e) => {
+            let _ = std::fs::remove_file(tmp);
+            return Err(e.context("cannot check the exported model with ONNX Runtime"));
+        }
+    };
+    std::fs::rename(tmp, out)
+        .with_context(|| format!("cannot rename the model to {}", out.display()))?;
+    Ok(worst)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

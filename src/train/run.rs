@@ -2,22 +2,21 @@
 //! metadata, and check that ort reproduces burn on real crops before the
 //! model is put in place.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::fit::{fit, predict_frames, EpochReport, Event, TrainConfig};
 use super::net::BlinkPair;
-use super::onnx::{export, Exportable};
+use super::onnx::{accept_export, export, Exportable};
 use crate::export::memory::{CropSet, FrameSample, Provenance};
 use crate::models::infer::{Classifier, KIND_KEY};
 use crate::models::kind::{ModelKind, NORMALISATION};
 
 /// Frames run through both burn and ort before a model is accepted.
 const PARITY_FRAMES: usize = 32;
-/// Largest difference between burn's and ort's outputs a model may show.
-pub const PARITY_TOLERANCE: f64 = 1e-4;
+pub use crate::train::onnx::PARITY_TOLERANCE;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -157,19 +156,7 @@ pub fn train_model(
         }
         Ok(worst)
     })();
-    let worst = match check {
-        Ok(w) if w <= PARITY_TOLERANCE => w,
-        Ok(w) => {
-            let _ = std::fs::remove_file(&tmp);
-            bail!("the exported model differs from the trained network by {w:e} (more than {PARITY_TOLERANCE:e}) on real crops; the checkpoint in {} is kept", ckpt.display());
-        }
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(e.context("cannot check the exported model with ONNX Runtime"));
-        }
-    };
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("cannot rename the model to {}", out.display()))?;
+    let worst = accept_export(check, "real crops", &tmp, out, ckpt)?;
     Ok(Summary {
         model: out.to_path_buf(),
         sha256: crate::labels::hex(&<sha2::Sha256 as sha2::Digest>::digest(&bytes)),

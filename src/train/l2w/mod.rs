@@ -30,6 +30,7 @@ use crate::models::onnx_meta;
 use crate::train::augment::Rng;
 use crate::train::checkpoint::{self, Progress, RunState};
 use crate::train::fit::{adam, lr_at, paper_loss, read_record, EpochReport, Event};
+use crate::train::onnx::accept_export;
 
 /// Every setting of a run. Optimiser defaults are §4.2's.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -412,7 +413,7 @@ pub fn export(net: &L2wNet, props: &[(String, String)]) -> Result<Vec<u8>> {
 
 /// Test samples run through both burn and ort before a model is accepted.
 const PARITY_SAMPLES: usize = 64;
-pub const PARITY_TOLERANCE: f64 = 1e-4;
+pub use crate::train::onnx::PARITY_TOLERANCE;
 
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
@@ -542,19 +543,7 @@ pub fn train_l2w(
         }
         Ok(worst)
     })();
-    let worst = match check {
-        Ok(w) if w <= PARITY_TOLERANCE => w,
-        Ok(w) => {
-            let _ = std::fs::remove_file(&tmp);
-            bail!("the exported model differs from the trained network by {w:e} (more than {PARITY_TOLERANCE:e}); the checkpoint in {} is kept", ckpt.display());
-        }
-        Err(e) => {
-            let _ = std::fs::remove_file(&tmp);
-            return Err(e.context("cannot check the exported model with ONNX Runtime"));
-        }
-    };
-    std::fs::rename(&tmp, out)
-        .with_context(|| format!("cannot rename the model to {}", out.display()))?;
+    let worst = accept_export(check, "held-out samples", &tmp, out, ckpt)?;
     let r = |x: &Range<usize>| [x.start, x.end];
     Ok(Summary {
         model: out.to_path_buf(),
