@@ -39,41 +39,28 @@ pub struct SynthArgs {
     pub json: bool,
 }
 
-/// Head poses of every face the stage found in decoded clips, leaving out
-/// poor fits and faces at the border (their landmarks, so their poses, are guesses).
-fn catalog_poses(db: &Path) -> Result<(Vec<[f32; 3]>, usize)> {
-    let cat = Catalog::open(db)?;
-    let mut poses = Vec::new();
-    let mut clips = 0;
-    for c in cat.clips(&ClipFilter::default())? {
-        if c.status != "decoded" {
-            continue;
-        }
-        let before = poses.len();
-        for f in cat.faces(c.id, 0, u32::MAX)? {
-            let Some(r) = f.record else { continue };
-            if r.flags & (flags::POOR_FIT | flags::AT_BORDER) != 0 {
-                continue;
-            }
-            let p = [r.pose.yaw, r.pose.pitch, r.pose.roll];
-            if p.iter().all(|v| v.is_finite()) {
-                poses.push(p);
-            }
-        }
-        if poses.len() > before {
-            clips += 1;
-        }
-    }
-    Ok((poses, clips))
+/// What synth takes from the catalog's footage, read in one pass over the
+/// decoded clips' good faces (poor fits and faces at the border left out:
+/// their landmarks, so their poses, are guesses).
+struct Footage {
+    /// Head pose of every good face.
+    poses: Vec<[f32; 3]>,
+    /// Clips that gave at least one pose.
+    pose_clips: usize,
+    /// Runs of aligned landmarks over consecutive distinct source pictures,
+    /// for measuring the face stage's jitter: a frame that repeats the
+    /// picture before it (a source below 30 fps) adds nothing, and a frame
+    /// without a good face ends a run.
+    runs: Vec<Vec<jitter::Points>>,
 }
 
-/// Runs of aligned landmarks over consecutive distinct source pictures of
-/// every decoded clip, for measuring the face stage's jitter: a frame that
-/// repeats the picture before it (a source below 30 fps) adds nothing, and a
-/// frame without a good face ends a run.
-fn catalog_landmark_runs(db: &Path) -> Result<Vec<Vec<jitter::Points>>> {
+fn catalog_footage(db: &Path) -> Result<Footage> {
     let cat = Catalog::open(db)?;
-    let mut runs = Vec::new();
+    let mut out = Footage {
+        poses: Vec::new(),
+        pose_clips: 0,
+        runs: Vec::new(),
+    };
     for c in cat.clips(&ClipFilter::default())? {
         if c.status != "decoded" {
             continue;
@@ -91,6 +78,17 @@ fn catalog_landmark_runs(db: &Path) -> Result<Vec<Vec<jitter::Points>>> {
                     .filter(|r| f.found && r.flags & (flags::POOR_FIT | flags::AT_BORDER) == 0);
             }
         }
+        let before = out.poses.len();
+        out.poses.extend(
+            faces
+                .iter()
+                .flatten()
+                .map(|r| [r.pose.yaw, r.pose.pitch, r.pose.roll])
+                .filter(|p| p.iter().all(|v| v.is_finite())),
+        );
+        if out.poses.len() > before {
+            out.pose_clips += 1;
+        }
         let mut run: Vec<jitter::Points> = Vec::new();
         for (i, face) in faces.iter().enumerate() {
             if i > 0 && pts[i] == pts[i - 1] {
@@ -98,17 +96,17 @@ fn catalog_landmark_runs(db: &Path) -> Result<Vec<Vec<jitter::Points>>> {
             }
             match face.as_ref().map(aligned_landmarks).transpose()? {
                 Some(p) => run.push(p),
-                None => runs.push(std::mem::take(&mut run)),
+                None => out.runs.push(std::mem::take(&mut run)),
             }
         }
-        runs.push(run);
+        out.runs.push(run);
     }
-    runs.retain(|r| r.len() >= 3);
-    Ok(runs)
+    out.runs.retain(|r| r.len() >= 3);
+    Ok(out)
 }
 
 /// The landmark noise to add and where it came from.
-fn noise_for(db: &Path, asked: Option<f64>) -> Result<(Noise, String)> {
+fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, String)> {
     if let Some(nme) = asked {
         return Ok((
             Noise {
@@ -118,11 +116,7 @@ fn noise_for(db: &Path, asked: Option<f64>) -> Result<(Noise, String)> {
             "--noise-nme".into(),
         ));
     }
-    let measured = if db.exists() {
-        jitter::measure(&catalog_landmark_runs(db)?)
-    } else {
-        None
-    };
+    let measured = footage.and_then(|f| jitter::measure(&f.runs));
     Ok(match measured {
         Some(m) => {
             let from = format!(
@@ -146,21 +140,21 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         Some(p) => Character::load(p)?,
         None => Character::default_character()?,
     };
+    let footage = if db.exists() && (a.pose != "default" || a.noise_nme.is_none()) {
+        Some(catalog_footage(db)?)
+    } else {
+        None
+    };
     let (poses, pose_from) = match a.pose.as_str() {
         "default" => (
             PoseSource::default_source(),
             "the built-in default (asked for)".to_string(),
         ),
         mode => {
-            let found = if db.exists() {
-                Some(catalog_poses(db)?)
-            } else {
-                None
-            };
-            match found {
-                Some((p, clips)) if !p.is_empty() => {
-                    let n = p.len();
-                    (PoseSource::from_poses(p)?, format!("the catalog: {n} face records in {clips} clips"))
+            match &footage {
+                Some(f) if !f.poses.is_empty() => {
+                    let (n, clips) = (f.poses.len(), f.pose_clips);
+                    (PoseSource::from_poses(f.poses.clone())?, format!("the catalog: {n} face records in {clips} clips"))
                 }
                 _ if mode == "catalog" => bail!(
                     "the catalog {} has no face records to take head poses from: decode clips with the face stage (`facereel decode`), or use --pose default",
@@ -176,7 +170,7 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
             }
         }
     };
-    let (noise, noise_from) = noise_for(db, a.noise_nme)?;
+    let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
     let gen = Generator::new(character, poses, Camera::default(), noise)?;
     eprintln!(
         "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} from {noise_from}, into {}",
