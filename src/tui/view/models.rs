@@ -103,6 +103,17 @@ pub fn draw(f: &mut Frame, app: &App, area: Rect) {
     draw_run(f, run, runs.len(), app.run_selected, detail);
 }
 
+/// A JSON array of strings (anything else: none).
+fn strings(v: &Value) -> Vec<String> {
+    v.as_array()
+        .map(|a| {
+            a.iter()
+                .filter_map(|s| s.as_str().map(String::from))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn num(v: &Value) -> String {
     v.as_f64()
         .map(|x| format!("{x:.3}"))
@@ -165,22 +176,8 @@ fn draw_run(f: &mut Frame, run: &EvalRun, n: usize, selected: usize, area: Rect)
     let [conf, actors] =
         Layout::horizontal([Constraint::Percentage(50), Constraint::Percentage(50)]).areas(bottom);
     // The confusion matrix: clip label (rows) x predicted state (columns).
-    let states: Vec<String> = m["confusion"]["states"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|s| s.as_str().map(String::from))
-                .collect()
-        })
-        .unwrap_or_default();
-    let labels: Vec<String> = m["confusion"]["labels"]
-        .as_array()
-        .map(|a| {
-            a.iter()
-                .filter_map(|s| s.as_str().map(String::from))
-                .collect()
-        })
-        .unwrap_or_default();
+    let states = strings(&m["confusion"]["states"]);
+    let labels = strings(&m["confusion"]["labels"]);
     let mut head = vec![Cell::from("label \\ predicted")];
     head.extend(states.iter().map(|s| Cell::from(s.clone())));
     let rows = labels.iter().enumerate().map(|(i, l)| {
