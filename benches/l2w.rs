@@ -44,6 +44,7 @@ fn main() {
     println!(
         "variant          train samples/s   ort us/frame (1)   ort us/frame (batch 64)   params"
     );
+    let mut full = None;
     for v in Variant::ALL {
         let config = L2wConfig::new(v);
         let train = throughput(&p, &config, 200).unwrap();
@@ -84,6 +85,23 @@ fn main() {
             one,
             batched,
             params
+        );
+        if v == Variant::Full {
+            full = Some((train, one));
+        }
+    }
+    // The references: what the retargeting runtime has per frame at 30 fps,
+    // and the default data set's size.
+    if let Some((train, one)) = full {
+        let budget = 1e6 / 30.0;
+        println!();
+        println!(
+            "Full-Grouping through ort, one frame a call: {one:.1} us = {:.2}% of a 30 fps frame ({budget:.0} us)",
+            100.0 * one / budget
+        );
+        println!(
+            "Full-Grouping training: a 30,000-sample epoch (synth's default) in {:.1} s",
+            30_000.0 / train
         );
     }
 }
