@@ -10,13 +10,13 @@
 
 use anyhow::{anyhow, bail, Context, Result};
 use burn::module::Module;
-use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Bytes, Device, Tensor, TensorData};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use super::adam::FusedAdam;
 use super::augment::{augment, Rng};
 use super::checkpoint::{self, read_state, Progress, RunState};
 use super::net::{BlinkPair, NetShape, ResNet18};
@@ -252,16 +252,16 @@ pub fn lr_at(lr: f64, halve_every: usize, epoch: usize) -> f64 {
     }
 }
 
-/// §4.2's Adam (the betas, epsilon and weight decay are the run's settings).
+/// §4.2's Adam (the betas, epsilon and weight decay are the run's settings),
+/// fused into one pass per parameter (`train::adam`).
 pub fn adam(beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> ModuleOptimizer {
-    let mut adam = AdamConfig::new()
-        .with_beta_1(beta1)
-        .with_beta_2(beta2)
-        .with_epsilon(eps);
-    if weight_decay > 0.0 {
-        adam = adam.with_weight_decay(Some(WeightDecayConfig::new(weight_decay)));
+    FusedAdam {
+        beta1,
+        beta2,
+        eps,
+        weight_decay,
     }
-    adam.init()
+    .into_optimizer()
 }
 
 /// §4.2's loss: MSE over every cared-for output plus 0.1 x MSE over the
@@ -592,11 +592,7 @@ pub fn throughput(config: &TrainConfig, samples: &[&FrameSample], steps: usize) 
     let device = Device::flex().autodiff();
     device.seed(config.seed);
     let mut net = ResNet18::new(config.shape(), &device);
-    let mut optim: ModuleOptimizer = AdamConfig::new()
-        .with_beta_1(config.beta1)
-        .with_beta_2(config.beta2)
-        .with_epsilon(config.eps)
-        .init();
+    let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
     let mut aug = Rng::new(config.seed);
     let mut run = |n: usize, net: ResNet18| -> (ResNet18, u64) {
         let mut net = net;

@@ -16,6 +16,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, Initializer, Linear, LinearConfig, Pa
 use burn::tensor::activation::{leaky_relu, relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
+use super::conv::{conv2d_train, ConvGeometry};
+
 /// The slope of the Leaky ReLUs (§4.2).
 pub const LEAKY_SLOPE: f64 = 0.01;
 
@@ -32,6 +34,32 @@ pub(crate) fn act<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         leaky_relu(x, LEAKY_SLOPE)
     } else {
         relu(x.clone()).mul_scalar(1.0 - LEAKY_SLOPE) + x.mul_scalar(LEAKY_SLOPE)
+    }
+}
+
+/// A convolution of the network. While training (on the flex autodiff
+/// device) it runs as [`conv2d_train`], whose input gradient is batched;
+/// elsewhere (evaluation, ONNX export) as burn's `Conv2d`. Both compute the
+/// same function of the same weights.
+fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let batched = x.device() == Device::flex().autodiff()
+        && conv.bias.is_none()
+        && conv.groups == 1
+        && conv.dilation == [1, 1]
+        && conv.stride[0] == conv.stride[1]
+        && conv.kernel_size[0] == conv.kernel_size[1];
+    match conv.padding {
+        PaddingConfig2d::Explicit(a, b, c, d) if batched && a == b && b == c && c == d => {
+            conv2d_train(
+                x,
+                conv.weight.val(),
+                ConvGeometry {
+                    stride: conv.stride[0],
+                    padding: a,
+                },
+            )
+        }
+        _ => conv.forward(x),
     }
 }
 
@@ -76,11 +104,11 @@ impl BasicBlock {
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(d) => d.bn.forward(d.conv.forward(x.clone())),
+            Some(d) => d.bn.forward(conv_forward(&d.conv, x.clone())),
             None => x.clone(),
         };
-        let out = act(self.bn1.forward(self.conv1.forward(x)));
-        let out = self.bn2.forward(self.conv2.forward(out));
+        let out = act(self.bn1.forward(conv_forward(&self.conv1, x)));
+        let out = self.bn2.forward(conv_forward(&self.conv2, out));
         act(out + identity)
     }
 }
@@ -140,7 +168,7 @@ impl ResNet18 {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let mut x = self
             .maxpool
-            .forward(act(self.bn1.forward(self.conv1.forward(x))));
+            .forward(act(self.bn1.forward(conv_forward(&self.conv1, x))));
         for b in &self.blocks {
             x = b.forward(x);
         }
