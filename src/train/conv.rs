@@ -19,10 +19,8 @@ use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::NodeId;
 use burn::backend::flex::FlexTensor;
-use burn::backend::ops::ModuleOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
-use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Shape, Tensor, TensorData};
 use rayon::prelude::*;
 
@@ -34,8 +32,9 @@ pub struct ConvGeometry {
 }
 
 impl ConvGeometry {
-    fn options(self) -> ConvOptions<2> {
-        ConvOptions::new(
+    #[cfg(test)]
+    fn options(self) -> burn::tensor::ops::ConvOptions<2> {
+        burn::tensor::ops::ConvOptions::new(
             [self.stride, self.stride],
             [self.padding, self.padding],
             [1, 1],
@@ -62,7 +61,7 @@ impl TrainConv for Flex {
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self> {
-        Flex::conv2d(x, weight, None, ConvGeometry { stride, padding }.options())
+        forward(&x, &weight, ConvGeometry { stride, padding })
     }
 }
 
@@ -88,7 +87,7 @@ impl Backward<Flex, 2> for TrainConvBackward {
             grads.register::<Flex>(node.id, g);
         }
         if let Some(node) = node_weight {
-            let g = Flex::conv2d_weight_backward(x, weight, grad, geometry.options());
+            let g = weight_grad(&x, &weight, &grad, geometry);
             grads.register::<Flex>(node.id, g);
         }
     }
@@ -110,20 +109,12 @@ impl<C: CheckpointStrategy> TrainConv for Autodiff<Flex, C> {
             OpsKind::Tracked(mut prep) => {
                 let x_state = prep.checkpoint(&x);
                 let weight_state = prep.checkpoint(&weight);
-                let out = Flex::conv2d(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    None,
-                    geometry.options(),
-                );
+                let out = forward(x.primitive(), weight.primitive(), geometry);
                 prep.finish((x_state, weight_state, geometry), out)
             }
-            OpsKind::UnTracked(prep) => prep.finish(Flex::conv2d(
-                x.into_primitive(),
-                weight.into_primitive(),
-                None,
-                geometry.options(),
-            )),
+            OpsKind::UnTracked(prep) => {
+                prep.finish(forward(x.primitive(), weight.primitive(), geometry))
+            }
         }
     }
 }
@@ -151,6 +142,29 @@ fn f32_contiguous(t: &FlexTensor) -> Vec<f32> {
         .unwrap_or_else(|e| panic!("the training convolution works on f32 only: {e:?}"))
 }
 
+/// Output height and width of a convolution.
+fn out_hw([h, w]: [usize; 2], k: [usize; 2], g: ConvGeometry) -> [usize; 2] {
+    let o = |i: usize, k: usize| (i + 2 * g.padding).saturating_sub(k) / g.stride + 1;
+    [o(h, k[0]), o(w, k[1])]
+}
+
+fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
+    let x_dims = dims4(x);
+    let w_dims = dims4(weight);
+    let [oh, ow] = out_hw([x_dims[2], x_dims[3]], [w_dims[2], w_dims[3]], g);
+    let y = conv2d_forward(
+        &f32_contiguous(x),
+        x_dims,
+        &f32_contiguous(weight),
+        w_dims,
+        g,
+    );
+    FlexTensor::from_data(TensorData::new(
+        y,
+        Shape::new([x_dims[0], w_dims[0], oh, ow]),
+    ))
+}
+
 fn input_grad(
     x: &FlexTensor,
     weight: &FlexTensor,
@@ -158,132 +172,168 @@ fn input_grad(
     g: ConvGeometry,
 ) -> FlexTensor {
     let x_dims = dims4(x);
-    let w_dims = dims4(weight);
-    let dy_dims = dims4(grad);
     let dx = conv2d_input_grad(
         &f32_contiguous(weight),
-        w_dims,
+        dims4(weight),
         &f32_contiguous(grad),
-        dy_dims,
+        dims4(grad),
         x_dims,
         g,
     );
     FlexTensor::from_data(TensorData::new(dx, Shape::new(x_dims)))
 }
 
+fn weight_grad(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    grad: &FlexTensor,
+    g: ConvGeometry,
+) -> FlexTensor {
+    let w_dims = dims4(weight);
+    let dw = conv2d_weight_grad(
+        &f32_contiguous(x),
+        dims4(x),
+        &f32_contiguous(grad),
+        dims4(grad),
+        w_dims,
+        g,
+    );
+    FlexTensor::from_data(TensorData::new(dw, Shape::new(w_dims)))
+}
+
 /// Columns (images x output pixels) below which a GEMM is too thin to run
 /// well; images are grouped until a group's columns reach it.
 const MIN_COLUMNS: usize = 256;
 
-/// The gradient of a convolution's input `[n, cin, h, w]` from the
-/// gradient of its output `dy` `[n, cout, oh, ow]` and its weights
-/// `[cout, cin, k, k]` (no groups, no dilation).
-pub fn conv2d_input_grad(
-    w: &[f32],
-    w_dims: [usize; 4],
-    dy: &[f32],
-    dy_dims: [usize; 4],
-    x_dims: [usize; 4],
+/// Multiply-adds above which one GEMM is worth splitting over threads.
+const PARALLEL_GEMM: usize = 192 * 192 * 192;
+
+/// How a batch is cut into groups of images, each one GEMM wide.
+#[derive(Clone, Copy)]
+struct Plan {
+    n: usize,
+    cin: usize,
+    h: usize,
+    w: usize,
+    cout: usize,
+    kh: usize,
+    kw: usize,
+    oh: usize,
+    ow: usize,
     g: ConvGeometry,
-) -> Vec<f32> {
-    let [n, cin, h, wd] = x_dims;
-    let [cout, _, kh, kw] = w_dims;
-    let [_, _, oh, ow] = dy_dims;
-    let k = cin * kh * kw;
-    let p = oh * ow;
-    let image = cin * h * wd;
-    let mut dx = vec![0f32; n * image];
-    if n == 0 || p == 0 || k == 0 || cout == 0 {
-        return dx;
-    }
-    let per_group = MIN_COLUMNS.div_ceil(p).clamp(1, n);
-    let groups = n.div_ceil(per_group);
-    // One group: let the GEMM use the threads. Several: one group per thread.
-    let inner = if groups == 1 {
-        gemm::Parallelism::Rayon(0)
-    } else {
-        gemm::Parallelism::None
-    };
-    dx.par_chunks_mut(per_group * image)
-        .enumerate()
-        .for_each(|(gi, dx_group)| {
-            let b0 = gi * per_group;
-            let nb = dx_group.len() / image;
-            let cols = nb * p;
-            // dY of these images as [cout, images x pixels].
-            let mut dyt = vec![0f32; cout * cols];
-            for bl in 0..nb {
-                for c in 0..cout {
-                    let src = ((b0 + bl) * cout + c) * p;
-                    dyt[c * cols + bl * p..c * cols + (bl + 1) * p]
-                        .copy_from_slice(&dy[src..src + p]);
-                }
-            }
-            let mut dcols = vec![0f32; k * cols];
-            // SAFETY: every pointer and stride describes a buffer allocated
-            // above (or the caller's `w`) with exactly these dimensions:
-            // dcols k x cols row-major, W^T read from w (cout x k row-major)
-            // with row stride 1 and column stride k, dyt cout x cols row-major.
-            unsafe {
-                gemm::gemm(
-                    k,
-                    cols,
-                    cout,
-                    dcols.as_mut_ptr(),
-                    1,
-                    cols as isize,
-                    false,
-                    w.as_ptr(),
-                    k as isize,
-                    1,
-                    dyt.as_ptr(),
-                    1,
-                    cols as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    inner,
-                );
-            }
-            col2im(&dcols, dx_group, nb, [cin, h, wd], [kh, kw], [oh, ow], g);
-        });
-    dx
+    per_group: usize,
 }
 
-/// Add columns `[cin * kh * kw, images * oh * ow]` back into images
-/// `[images, cin, h, w]`: the adjoint of im2col.
-fn col2im(
-    cols: &[f32],
-    dx: &mut [f32],
-    images: usize,
-    [cin, h, w]: [usize; 3],
-    [kh, kw]: [usize; 2],
-    [oh, ow]: [usize; 2],
-    g: ConvGeometry,
-) {
-    let p = oh * ow;
-    let ncols = images * p;
-    let (s, pad) = (g.stride as isize, g.padding as isize);
-    for ci in 0..cin {
-        for ky in 0..kh {
-            for kx in 0..kw {
-                let row = &cols[((ci * kh + ky) * kw + kx) * ncols..][..ncols];
-                for b in 0..images {
-                    let plane = &mut dx[(b * cin + ci) * h * w..][..h * w];
-                    let src = &row[b * p..(b + 1) * p];
-                    for oy in 0..oh {
-                        let iy = oy as isize * s - pad + ky as isize;
-                        if iy < 0 || iy >= h as isize {
-                            continue;
+impl Plan {
+    fn new(x_dims: [usize; 4], w_dims: [usize; 4], g: ConvGeometry) -> Plan {
+        let [n, cin, h, w] = x_dims;
+        let [cout, _, kh, kw] = w_dims;
+        let [oh, ow] = out_hw([h, w], [kh, kw], g);
+        let p = (oh * ow).max(1);
+        Plan {
+            n,
+            cin,
+            h,
+            w,
+            cout,
+            kh,
+            kw,
+            oh,
+            ow,
+            g,
+            per_group: MIN_COLUMNS.div_ceil(p).clamp(1, n.max(1)),
+        }
+    }
+    fn k(&self) -> usize {
+        self.cin * self.kh * self.kw
+    }
+    fn p(&self) -> usize {
+        self.oh * self.ow
+    }
+    fn image(&self) -> usize {
+        self.cin * self.h * self.w
+    }
+    fn empty(&self) -> bool {
+        self.n == 0 || self.p() == 0 || self.k() == 0 || self.cout == 0
+    }
+    fn groups(&self) -> usize {
+        self.n.div_ceil(self.per_group)
+    }
+    /// Threads inside each GEMM: all when groups run one after another or
+    /// there is a single group, none when groups already share the threads.
+    fn parallelism(
+        &self,
+        m: usize,
+        n: usize,
+        k: usize,
+        groups_in_parallel: bool,
+    ) -> gemm::Parallelism {
+        if (groups_in_parallel && self.groups() > 1) || m * n * k < PARALLEL_GEMM {
+            gemm::Parallelism::None
+        } else {
+            gemm::Parallelism::Rayon(0)
+        }
+    }
+
+    /// `x`'s images `b0..b0 + nb` as columns `[k, nb * p]`.
+    fn im2col(&self, x: &[f32], b0: usize, nb: usize) -> Vec<f32> {
+        let (p, ncols) = (self.p(), nb * self.p());
+        let mut cols = vec![0f32; self.k() * ncols];
+        let (s, pad) = (self.g.stride as isize, self.g.padding as isize);
+        for ci in 0..self.cin {
+            for ky in 0..self.kh {
+                for kx in 0..self.kw {
+                    let row = &mut cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
+                    for bl in 0..nb {
+                        let plane =
+                            &x[((b0 + bl) * self.cin + ci) * self.h * self.w..][..self.h * self.w];
+                        let dst = &mut row[bl * p..(bl + 1) * p];
+                        for oy in 0..self.oh {
+                            let iy = oy as isize * s - pad + ky as isize;
+                            if iy < 0 || iy >= self.h as isize {
+                                continue;
+                            }
+                            let line = &plane[iy as usize * self.w..][..self.w];
+                            let dst = &mut dst[oy * self.ow..(oy + 1) * self.ow];
+                            for (ox, d) in dst.iter_mut().enumerate() {
+                                let ix = ox as isize * s - pad + kx as isize;
+                                if ix >= 0 && ix < self.w as isize {
+                                    *d = line[ix as usize];
+                                }
+                            }
                         }
-                        let line = &mut plane[iy as usize * w..(iy as usize + 1) * w];
-                        let src = &src[oy * ow..(oy + 1) * ow];
-                        for (ox, v) in src.iter().enumerate() {
-                            let ix = ox as isize * s - pad + kx as isize;
-                            if ix >= 0 && ix < w as isize {
-                                line[ix as usize] += v;
+                    }
+                }
+            }
+        }
+        cols
+    }
+
+    /// Add columns `[k, nb * p]` back into images `[nb, cin, h, w]`: the
+    /// adjoint of [`Plan::im2col`].
+    fn col2im(&self, cols: &[f32], dx: &mut [f32], nb: usize) {
+        let (p, ncols) = (self.p(), nb * self.p());
+        let (s, pad) = (self.g.stride as isize, self.g.padding as isize);
+        for ci in 0..self.cin {
+            for ky in 0..self.kh {
+                for kx in 0..self.kw {
+                    let row = &cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
+                    for bl in 0..nb {
+                        let plane =
+                            &mut dx[(bl * self.cin + ci) * self.h * self.w..][..self.h * self.w];
+                        let src = &row[bl * p..(bl + 1) * p];
+                        for oy in 0..self.oh {
+                            let iy = oy as isize * s - pad + ky as isize;
+                            if iy < 0 || iy >= self.h as isize {
+                                continue;
+                            }
+                            let line = &mut plane[iy as usize * self.w..][..self.w];
+                            let src = &src[oy * self.ow..(oy + 1) * self.ow];
+                            for (ox, v) in src.iter().enumerate() {
+                                let ix = ox as isize * s - pad + kx as isize;
+                                if ix >= 0 && ix < self.w as isize {
+                                    line[ix as usize] += v;
+                                }
                             }
                         }
                     }
@@ -291,6 +341,189 @@ fn col2im(
             }
         }
     }
+
+    /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`.
+    fn gather(&self, t: &[f32], c: usize, b0: usize, nb: usize) -> Vec<f32> {
+        let (p, cols) = (self.p(), nb * self.p());
+        let mut out = vec![0f32; c * cols];
+        for bl in 0..nb {
+            for ch in 0..c {
+                let src = ((b0 + bl) * c + ch) * p;
+                out[ch * cols + bl * p..ch * cols + (bl + 1) * p].copy_from_slice(&t[src..src + p]);
+            }
+        }
+        out
+    }
+}
+
+/// `C = A B` for row-major `C` `[m, n]`, with `A` `[m, k]` and `B` `[k, n]`
+/// read through the given (column, row) strides.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    c: &mut [f32],
+    accumulate: bool,
+    [m, n, k]: [usize; 3],
+    a: &[f32],
+    (a_cs, a_rs): (usize, usize),
+    b: &[f32],
+    (b_cs, b_rs): (usize, usize),
+    parallelism: gemm::Parallelism,
+) {
+    let last = |cs: usize, rs: usize, rows: usize, cols: usize| {
+        (rows.max(1) - 1) * rs + (cols.max(1) - 1) * cs
+    };
+    // The strides must stay inside the buffers; checked here so that the
+    // GEMM's raw pointers below cannot read or write past them.
+    assert!(c.len() >= m * n && (m == 0 || n == 0 || last(1, n, m, n) < c.len()));
+    assert!(m == 0 || k == 0 || last(a_cs, a_rs, m, k) < a.len());
+    assert!(k == 0 || n == 0 || last(b_cs, b_rs, k, n) < b.len());
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: the asserts above keep every element the GEMM touches
+    // (row i, column j at i * rs + j * cs) inside `c`, `a` and `b`, and `c`
+    // is borrowed mutably, so nothing else reads or writes it meanwhile.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            c.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// `x` `[n, cin, h, w]` convolved with `w` `[cout, cin, kh, kw]`:
+/// `[n, cout, oh, ow]` (no bias, groups or dilation).
+pub fn conv2d_forward(
+    x: &[f32],
+    x_dims: [usize; 4],
+    w: &[f32],
+    w_dims: [usize; 4],
+    g: ConvGeometry,
+) -> Vec<f32> {
+    let plan = Plan::new(x_dims, w_dims, g);
+    let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
+    let mut y = vec![0f32; plan.n * cout * p];
+    if plan.empty() {
+        return y;
+    }
+    y.par_chunks_mut(plan.per_group * cout * p)
+        .enumerate()
+        .for_each(|(gi, y_group)| {
+            let (b0, nb) = (gi * plan.per_group, y_group.len() / (cout * p));
+            let cols = plan.im2col(x, b0, nb);
+            let par = plan.parallelism(cout, nb * p, k, true);
+            if nb == 1 {
+                matmul(y_group, false, [cout, p, k], w, (1, k), &cols, (1, p), par);
+            } else {
+                let mut yt = vec![0f32; cout * nb * p];
+                let n = nb * p;
+                matmul(&mut yt, false, [cout, n, k], w, (1, k), &cols, (1, n), par);
+                for bl in 0..nb {
+                    for c in 0..cout {
+                        y_group[(bl * cout + c) * p..][..p]
+                            .copy_from_slice(&yt[c * n + bl * p..][..p]);
+                    }
+                }
+            }
+        });
+    y
+}
+
+/// The gradient of a convolution's input `[n, cin, h, w]` from the
+/// gradient of its output `dy` `[n, cout, oh, ow]` and its weights
+/// `[cout, cin, kh, kw]`.
+pub fn conv2d_input_grad(
+    w: &[f32],
+    w_dims: [usize; 4],
+    dy: &[f32],
+    _dy_dims: [usize; 4],
+    x_dims: [usize; 4],
+    g: ConvGeometry,
+) -> Vec<f32> {
+    let plan = Plan::new(x_dims, w_dims, g);
+    let (k, p, cout, image) = (plan.k(), plan.p(), plan.cout, plan.image());
+    let mut dx = vec![0f32; plan.n * image];
+    if plan.empty() {
+        return dx;
+    }
+    dx.par_chunks_mut(plan.per_group * image)
+        .enumerate()
+        .for_each(|(gi, dx_group)| {
+            let (b0, nb) = (gi * plan.per_group, dx_group.len() / image);
+            let n = nb * p;
+            let dyt = plan.gather(dy, cout, b0, nb);
+            let mut dcols = vec![0f32; k * n];
+            // dcols = W^T dY: W^T [k, cout] read from W [cout, k].
+            let par = plan.parallelism(k, n, cout, true);
+            matmul(
+                &mut dcols,
+                false,
+                [k, n, cout],
+                w,
+                (k, 1),
+                &dyt,
+                (1, n),
+                par,
+            );
+            plan.col2im(&dcols, dx_group, nb);
+        });
+    dx
+}
+
+/// The gradient of a convolution's weights `[cout, cin, kh, kw]` from its
+/// input `x` and the gradient of its output `dy`. The groups add up one
+/// after another, in a fixed order, so the sum is the same on every run.
+pub fn conv2d_weight_grad(
+    x: &[f32],
+    x_dims: [usize; 4],
+    dy: &[f32],
+    _dy_dims: [usize; 4],
+    w_dims: [usize; 4],
+    g: ConvGeometry,
+) -> Vec<f32> {
+    let plan = Plan::new(x_dims, w_dims, g);
+    let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
+    let mut dw = vec![0f32; cout * k];
+    if plan.empty() {
+        return dw;
+    }
+    for gi in 0..plan.groups() {
+        let b0 = gi * plan.per_group;
+        let nb = plan.per_group.min(plan.n - b0);
+        let n = nb * p;
+        let cols = plan.im2col(x, b0, nb);
+        let dyt = plan.gather(dy, cout, b0, nb);
+        // dW += dY cols^T: cols^T [n, k] read from cols [k, n].
+        let par = plan.parallelism(cout, k, n, false);
+        matmul(
+            &mut dw,
+            gi > 0,
+            [cout, k, n],
+            &dyt,
+            (1, n),
+            &cols,
+            (n, 1),
+            par,
+        );
+    }
+    dw
 }
 
 #[cfg(test)]
@@ -299,8 +532,8 @@ mod tests {
     use burn::tensor::module::conv2d;
     use burn::tensor::{Device, Distribution};
 
-    /// The custom backward step gives burn's own gradients (synthetic
-    /// tensors): input and weights, for the ResNet's kernel shapes and
+    /// The training convolution gives burn's own output and gradients
+    /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
     /// strides, batches that make one and several image groups.
     #[test]
     fn gradients_match_burns_convolution() {
@@ -335,6 +568,7 @@ mod tests {
                 };
                 // A non-uniform output gradient: weight each output differently.
                 let r = y.clone().detach().sin();
+                let out: Vec<f32> = y.clone().into_data().try_into_vec::<f32>().unwrap();
                 let grads = (y * r).sum().backward();
                 let flat = |t: Tensor<4>| -> Vec<f32> {
                     t.grad(&grads)
@@ -343,10 +577,10 @@ mod tests {
                         .try_into_vec::<f32>()
                         .unwrap()
                 };
-                (flat(x), flat(w))
+                (out, flat(x), flat(w))
             };
-            let (dx_ref, dw_ref) = run(false);
-            let (dx, dw) = run(true);
+            let (y_ref, dx_ref, dw_ref) = run(false);
+            let (y, dx, dw) = run(true);
             let worst = |a: &[f32], b: &[f32]| {
                 assert_eq!(a.len(), b.len());
                 a.iter()
@@ -358,6 +592,8 @@ mod tests {
                 dx_ref.iter().any(|v| v.abs() > 1e-3),
                 "vacuous input gradient"
             );
+            let e = worst(&y, &y_ref);
+            assert!(e < 1e-4, "output off by {e}");
             let e = worst(&dx, &dx_ref);
             assert!(
                 e < 1e-4,
