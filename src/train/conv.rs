@@ -134,12 +134,24 @@ fn dims4(t: &FlexTensor) -> [usize; 4] {
     [s[0], s[1], s[2], s[3]]
 }
 
-/// A flex tensor's elements in row-major order (copied only when it is a view).
-fn f32_contiguous(t: &FlexTensor) -> Vec<f32> {
-    t.clone()
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap_or_else(|e| panic!("the training convolution works on f32 only: {e:?}"))
+/// Run `f` on a flex tensor's elements in row-major order: borrowed when
+/// the tensor is contiguous (weights and most activations), copied when it
+/// is a view. Copying the 11 million weights on every call was a quarter of
+/// an eye-crop training step.
+fn with_f32<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
+    match t.as_slice::<f32>() {
+        Some(s) => f(s),
+        None => {
+            let c = t.to_contiguous();
+            let s = c.as_slice::<f32>().unwrap_or_else(|| {
+                panic!(
+                    "the training convolution works on f32 only, not {:?}",
+                    t.dtype()
+                )
+            });
+            f(s)
+        }
+    }
 }
 
 /// Output height and width of a convolution.
@@ -152,13 +164,9 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
     let x_dims = dims4(x);
     let w_dims = dims4(weight);
     let [oh, ow] = out_hw([x_dims[2], x_dims[3]], [w_dims[2], w_dims[3]], g);
-    let y = conv2d_forward(
-        &f32_contiguous(x),
-        x_dims,
-        &f32_contiguous(weight),
-        w_dims,
-        g,
-    );
+    let y = with_f32(x, |x| {
+        with_f32(weight, |w| conv2d_forward(x, x_dims, w, w_dims, g))
+    });
     FlexTensor::from_data(TensorData::new(
         y,
         Shape::new([x_dims[0], w_dims[0], oh, ow]),
@@ -172,14 +180,12 @@ fn input_grad(
     g: ConvGeometry,
 ) -> FlexTensor {
     let x_dims = dims4(x);
-    let dx = conv2d_input_grad(
-        &f32_contiguous(weight),
-        dims4(weight),
-        &f32_contiguous(grad),
-        dims4(grad),
-        x_dims,
-        g,
-    );
+    let (w_dims, dy_dims) = (dims4(weight), dims4(grad));
+    let dx = with_f32(weight, |w| {
+        with_f32(grad, |dy| {
+            conv2d_input_grad(w, w_dims, dy, dy_dims, x_dims, g)
+        })
+    });
     FlexTensor::from_data(TensorData::new(dx, Shape::new(x_dims)))
 }
 
@@ -190,14 +196,12 @@ fn weight_grad(
     g: ConvGeometry,
 ) -> FlexTensor {
     let w_dims = dims4(weight);
-    let dw = conv2d_weight_grad(
-        &f32_contiguous(x),
-        dims4(x),
-        &f32_contiguous(grad),
-        dims4(grad),
-        w_dims,
-        g,
-    );
+    let (x_dims, dy_dims) = (dims4(x), dims4(grad));
+    let dw = with_f32(x, |x| {
+        with_f32(grad, |dy| {
+            conv2d_weight_grad(x, x_dims, dy, dy_dims, w_dims, g)
+        })
+    });
     FlexTensor::from_data(TensorData::new(dw, Shape::new(w_dims)))
 }
 
@@ -207,6 +211,17 @@ const MIN_COLUMNS: usize = 256;
 
 /// Multiply-adds above which one GEMM is worth splitting over threads.
 const PARALLEL_GEMM: usize = 192 * 192 * 192;
+
+/// The output positions `lo..hi` (of `out`) whose input position
+/// `o * stride + offset - padding` falls inside `0..len`.
+fn valid(out: usize, stride: usize, padding: usize, offset: usize, len: usize) -> (usize, usize) {
+    let lo = padding.saturating_sub(offset).div_ceil(stride);
+    let hi = match (len + padding).checked_sub(offset + 1) {
+        Some(last) => (last / stride + 1).min(out),
+        None => 0,
+    };
+    (lo, hi.max(lo))
+}
 
 /// How a batch is cut into groups of images, each one GEMM wide.
 #[derive(Clone, Copy)]
@@ -277,28 +292,28 @@ impl Plan {
 
     /// `x`'s images `b0..b0 + nb` as columns `[k, nb * p]`.
     fn im2col(&self, x: &[f32], b0: usize, nb: usize) -> Vec<f32> {
-        let (p, ncols) = (self.p(), nb * self.p());
+        let (p, ncols, s) = (self.p(), nb * self.p(), self.g.stride);
         let mut cols = vec![0f32; self.k() * ncols];
-        let (s, pad) = (self.g.stride as isize, self.g.padding as isize);
         for ci in 0..self.cin {
             for ky in 0..self.kh {
+                let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
                 for kx in 0..self.kw {
+                    let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
                     let row = &mut cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
                     for bl in 0..nb {
                         let plane =
                             &x[((b0 + bl) * self.cin + ci) * self.h * self.w..][..self.h * self.w];
                         let dst = &mut row[bl * p..(bl + 1) * p];
-                        for oy in 0..self.oh {
-                            let iy = oy as isize * s - pad + ky as isize;
-                            if iy < 0 || iy >= self.h as isize {
-                                continue;
-                            }
-                            let line = &plane[iy as usize * self.w..][..self.w];
-                            let dst = &mut dst[oy * self.ow..(oy + 1) * self.ow];
-                            for (ox, d) in dst.iter_mut().enumerate() {
-                                let ix = ox as isize * s - pad + kx as isize;
-                                if ix >= 0 && ix < self.w as isize {
-                                    *d = line[ix as usize];
+                        for oy in oy0..oy1 {
+                            let iy = oy * s + ky - self.g.padding;
+                            let line = &plane[iy * self.w..][..self.w];
+                            let dst = &mut dst[oy * self.ow + ox0..oy * self.ow + ox1];
+                            let ix0 = ox0 * s + kx - self.g.padding;
+                            if s == 1 {
+                                dst.copy_from_slice(&line[ix0..ix0 + dst.len()]);
+                            } else {
+                                for (d, v) in dst.iter_mut().zip(line[ix0..].iter().step_by(s)) {
+                                    *d = *v;
                                 }
                             }
                         }
@@ -312,28 +327,24 @@ impl Plan {
     /// Add columns `[k, nb * p]` back into images `[nb, cin, h, w]`: the
     /// adjoint of [`Plan::im2col`].
     fn col2im(&self, cols: &[f32], dx: &mut [f32], nb: usize) {
-        let (p, ncols) = (self.p(), nb * self.p());
-        let (s, pad) = (self.g.stride as isize, self.g.padding as isize);
+        let (p, ncols, s) = (self.p(), nb * self.p(), self.g.stride);
         for ci in 0..self.cin {
             for ky in 0..self.kh {
+                let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
                 for kx in 0..self.kw {
+                    let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
                     let row = &cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
                     for bl in 0..nb {
                         let plane =
                             &mut dx[(bl * self.cin + ci) * self.h * self.w..][..self.h * self.w];
                         let src = &row[bl * p..(bl + 1) * p];
-                        for oy in 0..self.oh {
-                            let iy = oy as isize * s - pad + ky as isize;
-                            if iy < 0 || iy >= self.h as isize {
-                                continue;
-                            }
-                            let line = &mut plane[iy as usize * self.w..][..self.w];
-                            let src = &src[oy * self.ow..(oy + 1) * self.ow];
-                            for (ox, v) in src.iter().enumerate() {
-                                let ix = ox as isize * s - pad + kx as isize;
-                                if ix >= 0 && ix < self.w as isize {
-                                    line[ix as usize] += v;
-                                }
+                        for oy in oy0..oy1 {
+                            let iy = oy * s + ky - self.g.padding;
+                            let line = &mut plane[iy * self.w..][..self.w];
+                            let src = &src[oy * self.ow + ox0..oy * self.ow + ox1];
+                            let ix0 = ox0 * s + kx - self.g.padding;
+                            for (d, v) in line[ix0..].iter_mut().step_by(s).zip(src) {
+                                *d += v;
                             }
                         }
                     }
@@ -487,9 +498,12 @@ pub fn conv2d_input_grad(
     dx
 }
 
+/// Partial sums of the weight gradient, added in a fixed order so that the
+/// result does not depend on how many threads ran them.
+const WEIGHT_GRAD_PARTS: usize = 4;
+
 /// The gradient of a convolution's weights `[cout, cin, kh, kw]` from its
-/// input `x` and the gradient of its output `dy`. The groups add up one
-/// after another, in a fixed order, so the sum is the same on every run.
+/// input `x` and the gradient of its output `dy`.
 pub fn conv2d_weight_grad(
     x: &[f32],
     x_dims: [usize; 4],
@@ -500,28 +514,48 @@ pub fn conv2d_weight_grad(
 ) -> Vec<f32> {
     let plan = Plan::new(x_dims, w_dims, g);
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
-    let mut dw = vec![0f32; cout * k];
     if plan.empty() {
-        return dw;
+        return vec![0f32; cout * k];
     }
-    for gi in 0..plan.groups() {
-        let b0 = gi * plan.per_group;
-        let nb = plan.per_group.min(plan.n - b0);
-        let n = nb * p;
-        let cols = plan.im2col(x, b0, nb);
-        let dyt = plan.gather(dy, cout, b0, nb);
-        // dW += dY cols^T: cols^T [n, k] read from cols [k, n].
-        let par = plan.parallelism(cout, k, n, false);
-        matmul(
-            &mut dw,
-            gi > 0,
-            [cout, k, n],
-            &dyt,
-            (1, n),
-            &cols,
-            (n, 1),
-            par,
-        );
+    let groups = plan.groups();
+    let parts = WEIGHT_GRAD_PARTS.min(groups);
+    let per_part = groups.div_ceil(parts);
+    // Each part adds its groups one after another into its own sum.
+    let partial = |part: usize| -> Vec<f32> {
+        let mut dw = vec![0f32; cout * k];
+        let first = part * per_part;
+        for gi in first..(first + per_part).min(groups) {
+            let b0 = gi * plan.per_group;
+            let nb = plan.per_group.min(plan.n - b0);
+            let n = nb * p;
+            let cols = plan.im2col(x, b0, nb);
+            let dyt = plan.gather(dy, cout, b0, nb);
+            // dW += dY cols^T: cols^T [n, k] read from cols [k, n].
+            let par = if parts > 1 {
+                gemm::Parallelism::None
+            } else {
+                plan.parallelism(cout, k, n, false)
+            };
+            matmul(
+                &mut dw,
+                gi > first,
+                [cout, k, n],
+                &dyt,
+                (1, n),
+                &cols,
+                (n, 1),
+                par,
+            );
+        }
+        dw
+    };
+    let sums: Vec<Vec<f32>> = (0..parts).into_par_iter().map(partial).collect();
+    let mut sums = sums.into_iter();
+    let mut dw = sums.next().unwrap_or_else(|| vec![0f32; cout * k]);
+    for s in sums {
+        for (d, v) in dw.iter_mut().zip(&s) {
+            *d += v;
+        }
     }
     dw
 }
