@@ -4,10 +4,10 @@
 //! decodes it with the face stage, reads its eye and face crops, then prints
 //! in one run: training crops/s of the full ResNet-18 (width 64, batch 16,
 //! Adam, augmentation on) on burn's flex CPU backend for each model kind, and
-//! inference crops/s of the exported ONNX model through ONNX Runtime. A
-//! PyTorch run of the same network is not part of it: PyTorch's PyPI wheel
-//! for Linux brings about 2.7 GB of CUDA wheels even for the CPU, so it is
-//! not a dependency here (see README).
+//! inference crops/s of the exported ONNX model through ONNX Runtime. The
+//! same network trains in PyTorch on the CPU in the same run, as the
+//! reference (benches/torch_resnet.py, in the venv scripts/torch-venv.sh
+//! makes once: about 5 GB from PyPI; `FACEREEL_BENCH_NO_TORCH=1` skips it).
 
 use facereel::catalog::Catalog;
 use facereel::export::memory::{from_catalog, Selection};
@@ -17,12 +17,50 @@ use facereel::models::kind::ModelKind;
 use facereel::train::fit::{throughput, TrainConfig};
 use facereel::train::net::{BlinkPair, NetShape, ResNet18};
 use facereel::train::onnx::{export, Exportable};
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
 
 mod common;
 
 use common::{run, sample_catalog};
 const EPOCH: f64 = 17_000.0;
+
+/// PyTorch's training crops/s per model kind, or why there are none.
+fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
+    if std::env::var_os("FACEREEL_BENCH_NO_TORCH").is_some() {
+        return Err("skipped (FACEREEL_BENCH_NO_TORCH)".into());
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let made = Command::new("bash")
+        .arg(root.join("scripts/torch-venv.sh"))
+        .status()
+        .map_err(|e| format!("cannot run scripts/torch-venv.sh: {e}"))?;
+    if !made.success() {
+        return Err("scripts/torch-venv.sh failed (is PyPI reachable?)".into());
+    }
+    let out = Command::new(root.join(".cache/venv-torch/bin/python"))
+        .args(["-W", "ignore"])
+        .arg(root.join("benches/torch_resnet.py"))
+        .args([steps.to_string(), threads.to_string()])
+        .output()
+        .map_err(|e| format!("cannot run PyTorch: {e}"))?;
+    if !out.status.success() {
+        return Err(format!(
+            "PyTorch run failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    let mut rates = HashMap::new();
+    for line in String::from_utf8_lossy(&out.stdout).lines() {
+        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
+        if let (Some(k), Some(r)) = (v["kind"].as_str(), v["crops_per_s"].as_f64()) {
+            rates.insert(k.to_string(), r);
+        }
+    }
+    Ok(rates)
+}
 
 fn main() {
     use burn::module::Module;
@@ -37,7 +75,7 @@ fn main() {
         .unwrap_or(20);
     println!("facereel train/eval benchmark ({cores} cores; full ResNet-18, width 64, batch 16)");
     println!();
-    println!("{:<34} {:>12} {:>22}", "", "crops/s", "17,000-crop epoch");
+    let mut burn_rates = Vec::new();
     for kind in [ModelKind::Blink, ModelKind::Special] {
         if kind == ModelKind::Special {
             // No puff or sneer footage exists here: for speed alone, the
@@ -58,25 +96,47 @@ fn main() {
         let samples: Vec<_> = set.samples.iter().collect();
         let config = TrainConfig::paper(kind);
         let rate = throughput(&config, &samples, steps).unwrap();
-        let what = match kind {
-            ModelKind::Blink => "train blink (1x16x40 eye crops)",
-            ModelKind::Special => "train special (3x128x128 faces)",
-        };
-        println!(
-            "{what:<34} {rate:>12.1} {:>19.1} min   (burn flex, {steps} batches)",
-            EPOCH / rate / 60.0
-        );
         // Batch 16 keeps every kernel small; a larger batch shows what that costs.
         let big = TrainConfig {
             batch: 64,
             ..config.clone()
         };
-        let rate = throughput(&big, &samples, steps.div_ceil(4)).unwrap();
+        let rate64 = throughput(&big, &samples, steps.div_ceil(4)).unwrap();
+        burn_rates.push((kind, rate, rate64));
+    }
+    // PyTorch runs after burn, with the machine to itself, on the same shapes.
+    let torch = torch_rates(steps, cores);
+    println!(
+        "{:<34} {:>10} {:>10} {:>8} {:>20}",
+        "", "burn", "PyTorch", "ratio", "17,000-crop epoch"
+    );
+    for (kind, rate, rate64) in burn_rates {
+        let what = match kind {
+            ModelKind::Blink => "train blink (1x16x40 eye crops)",
+            ModelKind::Special => "train special (3x128x128 faces)",
+        };
+        let (reference, ratio) = match torch.as_ref().ok().and_then(|t| t.get(kind.name())) {
+            Some(t) => (format!("{t:.1}"), format!("{:.2}x", rate / t)),
+            None => ("-".to_string(), "-".to_string()),
+        };
         println!(
-            "{:<34} {rate:>12.1} {:>19.1} min   (batch 64, not the paper's)",
-            format!("  {} at batch 64", kind.name()),
+            "{what:<34} {rate:>10.1} {reference:>10} {ratio:>8} {:>16.1} min   (crops/s, batch 16, {steps} batches)",
             EPOCH / rate / 60.0
         );
+        println!(
+            "{:<34} {rate64:>10.1} {:>10} {:>8} {:>16.1} min   (batch 64, not the paper's)",
+            format!("  {} at batch 64", kind.name()),
+            "",
+            "",
+            EPOCH / rate64 / 60.0
+        );
+    }
+    match &torch {
+        Ok(t) if !t.is_empty() => println!(
+            "(PyTorch 2.15 on the CPU, {cores} threads, the same network, Adam and batch: benches/torch_resnet.py)"
+        ),
+        Ok(_) => println!("(PyTorch printed no figures)"),
+        Err(why) => println!("(PyTorch: {why})"),
     }
     println!();
     for kind in [ModelKind::Blink, ModelKind::Special] {

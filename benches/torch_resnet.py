@@ -1,0 +1,111 @@
+"""The classifier network of src/train/net.rs in PyTorch, timed on the CPU.
+
+Run by `cargo bench --bench train` so that burn's training rate is printed
+beside PyTorch's, measured in the same run on the same machine. The network
+matches train::net: ResNet-18 BasicBlocks (64-128-256-512), batch norm, Leaky
+ReLU 0.01, a two-layer head ending in a sigmoid, Glorot-uniform weights, and
+Adam with the paper's settings (beta1 0.5, beta2 0.999, eps 1e-10, weight
+decay 1e-7). Prints one JSON line per model kind.
+
+usage: python torch_resnet.py STEPS THREADS
+"""
+
+import json
+import sys
+import time
+
+import torch
+from torch import nn
+
+SLOPE = 0.01
+
+
+def conv(cin, cout, k, stride):
+    c = nn.Conv2d(cin, cout, k, stride=stride, padding=k // 2, bias=False)
+    nn.init.xavier_uniform_(c.weight)
+    return c
+
+
+class Block(nn.Module):
+    def __init__(self, cin, cout, stride):
+        super().__init__()
+        self.conv1 = conv(cin, cout, 3, stride)
+        self.bn1 = nn.BatchNorm2d(cout)
+        self.conv2 = conv(cout, cout, 3, 1)
+        self.bn2 = nn.BatchNorm2d(cout)
+        self.down = None
+        if cin != cout or stride != 1:
+            self.down = nn.Sequential(conv(cin, cout, 1, stride), nn.BatchNorm2d(cout))
+        self.act = nn.LeakyReLU(SLOPE)
+
+    def forward(self, x):
+        identity = x if self.down is None else self.down(x)
+        out = self.act(self.bn1(self.conv1(x)))
+        out = self.bn2(self.conv2(out))
+        return self.act(out + identity)
+
+
+class ResNet18(nn.Module):
+    def __init__(self, channels, outputs, width=64):
+        super().__init__()
+        stages = [width, 2 * width, 4 * width, 8 * width]
+        self.conv1 = conv(channels, width, 7, 2)
+        self.bn1 = nn.BatchNorm2d(width)
+        self.pool = nn.MaxPool2d(3, 2, 1)
+        blocks, cin = [], width
+        for i, c in enumerate(stages):
+            stride = 1 if i == 0 else 2
+            blocks += [Block(cin, c, stride), Block(c, c, 1)]
+            cin = c
+        self.blocks = nn.Sequential(*blocks)
+        hidden = max(8 * width // 4, 8)
+        self.fc1 = nn.Linear(8 * width, hidden)
+        self.fc2 = nn.Linear(hidden, outputs)
+        for fc in (self.fc1, self.fc2):
+            nn.init.xavier_uniform_(fc.weight)
+        self.act = nn.LeakyReLU(SLOPE)
+
+    def forward(self, x):
+        x = self.pool(self.act(self.bn1(self.conv1(x))))
+        x = self.blocks(x)
+        x = torch.flatten(nn.functional.adaptive_avg_pool2d(x, 1), 1)
+        return torch.sigmoid(self.fc2(self.act(self.fc1(x))))
+
+
+def rate(channels, h, w, outputs, steps, batch=16):
+    torch.manual_seed(0)
+    net = ResNet18(channels, outputs).train()
+    opt = torch.optim.Adam(
+        net.parameters(), lr=5e-5, betas=(0.5, 0.999), eps=1e-10, weight_decay=1e-7
+    )
+    x = torch.rand(batch, channels, h, w)
+    y = torch.rand(batch, outputs)
+
+    def step():
+        opt.zero_grad()
+        loss = nn.functional.mse_loss(net(x), y)
+        loss.backward()
+        opt.step()
+
+    step()  # warm-up, as the burn side does
+    t = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps * batch / (time.perf_counter() - t)
+
+
+def main():
+    steps = int(sys.argv[1]) if len(sys.argv) > 1 else 20
+    threads = int(sys.argv[2]) if len(sys.argv) > 2 else 2
+    torch.set_num_threads(threads)
+    for kind, shape, outputs, n in (
+        ("blink", (1, 16, 40), 1, steps),
+        ("special", (3, 128, 128), 2, max(1, steps // 2)),
+    ):
+        r = rate(*shape, outputs, n)
+        print(json.dumps({"kind": kind, "crops_per_s": r, "torch": torch.__version__}))
+        sys.stdout.flush()
+
+
+if __name__ == "__main__":
+    main()
