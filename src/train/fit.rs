@@ -442,6 +442,7 @@ pub fn fit(
             config.kind
         );
     }
+    super::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
     let mut net = ResNet18::new(config.shape(), &device);
@@ -589,6 +590,7 @@ pub fn throughput(config: &TrainConfig, samples: &[&FrameSample], steps: usize) 
     if order.is_empty() {
         bail!("no training items");
     }
+    super::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
     let mut net = ResNet18::new(config.shape(), &device);

@@ -11,3 +11,24 @@ pub mod l2w;
 pub mod net;
 pub mod onnx;
 pub mod run;
+
+/// Keep freed memory in the process for the next training step.
+///
+/// A training step allocates and frees tens of megabytes of activations,
+/// gradients and GEMM columns. glibc hands blocks that large back to the
+/// kernel on every free, so each step faulted all of them in again: a fifth
+/// of an eye-crop step went to page faults. Raising the mmap and trim
+/// thresholds makes freed blocks reusable; the process then keeps its peak
+/// footprint (a few hundred megabytes for the full ResNet-18) until it exits.
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const LIMIT: libc::c_int = 1 << 30;
+        // SAFETY: mallopt only changes allocator tuning parameters; it is
+        // called with valid option names and values.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, LIMIT);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, LIMIT);
+        }
+    }
+}

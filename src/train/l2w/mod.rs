@@ -281,6 +281,7 @@ pub fn fit(
     }
     let train: Vec<usize> = p.splits[0].clone().collect();
     let val: Vec<usize> = p.splits[1].clone().collect();
+    crate::train::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
     let mut net = p.net(config, &device);
@@ -573,6 +574,7 @@ pub fn train_l2w(
 /// checkpoints), for benchmarks.
 pub fn throughput(p: &Prepared<'_>, config: &L2wConfig, steps: usize) -> Result<f64> {
     let train: Vec<usize> = p.splits[0].clone().collect();
+    crate::train::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
     let mut net = p.net(config, &device);
