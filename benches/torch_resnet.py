@@ -5,7 +5,7 @@ beside PyTorch's, measured in the same run on the same machine. The network
 matches train::net: ResNet-18 BasicBlocks (64-128-256-512), batch norm, Leaky
 ReLU 0.01, a two-layer head ending in a sigmoid, Glorot-uniform weights, and
 Adam with the paper's settings (beta1 0.5, beta2 0.999, eps 1e-10, weight
-decay 1e-7). Prints one JSON line per model kind.
+decay 1e-7). Prints one JSON line per model kind: the best of three timed rounds.
 
 usage: python torch_resnet.py STEPS THREADS
 """
@@ -18,6 +18,8 @@ import torch
 from torch import nn
 
 SLOPE = 0.01
+# Best of this many timed rounds, as on the burn side: the machines are noisy.
+ROUNDS = 3
 
 
 def conv(cin, cout, k, stride):
@@ -88,10 +90,13 @@ def rate(channels, h, w, outputs, steps, batch=16):
         opt.step()
 
     step()  # warm-up, as the burn side does
-    t = time.perf_counter()
-    for _ in range(steps):
-        step()
-    return steps * batch / (time.perf_counter() - t)
+    best = 0.0
+    for _ in range(ROUNDS):
+        t = time.perf_counter()
+        for _ in range(steps):
+            step()
+        best = max(best, steps * batch / (time.perf_counter() - t))
+    return best
 
 
 def main():

@@ -27,6 +27,12 @@ mod common;
 use common::{run, sample_catalog};
 const EPOCH: f64 = 17_000.0;
 
+/// The best of three measurements: these machines are noisy, and the
+/// PyTorch side takes its best of three rounds too.
+fn best_of_3(mut f: impl FnMut() -> f64) -> f64 {
+    (0..3).map(|_| f()).fold(0.0, f64::max)
+}
+
 /// PyTorch's training crops/s per model kind, or why there are none.
 fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
     if std::env::var_os("FACEREEL_BENCH_NO_TORCH").is_some() {
@@ -95,13 +101,13 @@ fn main() {
         .unwrap();
         let samples: Vec<_> = set.samples.iter().collect();
         let config = TrainConfig::paper(kind);
-        let rate = throughput(&config, &samples, steps).unwrap();
+        let rate = best_of_3(|| throughput(&config, &samples, steps).unwrap());
         // Batch 16 keeps every kernel small; a larger batch shows what that costs.
         let big = TrainConfig {
             batch: 64,
             ..config.clone()
         };
-        let rate64 = throughput(&big, &samples, steps.div_ceil(4)).unwrap();
+        let rate64 = best_of_3(|| throughput(&big, &samples, steps.div_ceil(4)).unwrap());
         burn_rates.push((kind, rate, rate64));
     }
     // PyTorch runs after burn, with the machine to itself, on the same shapes.
@@ -120,7 +126,7 @@ fn main() {
             None => ("-".to_string(), "-".to_string()),
         };
         println!(
-            "{what:<34} {rate:>10.1} {reference:>10} {ratio:>8} {:>16.1} min   (crops/s, batch 16, {steps} batches)",
+            "{what:<34} {rate:>10.1} {reference:>10} {ratio:>8} {:>16.1} min   (crops/s, batch 16, best of 3 x {steps} batches)",
             EPOCH / rate / 60.0
         );
         println!(
