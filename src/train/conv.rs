@@ -82,13 +82,18 @@ impl Backward<Flex, 2> for TrainConvBackward {
         let (x_state, weight_state, geometry) = ops.state;
         let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state);
         let weight = checkpointer.retrieve_node_output::<FlexTensor>(weight_state);
-        if let Some(node) = node_x {
-            let g = input_grad(&x, &weight, &grad, geometry);
-            grads.register::<Flex>(node.id, g);
+        let (dx, dw) = gradients(
+            &x,
+            &weight,
+            &grad,
+            geometry,
+            [node_x.is_some(), node_weight.is_some()],
+        );
+        if let (Some(node), Some(dx)) = (node_x, dx) {
+            grads.register::<Flex>(node.id, dx);
         }
-        if let Some(node) = node_weight {
-            let g = weight_grad(&x, &weight, &grad, geometry);
-            grads.register::<Flex>(node.id, g);
+        if let (Some(node), Some(dw)) = (node_weight, dw) {
+            grads.register::<Flex>(node.id, dw);
         }
     }
 }
@@ -173,36 +178,29 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
     ))
 }
 
-fn input_grad(
+/// The gradients of the input and of the weights from the gradient of the
+/// output, each only where `[input, weights]` asks for it.
+fn gradients(
     x: &FlexTensor,
     weight: &FlexTensor,
     grad: &FlexTensor,
     g: ConvGeometry,
-) -> FlexTensor {
-    let x_dims = dims4(x);
-    let (w_dims, dy_dims) = (dims4(weight), dims4(grad));
-    let dx = with_f32(weight, |w| {
-        with_f32(grad, |dy| {
-            conv2d_input_grad(w, w_dims, dy, dy_dims, x_dims, g)
+    [want_dx, want_dw]: [bool; 2],
+) -> (Option<FlexTensor>, Option<FlexTensor>) {
+    let (x_dims, w_dims) = (dims4(x), dims4(weight));
+    let tensor =
+        |v: Vec<f32>, dims: [usize; 4]| FlexTensor::from_data(TensorData::new(v, Shape::new(dims)));
+    with_f32(x, |xs| {
+        with_f32(weight, |ws| {
+            with_f32(grad, |dy| {
+                let dx =
+                    want_dx.then(|| tensor(conv2d_input_grad(ws, w_dims, dy, x_dims, g), x_dims));
+                let dw =
+                    want_dw.then(|| tensor(conv2d_weight_grad(xs, x_dims, dy, w_dims, g), w_dims));
+                (dx, dw)
+            })
         })
-    });
-    FlexTensor::from_data(TensorData::new(dx, Shape::new(x_dims)))
-}
-
-fn weight_grad(
-    x: &FlexTensor,
-    weight: &FlexTensor,
-    grad: &FlexTensor,
-    g: ConvGeometry,
-) -> FlexTensor {
-    let w_dims = dims4(weight);
-    let (x_dims, dy_dims) = (dims4(x), dims4(grad));
-    let dw = with_f32(x, |x| {
-        with_f32(grad, |dy| {
-            conv2d_weight_grad(x, x_dims, dy, dy_dims, w_dims, g)
-        })
-    });
-    FlexTensor::from_data(TensorData::new(dw, Shape::new(w_dims)))
+    })
 }
 
 /// Columns (images x output pixels) below which a GEMM is too thin to run
@@ -464,7 +462,6 @@ pub fn conv2d_input_grad(
     w: &[f32],
     w_dims: [usize; 4],
     dy: &[f32],
-    _dy_dims: [usize; 4],
     x_dims: [usize; 4],
     g: ConvGeometry,
 ) -> Vec<f32> {
@@ -508,7 +505,6 @@ pub fn conv2d_weight_grad(
     x: &[f32],
     x_dims: [usize; 4],
     dy: &[f32],
-    _dy_dims: [usize; 4],
     w_dims: [usize; 4],
     g: ConvGeometry,
 ) -> Vec<f32> {
