@@ -68,7 +68,7 @@ fn mesh(sparse: bool) -> Mesh {
         let vals = f32s(&smile[1..]);
         let at = bin.len();
         bin.extend(&idx);
-        while bin.len() % 4 != 0 {
+        while !bin.len().is_multiple_of(4) {
             bin.push(0);
         }
         let at2 = bin.len();
@@ -112,11 +112,11 @@ fn write_gltf_bin(m: &Mesh, path: &Path) {
 
 fn write_glb(m: &Mesh, path: &Path) {
     let mut js = serde_json::to_vec(&m.json).unwrap();
-    while js.len() % 4 != 0 {
+    while !js.len().is_multiple_of(4) {
         js.push(b' ');
     }
     let mut bin = m.bin.clone();
-    while bin.len() % 4 != 0 {
+    while !bin.len().is_multiple_of(4) {
         bin.push(0);
     }
     let total = 12 + 8 + js.len() + 8 + bin.len();

@@ -158,7 +158,7 @@ impl RgbConverter {
         let row = ow as usize * 3;
         let len = row * oh as usize;
         let mut data = self.spare.pop().unwrap_or_default();
-        if row % 16 == 0 {
+        if row.is_multiple_of(16) {
             // Rows whose length keeps every row start 16-byte aligned: the scaler writes
             // straight into the picture's buffer (the same pixels as through a frame,
             // without copying 2.7 MB a frame at 720p). A recycled buffer already holds

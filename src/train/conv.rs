@@ -21,8 +21,10 @@ use burn::backend::autodiff::NodeId;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
-use burn::tensor::{Shape, Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
+
+use super::flex::{dims4, tensor, with_f32};
 
 /// A square-kernel convolution without bias, as the ResNet uses them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -134,31 +136,6 @@ pub fn conv2d_train(x: Tensor<4>, weight: Tensor<4>, geometry: ConvGeometry) -> 
     ))
 }
 
-fn dims4(t: &FlexTensor) -> [usize; 4] {
-    let s = t.layout().shape();
-    [s[0], s[1], s[2], s[3]]
-}
-
-/// Run `f` on a flex tensor's elements in row-major order: borrowed when
-/// the tensor is contiguous (weights and most activations), copied when it
-/// is a view. Copying the 11 million weights on every call was a quarter of
-/// an eye-crop training step.
-fn with_f32<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
-    match t.as_slice::<f32>() {
-        Some(s) => f(s),
-        None => {
-            let c = t.to_contiguous();
-            let s = c.as_slice::<f32>().unwrap_or_else(|| {
-                panic!(
-                    "the training convolution works on f32 only, not {:?}",
-                    t.dtype()
-                )
-            });
-            f(s)
-        }
-    }
-}
-
 /// Output height and width of a convolution.
 fn out_hw([h, w]: [usize; 2], k: [usize; 2], g: ConvGeometry) -> [usize; 2] {
     let o = |i: usize, k: usize| (i + 2 * g.padding).saturating_sub(k) / g.stride + 1;
@@ -172,10 +149,7 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
     let y = with_f32(x, |x| {
         with_f32(weight, |w| conv2d_forward(x, x_dims, w, w_dims, g))
     });
-    FlexTensor::from_data(TensorData::new(
-        y,
-        Shape::new([x_dims[0], w_dims[0], oh, ow]),
-    ))
+    tensor(y, [x_dims[0], w_dims[0], oh, ow])
 }
 
 /// The gradients of the input and of the weights from the gradient of the
@@ -188,8 +162,6 @@ fn gradients(
     [want_dx, want_dw]: [bool; 2],
 ) -> (Option<FlexTensor>, Option<FlexTensor>) {
     let (x_dims, w_dims) = (dims4(x), dims4(weight));
-    let tensor =
-        |v: Vec<f32>, dims: [usize; 4]| FlexTensor::from_data(TensorData::new(v, Shape::new(dims)));
     with_f32(x, |xs| {
         with_f32(weight, |ws| {
             with_f32(grad, |dy| {

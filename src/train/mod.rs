@@ -7,8 +7,10 @@ pub mod augment;
 pub mod checkpoint;
 pub mod conv;
 pub mod fit;
+pub mod flex;
 pub mod l2w;
 pub mod net;
+pub mod norm;
 pub mod onnx;
 pub mod run;
 

@@ -17,6 +17,7 @@ use burn::tensor::activation::{leaky_relu, relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
 use super::conv::{conv2d_train, ConvGeometry};
+use super::norm::norm_train;
 
 /// The slope of the Leaky ReLUs (§4.2).
 pub const LEAKY_SLOPE: f64 = 0.01;
@@ -63,6 +64,44 @@ fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     }
 }
 
+/// Batch norm, then `residual` added, then Leaky ReLU where `activate`.
+/// While training (on the flex autodiff device) the three run fused as
+/// [`norm_train`], and the running statistics are updated as burn's
+/// `BatchNorm` updates them; elsewhere as burn's modules and operations.
+fn norm(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, activate: bool) -> Tensor<4> {
+    let device = x.device();
+    if device != Device::flex().autodiff() || !bn.training.is_enabled() {
+        let z = bn.forward(x);
+        let z = match residual {
+            Some(r) => z + r,
+            None => z,
+        };
+        return if activate { act(z) } else { z };
+    }
+    let slope = if activate { LEAKY_SLOPE } else { 1.0 };
+    let out = norm_train(
+        x,
+        bn.gamma.val(),
+        bn.beta.val(),
+        residual,
+        bn.epsilon,
+        slope,
+    );
+    let m = bn.momentum;
+    let blend = |running: Tensor<1>, batch: Tensor<1>| {
+        running
+            .to_device(&device)
+            .mul_scalar(1.0 - m)
+            .add(batch.detach().mul_scalar(m))
+            .detach()
+    };
+    bn.running_mean
+        .update(blend(bn.running_mean.value_sync(), out.mean));
+    bn.running_var
+        .update(blend(bn.running_var.value_sync(), out.variance));
+    out.output
+}
+
 fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
     let p = k / 2;
     Conv2dConfig::new([cin, cout], [k, k])
@@ -104,12 +143,16 @@ impl BasicBlock {
 
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(d) => d.bn.forward(conv_forward(&d.conv, x.clone())),
+            Some(d) => norm(&d.bn, conv_forward(&d.conv, x.clone()), None, false),
             None => x.clone(),
         };
-        let out = act(self.bn1.forward(conv_forward(&self.conv1, x)));
-        let out = self.bn2.forward(conv_forward(&self.conv2, out));
-        act(out + identity)
+        let out = norm(&self.bn1, conv_forward(&self.conv1, x), None, true);
+        norm(
+            &self.bn2,
+            conv_forward(&self.conv2, out),
+            Some(identity),
+            true,
+        )
     }
 }
 
@@ -168,7 +211,7 @@ impl ResNet18 {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let mut x = self
             .maxpool
-            .forward(act(self.bn1.forward(conv_forward(&self.conv1, x))));
+            .forward(norm(&self.bn1, conv_forward(&self.conv1, x), None, true));
         for b in &self.blocks {
             x = b.forward(x);
         }
@@ -198,6 +241,37 @@ impl BlinkPair {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fused training batch norm moves the running statistics as burn's
+    /// BatchNorm does (synthetic tensors), and evaluation then reads them.
+    #[test]
+    fn fused_norm_updates_running_statistics_like_burn() {
+        use burn::tensor::Distribution;
+        let device = Device::flex().autodiff();
+        device.seed(9);
+        let ours = BatchNormConfig::new(3).init(&device);
+        let theirs = ours.clone();
+        for _ in 0..3 {
+            let x = Tensor::<4>::random([4, 3, 5, 6], Distribution::Normal(2.0, 3.0), &device);
+            norm(&ours, x.clone(), None, true);
+            theirs.forward(x);
+        }
+        let flat = |t: Tensor<1>| -> Vec<f32> { t.into_data().try_into_vec().unwrap() };
+        for (a, b) in [
+            (ours.running_mean.value(), theirs.running_mean.value()),
+            (ours.running_var.value(), theirs.running_var.value()),
+        ] {
+            let (a, b) = (flat(a), flat(b));
+            assert!(
+                a.iter().zip(&b).all(|(p, q)| (p - q).abs() < 1e-5),
+                "{a:?} vs {b:?}"
+            );
+            assert!(
+                a.iter().all(|v| (v - 1.0).abs() > 0.05 && v.abs() > 0.05),
+                "not moved: {a:?}"
+            );
+        }
+    }
 
     #[test]
     fn shapes_for_both_kinds() {
