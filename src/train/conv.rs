@@ -313,8 +313,15 @@ impl Plan {
                             let line = &mut plane[iy * self.w..][..self.w];
                             let src = &src[oy * self.ow + ox0..oy * self.ow + ox1];
                             let ix0 = ox0 * s + kx - self.g.padding;
-                            for (d, v) in line[ix0..].iter_mut().step_by(s).zip(src) {
-                                *d += v;
+                            if s == 1 {
+                                // A plain zip: `step_by` keeps the loop scalar.
+                                for (d, v) in line[ix0..ix0 + src.len()].iter_mut().zip(src) {
+                                    *d += v;
+                                }
+                            } else {
+                                for (d, v) in line[ix0..].iter_mut().step_by(s).zip(src) {
+                                    *d += v;
+                                }
                             }
                         }
                     }
@@ -488,6 +495,10 @@ pub fn conv2d_weight_grad(
     let groups = plan.groups();
     let parts = WEIGHT_GRAD_PARTS.min(groups);
     let per_part = groups.div_ceil(parts);
+    // With few output channels the GEMM's rows are too few for its 64-row
+    // kernel: the transposed product (k as rows) measured 1.6x faster in
+    // the first stages (64 channels), slower from 256 channels on.
+    let transposed = cout < 256;
     // Each part adds its groups one after another into its own sum.
     let partial = |part: usize| -> Vec<f32> {
         let mut dw = vec![0f32; cout * k];
@@ -498,32 +509,35 @@ pub fn conv2d_weight_grad(
             let n = nb * p;
             let cols = plan.im2col(x, b0, nb);
             let dyt = plan.gather(dy, cout, b0, nb);
-            // dW += dY cols^T: cols^T [n, k] read from cols [k, n].
-            let par = if parts > 1 {
-                gemm::Parallelism::None
+            if transposed {
+                // dW^T += cols dY^T, dY^T [n, cout] read from dY [cout, n].
+                let par = plan.parallelism(k, cout, n, parts > 1);
+                let acc = gi > first;
+                matmul(&mut dw, acc, [k, cout, n], &cols, (1, n), &dyt, (n, 1), par);
             } else {
-                plan.parallelism(cout, k, n, false)
-            };
-            matmul(
-                &mut dw,
-                gi > first,
-                [cout, k, n],
-                &dyt,
-                (1, n),
-                &cols,
-                (n, 1),
-                par,
-            );
+                // dW += dY cols^T, cols^T [n, k] read from cols [k, n].
+                let par = plan.parallelism(cout, k, n, parts > 1);
+                let acc = gi > first;
+                matmul(&mut dw, acc, [cout, k, n], &dyt, (1, n), &cols, (n, 1), par);
+            }
         }
         dw
     };
     let sums: Vec<Vec<f32>> = (0..parts).into_par_iter().map(partial).collect();
     let mut sums = sums.into_iter();
-    let mut dw = sums.next().unwrap_or_else(|| vec![0f32; cout * k]);
+    let mut dwt = sums.next().unwrap_or_else(|| vec![0f32; cout * k]);
     for s in sums {
-        for (d, v) in dw.iter_mut().zip(&s) {
+        for (d, v) in dwt.iter_mut().zip(&s) {
             *d += v;
         }
+    }
+    if !transposed {
+        return dwt;
+    }
+    // [k, cout] -> [cout, k]
+    let mut dw = Vec::with_capacity(cout * k);
+    for c in 0..cout {
+        dw.extend(dwt[c..].iter().step_by(cout));
     }
     dw
 }
@@ -536,7 +550,8 @@ mod tests {
 
     /// The training convolution gives burn's own output and gradients
     /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
-    /// strides, batches that make one and several image groups.
+    /// strides, batches that make one and several image groups, and both
+    /// weight-gradient products (fewer and more than 256 output channels).
     #[test]
     fn gradients_match_burns_convolution() {
         let device = Device::flex().autodiff();
@@ -548,6 +563,9 @@ mod tests {
             (5, 3, 4, [8, 8], 1, 2),
             (2, 2, 3, [16, 40], 7, 2),
             (40, 3, 2, [1, 2], 3, 1),
+            // 256 output channels and more: the weight gradient's other GEMM.
+            (3, 2, 256, [16, 16], 3, 1),
+            (20, 4, 260, [2, 3], 3, 2),
         ] {
             let geometry = ConvGeometry {
                 stride,
