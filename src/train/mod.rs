@@ -12,6 +12,7 @@ pub mod l2w;
 pub mod net;
 pub mod norm;
 pub mod onnx;
+pub mod pool;
 pub mod run;
 
 /// Keep freed memory in the process for the next training step.

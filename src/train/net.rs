@@ -18,6 +18,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::conv::{conv2d_train, ConvGeometry};
 use super::norm::norm_train;
+use super::pool::{max_pool_train, PoolGeometry};
 
 /// The slope of the Leaky ReLUs (§4.2).
 pub const LEAKY_SLOPE: f64 = 0.01;
@@ -100,6 +101,28 @@ fn norm(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, activate: boo
     bn.running_var
         .update(blend(bn.running_var.value_sync(), out.variance));
     out.output
+}
+
+/// The max-pool of the network: while training (on the flex autodiff
+/// device) as [`max_pool_train`], elsewhere as burn's `MaxPool2d`.
+fn pool_forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    let [k, stride] = [pool.kernel_size[0], pool.stride[0]];
+    let fits = x.device() == Device::flex().autodiff()
+        && pool.kernel_size == [k, k]
+        && pool.stride == [stride, stride]
+        && pool.dilation == [1, 1]
+        && !pool.ceil_mode;
+    match pool.padding {
+        PaddingConfig2d::Explicit(a, b, c, d) if fits && a == b && b == c && c == d && a < k => {
+            let g = PoolGeometry {
+                kernel: k,
+                stride,
+                padding: a,
+            };
+            max_pool_train(x, g)
+        }
+        _ => pool.forward(x),
+    }
 }
 
 fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
@@ -209,9 +232,8 @@ impl ResNet18 {
 
     /// `[n, channels, h, w]` in [0, 1] -> `[n, outputs]` in (0, 1).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let mut x = self
-            .maxpool
-            .forward(norm(&self.bn1, conv_forward(&self.conv1, x), None, true));
+        let stem = norm(&self.bn1, conv_forward(&self.conv1, x), None, true);
+        let mut x = pool_forward(&self.maxpool, stem);
         for b in &self.blocks {
             x = b.forward(x);
         }
