@@ -420,10 +420,19 @@ fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64,
     let (dc, dr) = d.as_chunks::<LANES>();
     let (mut s, mut t) = ([0f32; LANES], [0f32; LANES]);
     for ((xa, ya), da) in xc.iter().zip(yc).zip(dc) {
+        // One operation per loop, and the activation's factor from the
+        // sign bit: written as one loop with a comparison, the compiler
+        // branched on every lane (measured 9% of a face-crop step).
+        let mut dz = [0f32; LANES];
         for j in 0..LANES {
-            let dz = through_act(ya[j], da[j], slope);
-            s[j] += dz;
-            t[j] += dz * (xa[j] - m);
+            let negative = (ya[j].to_bits() >> 31) as f32;
+            dz[j] = da[j] * (1.0 + negative * (slope - 1.0));
+        }
+        for j in 0..LANES {
+            s[j] += dz[j];
+        }
+        for j in 0..LANES {
+            t[j] += dz[j] * (xa[j] - m);
         }
     }
     let (mut s_rest, mut t_rest) = (0f32, 0f32);
