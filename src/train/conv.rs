@@ -185,7 +185,7 @@ const PARALLEL_GEMM: usize = 192 * 192 * 192;
 /// The output positions `lo..hi` (of `out`) whose input position
 /// `o * stride + offset - padding` falls inside `0..len`.
 fn valid(out: usize, stride: usize, padding: usize, offset: usize, len: usize) -> (usize, usize) {
-    let lo = padding.saturating_sub(offset).div_ceil(stride);
+    let lo = padding.saturating_sub(offset).div_ceil(stride).min(out);
     let hi = match (len + padding).checked_sub(offset + 1) {
         Some(last) => (last / stride + 1).min(out),
         None => 0,
@@ -261,36 +261,43 @@ impl Plan {
     }
 
     /// `x`'s images `b0..b0 + nb` as columns `[k, nb * p]`.
+    ///
+    /// The columns are appended in their row-major order, zeros where the
+    /// kernel overlaps the padding: a zero-filled buffer written over
+    /// afterwards cost a memset of every column (2% of a face-crop step).
     fn im2col(&self, x: &[f32], b0: usize, nb: usize) -> Vec<f32> {
-        let (p, ncols, s) = (self.p(), nb * self.p(), self.g.stride);
-        let mut cols = vec![0f32; self.k() * ncols];
+        let s = self.g.stride;
+        let mut cols = Vec::with_capacity(self.k() * nb * self.p());
+        let zeros = |cols: &mut Vec<f32>, n: usize| cols.resize(cols.len() + n, 0.0);
         for ci in 0..self.cin {
             for ky in 0..self.kh {
                 let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
                 for kx in 0..self.kw {
                     let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
-                    let row = &mut cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
                     for bl in 0..nb {
                         let plane =
                             &x[((b0 + bl) * self.cin + ci) * self.h * self.w..][..self.h * self.w];
-                        let dst = &mut row[bl * p..(bl + 1) * p];
+                        zeros(&mut cols, oy0 * self.ow);
                         for oy in oy0..oy1 {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &plane[iy * self.w..][..self.w];
-                            let dst = &mut dst[oy * self.ow + ox0..oy * self.ow + ox1];
-                            let ix0 = ox0 * s + kx - self.g.padding;
-                            if s == 1 {
-                                dst.copy_from_slice(&line[ix0..ix0 + dst.len()]);
-                            } else {
-                                for (d, v) in dst.iter_mut().zip(line[ix0..].iter().step_by(s)) {
-                                    *d = *v;
+                            zeros(&mut cols, ox0);
+                            if ox1 > ox0 {
+                                let ix0 = ox0 * s + kx - self.g.padding;
+                                if s == 1 {
+                                    cols.extend_from_slice(&line[ix0..ix0 + (ox1 - ox0)]);
+                                } else {
+                                    cols.extend(line[ix0..].iter().step_by(s).take(ox1 - ox0));
                                 }
                             }
+                            zeros(&mut cols, self.ow - ox1);
                         }
+                        zeros(&mut cols, (self.oh - oy1) * self.ow);
                     }
                 }
             }
         }
+        debug_assert_eq!(cols.len(), self.k() * nb * self.p());
         cols
     }
 
@@ -308,7 +315,7 @@ impl Plan {
                         let plane =
                             &mut dx[(bl * self.cin + ci) * self.h * self.w..][..self.h * self.w];
                         let src = &row[bl * p..(bl + 1) * p];
-                        for oy in oy0..oy1 {
+                        for oy in (oy0..oy1).filter(|_| ox1 > ox0) {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &mut plane[iy * self.w..][..self.w];
                             let src = &src[oy * self.ow + ox0..oy * self.ow + ox1];
@@ -332,12 +339,13 @@ impl Plan {
 
     /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`.
     fn gather(&self, t: &[f32], c: usize, b0: usize, nb: usize) -> Vec<f32> {
-        let (p, cols) = (self.p(), nb * self.p());
-        let mut out = vec![0f32; c * cols];
-        for bl in 0..nb {
-            for ch in 0..c {
+        let p = self.p();
+        // Appended in order, not written over zeros (as in `im2col`).
+        let mut out = Vec::with_capacity(c * nb * p);
+        for ch in 0..c {
+            for bl in 0..nb {
                 let src = ((b0 + bl) * c + ch) * p;
-                out[ch * cols + bl * p..ch * cols + (bl + 1) * p].copy_from_slice(&t[src..src + p]);
+                out.extend_from_slice(&t[src..src + p]);
             }
         }
         out
@@ -566,6 +574,9 @@ mod tests {
             // 256 output channels and more: the weight gradient's other GEMM.
             (3, 2, 256, [16, 16], 3, 1),
             (20, 4, 260, [2, 3], 3, 2),
+            // Inputs smaller than the padding: kernel positions with no output.
+            (2, 2, 3, [1, 1], 7, 2),
+            (3, 2, 2, [2, 1], 7, 1),
         ] {
             let geometry = ConvGeometry {
                 stride,
