@@ -17,7 +17,7 @@
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::autodiff::ops::{Backward, NodeGuard, Ops, OpsKind};
 use burn::backend::autodiff::NodeId;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
@@ -179,52 +179,22 @@ fn autodiff_norm<C: CheckpointStrategy>(
             slope,
         )
     };
-    let state =
-        |x: NodeId, gamma: NodeId, (y, mean, var): &(FlexTensor, FlexTensor, FlexTensor)| {
-            NormState {
-                x,
-                gamma,
-                y: y.clone(),
-                mean: mean.clone(),
-                var: var.clone(),
-                epsilon,
-                slope,
-            }
-        };
     // Two backward shapes: with and without the residual as a parent.
     let (y, mean, var) = match &residual {
-        None => match NormBackward::<3>
-            .prepare::<C>([x.node(), gamma.node(), beta.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(mut prep) => {
-                let (xs, gs) = (prep.checkpoint(&x), prep.checkpoint(&gamma));
-                let out = run();
-                let st = state(xs, gs, &out);
-                (prep.finish(st, out.0), out.1, out.2)
-            }
-            OpsKind::UnTracked(prep) => {
-                let out = run();
-                (prep.finish(out.0), out.1, out.2)
-            }
-        },
-        Some(r) => match NormBackward::<4>
-            .prepare::<C>([x.node(), gamma.node(), beta.node(), r.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(mut prep) => {
-                let (xs, gs) = (prep.checkpoint(&x), prep.checkpoint(&gamma));
-                let out = run();
-                let st = state(xs, gs, &out);
-                (prep.finish(st, out.0), out.1, out.2)
-            }
-            OpsKind::UnTracked(prep) => {
-                let out = run();
-                (prep.finish(out.0), out.1, out.2)
-            }
-        },
+        None => record::<C, 3>(
+            NormBackward::<3>,
+            [x.node(), gamma.node(), beta.node()],
+            (&x, &gamma),
+            (epsilon, slope),
+            run,
+        ),
+        Some(r) => record::<C, 4>(
+            NormBackward::<4>,
+            [x.node(), gamma.node(), beta.node(), r.node()],
+            (&x, &gamma),
+            (epsilon, slope),
+            run,
+        ),
     };
     // The statistics are not differentiated through (as in burn's own
     // batch norm): they only update the running estimates.
@@ -233,6 +203,40 @@ fn autodiff_norm<C: CheckpointStrategy>(
         Autodiff::<Flex, C>::from_inner(mean),
         Autodiff::<Flex, C>::from_inner(var),
     )
+}
+
+/// Run the forward pass `run` and record it on the autodiff graph with the
+/// `N` parents `nodes`, keeping what [`NormBackward`] needs.
+fn record<C: CheckpointStrategy, const N: usize>(
+    step: NormBackward<N>,
+    nodes: [NodeGuard; N],
+    (x, gamma): (&AdTensor<C>, &AdTensor<C>),
+    (epsilon, slope): (f64, f64),
+    run: impl FnOnce() -> (FlexTensor, FlexTensor, FlexTensor),
+) -> (AdTensor<C>, FlexTensor, FlexTensor)
+where
+    NormBackward<N>: Backward<Flex, N, State = NormState>,
+{
+    match step.prepare::<C>(nodes).compute_bound().stateful() {
+        OpsKind::Tracked(mut prep) => {
+            let (xs, gs) = (prep.checkpoint(x), prep.checkpoint(gamma));
+            let (y, mean, var) = run();
+            let state = NormState {
+                x: xs,
+                gamma: gs,
+                y: y.clone(),
+                mean: mean.clone(),
+                var: var.clone(),
+                epsilon,
+                slope,
+            };
+            (prep.finish(state, y), mean, var)
+        }
+        OpsKind::UnTracked(prep) => {
+            let (y, mean, var) = run();
+            (prep.finish(y), mean, var)
+        }
+    }
 }
 
 /// The output and batch statistics of the training batch norm, on burn
