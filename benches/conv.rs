@@ -9,9 +9,9 @@
 
 use facereel::train::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, ConvGeometry};
 use std::collections::HashMap;
-use std::path::Path;
-use std::process::Command;
 use std::time::Instant;
+
+mod common;
 
 const BATCH: usize = 16;
 
@@ -47,32 +47,10 @@ fn key(l: &(usize, usize, usize, usize, usize, usize, usize)) -> String {
 
 /// PyTorch's `[forward, input grad, weight grad]` seconds per layer, or why none.
 fn torch_times(threads: usize) -> Result<HashMap<String, [f64; 3]>, String> {
-    if std::env::var_os("FACEREEL_BENCH_NO_TORCH").is_some() {
-        return Err("skipped (FACEREEL_BENCH_NO_TORCH)".into());
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let made = Command::new("bash")
-        .arg(root.join("scripts/torch-venv.sh"))
-        .status()
-        .map_err(|e| format!("cannot run scripts/torch-venv.sh: {e}"))?;
-    if !made.success() {
-        return Err("scripts/torch-venv.sh failed (is PyPI reachable?)".into());
-    }
     let layers: Vec<String> = LAYERS.iter().map(key).collect();
-    let out = Command::new(root.join(".cache/venv-torch/bin/python"))
-        .args(["-W", "ignore"])
-        .arg(root.join("benches/torch_conv.py"))
-        .args([threads.to_string(), layers.join(";")])
-        .output()
-        .map_err(|e| format!("cannot run PyTorch: {e}"))?;
-    if !out.status.success() {
-        return Err(format!(
-            "PyTorch run failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ));
-    }
+    let out = common::torch_script("torch_conv.py", &[threads.to_string(), layers.join(";")])?;
     let mut times = HashMap::new();
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
+    for line in out.lines() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
         let t = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         if let Some(layer) = v["layer"].as_str() {

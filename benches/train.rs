@@ -18,8 +18,6 @@ use facereel::train::fit::{throughput, TrainConfig};
 use facereel::train::net::{BlinkPair, NetShape, ResNet18};
 use facereel::train::onnx::{export, Exportable};
 use std::collections::HashMap;
-use std::path::Path;
-use std::process::Command;
 use std::time::Instant;
 
 mod common;
@@ -35,31 +33,9 @@ fn best_of_3(mut f: impl FnMut() -> f64) -> f64 {
 
 /// PyTorch's training crops/s per model kind, or why there are none.
 fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
-    if std::env::var_os("FACEREEL_BENCH_NO_TORCH").is_some() {
-        return Err("skipped (FACEREEL_BENCH_NO_TORCH)".into());
-    }
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let made = Command::new("bash")
-        .arg(root.join("scripts/torch-venv.sh"))
-        .status()
-        .map_err(|e| format!("cannot run scripts/torch-venv.sh: {e}"))?;
-    if !made.success() {
-        return Err("scripts/torch-venv.sh failed (is PyPI reachable?)".into());
-    }
-    let out = Command::new(root.join(".cache/venv-torch/bin/python"))
-        .args(["-W", "ignore"])
-        .arg(root.join("benches/torch_resnet.py"))
-        .args([steps.to_string(), threads.to_string()])
-        .output()
-        .map_err(|e| format!("cannot run PyTorch: {e}"))?;
-    if !out.status.success() {
-        return Err(format!(
-            "PyTorch run failed: {}",
-            String::from_utf8_lossy(&out.stderr)
-        ));
-    }
+    let out = common::torch_script("torch_resnet.py", &[steps.to_string(), threads.to_string()])?;
     let mut rates = HashMap::new();
-    for line in String::from_utf8_lossy(&out.stdout).lines() {
+    for line in out.lines() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
         if let (Some(k), Some(r)) = (v["kind"].as_str(), v["crops_per_s"].as_f64()) {
             rates.insert(k.to_string(), r);

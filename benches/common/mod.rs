@@ -68,3 +68,33 @@ pub fn sample_catalog(dir: &Path, decode: Option<&[&str]>) -> PathBuf {
     }
     db
 }
+
+/// Run `benches/SCRIPT ARGS` in the PyTorch venv (made by
+/// scripts/torch-venv.sh on first use) and return its standard output, or
+/// why there is none (`FACEREEL_BENCH_NO_TORCH` set, no PyPI, a failed run).
+pub fn torch_script(script: &str, args: &[String]) -> Result<String, String> {
+    if std::env::var_os("FACEREEL_BENCH_NO_TORCH").is_some() {
+        return Err("skipped (FACEREEL_BENCH_NO_TORCH)".into());
+    }
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let made = Command::new("bash")
+        .arg(root.join("scripts/torch-venv.sh"))
+        .status()
+        .map_err(|e| format!("cannot run scripts/torch-venv.sh: {e}"))?;
+    if !made.success() {
+        return Err("scripts/torch-venv.sh failed (is PyPI reachable?)".into());
+    }
+    let out = Command::new(root.join(".cache/venv-torch/bin/python"))
+        .args(["-W", "ignore"])
+        .arg(root.join("benches").join(script))
+        .args(args)
+        .output()
+        .map_err(|e| format!("cannot run PyTorch: {e}"))?;
+    if !out.status.success() {
+        return Err(format!(
+            "PyTorch run failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        ));
+    }
+    Ok(String::from_utf8_lossy(&out.stdout).into_owned())
+}
