@@ -61,6 +61,9 @@ fn torch_times(threads: usize) -> Result<HashMap<String, [f64; 3]>, String> {
 }
 
 fn main() {
+    // As training does: freed buffers stay with the allocator, so the
+    // figures count no fresh pages the training loop would not fault in.
+    facereel::train::keep_freed_memory();
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);

@@ -193,6 +193,57 @@ fn valid(out: usize, stride: usize, padding: usize, offset: usize, len: usize) -
     (lo, hi.max(lo))
 }
 
+/// Append `count` elements of `line`, every `stride`-th from the first.
+///
+/// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
+/// (13% of the convolution benchmark, in the stride-2 layers); fixed-size
+/// chunks let the stride-2 case vectorise.
+fn strided_copy(cols: &mut Vec<f32>, line: &[f32], stride: usize, count: usize) {
+    if count == 0 {
+        return;
+    }
+    let line = &line[..(count - 1) * stride + 1];
+    match stride {
+        1 => cols.extend_from_slice(line),
+        2 => {
+            let (pairs, last) = line.as_chunks::<2>();
+            cols.extend(pairs.iter().map(|p| p[0]));
+            cols.extend_from_slice(last);
+        }
+        _ => cols.extend((0..count).map(|i| line[i * stride])),
+    }
+}
+
+/// Add `src` into every `stride`-th element of `line` from the first: the
+/// adjoint of [`strided_copy`], vectorised the same way.
+fn strided_add(line: &mut [f32], stride: usize, src: &[f32]) {
+    if src.is_empty() {
+        return;
+    }
+    let line = &mut line[..(src.len() - 1) * stride + 1];
+    match stride {
+        1 => {
+            for (d, v) in line.iter_mut().zip(src) {
+                *d += v;
+            }
+        }
+        2 => {
+            let (pairs, last) = line.as_chunks_mut::<2>();
+            for (p, v) in pairs.iter_mut().zip(src) {
+                p[0] += v;
+            }
+            if let (Some(d), Some(v)) = (last.first_mut(), src.last()) {
+                *d += v;
+            }
+        }
+        _ => {
+            for (i, v) in src.iter().enumerate() {
+                line[i * stride] += v;
+            }
+        }
+    }
+}
+
 /// How a batch is cut into groups of images, each one GEMM wide.
 #[derive(Clone, Copy)]
 struct Plan {
@@ -284,11 +335,7 @@ impl Plan {
                             zeros(&mut cols, ox0);
                             if ox1 > ox0 {
                                 let ix0 = ox0 * s + kx - self.g.padding;
-                                if s == 1 {
-                                    cols.extend_from_slice(&line[ix0..ix0 + (ox1 - ox0)]);
-                                } else {
-                                    cols.extend(line[ix0..].iter().step_by(s).take(ox1 - ox0));
-                                }
+                                strided_copy(&mut cols, &line[ix0..], s, ox1 - ox0);
                             }
                             zeros(&mut cols, self.ow - ox1);
                         }
@@ -320,16 +367,7 @@ impl Plan {
                             let line = &mut plane[iy * self.w..][..self.w];
                             let src = &src[oy * self.ow + ox0..oy * self.ow + ox1];
                             let ix0 = ox0 * s + kx - self.g.padding;
-                            if s == 1 {
-                                // A plain zip: `step_by` keeps the loop scalar.
-                                for (d, v) in line[ix0..ix0 + src.len()].iter_mut().zip(src) {
-                                    *d += v;
-                                }
-                            } else {
-                                for (d, v) in line[ix0..].iter_mut().step_by(s).zip(src) {
-                                    *d += v;
-                                }
-                            }
+                            strided_add(&mut line[ix0..], s, src);
                         }
                     }
                 }
@@ -555,6 +593,29 @@ mod tests {
     use super::*;
     use burn::tensor::module::conv2d;
     use burn::tensor::{Device, Distribution};
+
+    /// The strided copy and add (synthetic values) against plain indexing,
+    /// for every stride the network uses and one it does not, and counts
+    /// that end on the line's last element.
+    #[test]
+    fn strided_copy_and_add_match_indexing() {
+        let line: Vec<f32> = (0..11).map(|i| i as f32 * 0.5 - 1.0).collect();
+        for stride in 1..=3 {
+            for count in 0..=(line.len() - 1) / stride + 1 {
+                let want: Vec<f32> = (0..count).map(|i| line[i * stride]).collect();
+                let mut got = vec![7.0];
+                strided_copy(&mut got, &line, stride, count);
+                assert_eq!(got[1..], want[..], "copy, stride {stride}, count {count}");
+                let mut sum = line.clone();
+                strided_add(&mut sum, stride, &want);
+                for (i, v) in sum.iter().enumerate() {
+                    let hit = i % stride == 0 && i / stride < count;
+                    let expect = if hit { 2.0 * line[i] } else { line[i] };
+                    assert_eq!(*v, expect, "add, stride {stride}, count {count}, at {i}");
+                }
+            }
+        }
+    }
 
     /// The training convolution gives burn's own output and gradients
     /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
