@@ -23,6 +23,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 use super::flex::{dims4, tensor, with_f32};
 
@@ -193,29 +194,83 @@ fn valid(out: usize, stride: usize, padding: usize, offset: usize, len: usize) -
     (lo, hi.max(lo))
 }
 
-/// Append `count` elements of `line`, every `stride`-th from the first.
-///
-/// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
-/// (13% of the convolution benchmark, in the stride-2 layers); fixed-size
-/// chunks let the stride-2 case vectorise.
-fn strided_copy(cols: &mut Vec<f32>, line: &[f32], stride: usize, count: usize) {
-    if count == 0 {
-        return;
+/// Writes a run of not yet initialised elements front to back, the way
+/// `Vec` appends do: the column matrices are written once, with no zeroing
+/// pass before (a memset of every column cost 2% of a face-crop step).
+struct Fill<'a> {
+    out: &'a mut [MaybeUninit<f32>],
+    at: usize,
+}
+
+impl Fill<'_> {
+    fn take(&mut self, n: usize) -> &mut [MaybeUninit<f32>] {
+        let run = &mut self.out[self.at..self.at + n];
+        self.at += n;
+        run
     }
-    let line = &line[..(count - 1) * stride + 1];
-    match stride {
-        1 => cols.extend_from_slice(line),
-        2 => {
-            let (pairs, last) = line.as_chunks::<2>();
-            cols.extend(pairs.iter().map(|p| p[0]));
-            cols.extend_from_slice(last);
+    fn zeros(&mut self, n: usize) {
+        self.take(n).fill(MaybeUninit::new(0.0));
+    }
+    fn copy(&mut self, src: &[f32]) {
+        self.take(src.len()).write_copy_of_slice(src);
+    }
+    /// `count` elements of `line`, every `stride`-th from the first.
+    ///
+    /// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
+    /// (13% of the convolution benchmark, in the stride-2 layers);
+    /// fixed-size chunks let the stride-2 case vectorise.
+    fn strided(&mut self, line: &[f32], stride: usize, count: usize) {
+        if count == 0 {
+            return;
         }
-        _ => cols.extend((0..count).map(|i| line[i * stride])),
+        let line = &line[..(count - 1) * stride + 1];
+        match stride {
+            1 => self.copy(line),
+            2 => {
+                let (pairs, last) = line.as_chunks::<2>();
+                for (d, p) in self.take(pairs.len()).iter_mut().zip(pairs) {
+                    d.write(p[0]);
+                }
+                self.copy(last);
+            }
+            _ => {
+                for (i, d) in self.take(count).iter_mut().enumerate() {
+                    d.write(line[i * stride]);
+                }
+            }
+        }
     }
 }
 
+/// A buffer of `len` elements, written in runs of `run` elements by
+/// `write(run index, fill)`, the runs on all threads when `parallel`.
+fn filled(
+    len: usize,
+    run: usize,
+    parallel: bool,
+    write: impl Fn(usize, &mut Fill) + Sync,
+) -> Vec<f32> {
+    let mut v = Vec::with_capacity(len);
+    let one = |(i, out): (usize, &mut [MaybeUninit<f32>])| {
+        let mut fill = Fill { out, at: 0 };
+        write(i, &mut fill);
+        assert_eq!(fill.at, fill.out.len(), "run {i} left partly unwritten");
+    };
+    let runs = &mut v.spare_capacity_mut()[..len];
+    if parallel {
+        runs.par_chunks_mut(run.max(1)).enumerate().for_each(one);
+    } else {
+        runs.chunks_mut(run.max(1)).enumerate().for_each(one);
+    }
+    // SAFETY: the first `len` elements were all written: every run of them
+    // went through `one`, which panics (so this line is never reached)
+    // unless its run was written in full.
+    unsafe { v.set_len(len) };
+    v
+}
+
 /// Add `src` into every `stride`-th element of `line` from the first: the
-/// adjoint of [`strided_copy`], vectorised the same way.
+/// adjoint of [`Fill::strided`], vectorised the same way.
 fn strided_add(line: &mut [f32], stride: usize, src: &[f32]) {
     if src.is_empty() {
         return;
@@ -295,6 +350,12 @@ impl Plan {
     fn groups(&self) -> usize {
         self.n.div_ceil(self.per_group)
     }
+    /// Whether the work on a group of `nb` images is itself split over the
+    /// threads: when there are fewer groups than threads (deep layers,
+    /// where a batch is one GEMM wide), else the groups keep them busy.
+    fn split_inside(&self, nb: usize) -> bool {
+        nb > 1 && self.groups() < rayon::current_num_threads()
+    }
     /// Threads inside each GEMM: all when groups run one after another or
     /// there is a single group, none when groups already share the threads.
     fn parallelism(
@@ -318,51 +379,52 @@ impl Plan {
     /// afterwards cost a memset of every column (2% of a face-crop step).
     fn im2col(&self, x: &[f32], b0: usize, nb: usize) -> Vec<f32> {
         let s = self.g.stride;
-        let mut cols = Vec::with_capacity(self.k() * nb * self.p());
-        let zeros = |cols: &mut Vec<f32>, n: usize| cols.resize(cols.len() + n, 0.0);
-        for ci in 0..self.cin {
+        let (hw, ncols) = (self.h * self.w, nb * self.p());
+        // One run per input channel: its kh * kw rows.
+        let rows = self.kh * self.kw * ncols;
+        filled(self.cin * rows, rows, self.split_inside(nb), |ci, cols| {
             for ky in 0..self.kh {
                 let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
                 for kx in 0..self.kw {
                     let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
                     for bl in 0..nb {
-                        let plane =
-                            &x[((b0 + bl) * self.cin + ci) * self.h * self.w..][..self.h * self.w];
-                        zeros(&mut cols, oy0 * self.ow);
+                        let plane = &x[((b0 + bl) * self.cin + ci) * hw..][..hw];
+                        cols.zeros(oy0 * self.ow);
                         for oy in oy0..oy1 {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &plane[iy * self.w..][..self.w];
-                            zeros(&mut cols, ox0);
+                            cols.zeros(ox0);
                             if ox1 > ox0 {
                                 let ix0 = ox0 * s + kx - self.g.padding;
-                                strided_copy(&mut cols, &line[ix0..], s, ox1 - ox0);
+                                cols.strided(&line[ix0..], s, ox1 - ox0);
                             }
-                            zeros(&mut cols, self.ow - ox1);
+                            cols.zeros(self.ow - ox1);
                         }
-                        zeros(&mut cols, (self.oh - oy1) * self.ow);
+                        cols.zeros((self.oh - oy1) * self.ow);
                     }
                 }
             }
-        }
-        debug_assert_eq!(cols.len(), self.k() * nb * self.p());
-        cols
+        })
     }
 
     /// Add columns `[k, nb * p]` back into images `[nb, cin, h, w]`: the
     /// adjoint of [`Plan::im2col`].
     fn col2im(&self, cols: &[f32], dx: &mut [f32], nb: usize) {
         let (p, ncols, s) = (self.p(), nb * self.p(), self.g.stride);
-        for ci in 0..self.cin {
-            for ky in 0..self.kh {
-                let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
-                for kx in 0..self.kw {
-                    let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
-                    let row = &cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
-                    for bl in 0..nb {
-                        let plane =
-                            &mut dx[(bl * self.cin + ci) * self.h * self.w..][..self.h * self.w];
+        let hw = self.h * self.w;
+        let add_image = |(bl, image): (usize, &mut [f32])| {
+            for ci in 0..self.cin {
+                let plane = &mut image[ci * hw..][..hw];
+                for ky in 0..self.kh {
+                    let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
+                    for kx in 0..self.kw {
+                        let (ox0, ox1) = valid(self.ow, s, self.g.padding, kx, self.w);
+                        if ox1 == ox0 {
+                            continue;
+                        }
+                        let row = &cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
                         let src = &row[bl * p..(bl + 1) * p];
-                        for oy in (oy0..oy1).filter(|_| ox1 > ox0) {
+                        for oy in oy0..oy1 {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &mut plane[iy * self.w..][..self.w];
                             let src = &src[oy * self.ow + ox0..oy * self.ow + ox1];
@@ -372,6 +434,18 @@ impl Plan {
                     }
                 }
             }
+        };
+        let images = &mut dx[..nb * self.image()];
+        if self.split_inside(nb) {
+            images
+                .par_chunks_mut(self.image().max(1))
+                .enumerate()
+                .for_each(add_image);
+        } else {
+            images
+                .chunks_mut(self.image().max(1))
+                .enumerate()
+                .for_each(add_image);
         }
     }
 
@@ -412,6 +486,23 @@ fn matmul(
     assert!(m == 0 || k == 0 || last(a_cs, a_rs, m, k) < a.len());
     assert!(k == 0 || n == 0 || last(b_cs, b_rs, k, n) < b.len());
     if m == 0 || n == 0 {
+        return;
+    }
+    // Split over threads by rows of C here rather than inside the GEMM:
+    // on 2 cores the GEMM's own split ran the last stage's products
+    // 5-25% slower than two single-threaded halves.
+    let threads = rayon::current_num_threads();
+    let rows = m.div_ceil(threads).next_multiple_of(16);
+    if matches!(parallelism, gemm::Parallelism::Rayon(_)) && threads > 1 && rows < m {
+        c[..m * n]
+            .par_chunks_mut(rows * n)
+            .enumerate()
+            .for_each(|(i, c)| {
+                let a = &a[i * rows * a_rs..];
+                let shape = [c.len() / n, n, k];
+                let none = gemm::Parallelism::None;
+                matmul(c, accumulate, shape, a, (a_cs, a_rs), b, (b_cs, b_rs), none);
+            });
         return;
     }
     // SAFETY: the asserts above keep every element the GEMM touches
@@ -469,11 +560,22 @@ pub fn conv2d_forward(
                 let mut yt = vec![0f32; cout * nb * p];
                 let n = nb * p;
                 matmul(&mut yt, false, [cout, n, k], w, (1, k), &cols, (1, n), par);
-                for bl in 0..nb {
-                    for c in 0..cout {
-                        y_group[(bl * cout + c) * p..][..p]
-                            .copy_from_slice(&yt[c * n + bl * p..][..p]);
+                // [cout, nb * p] -> [nb, cout, p]
+                let copy_image = |(bl, image): (usize, &mut [f32])| {
+                    for (c, plane) in image.chunks_exact_mut(p).enumerate() {
+                        plane.copy_from_slice(&yt[c * n + bl * p..][..p]);
                     }
+                };
+                if plan.split_inside(nb) {
+                    y_group
+                        .par_chunks_mut(cout * p)
+                        .enumerate()
+                        .for_each(copy_image);
+                } else {
+                    y_group
+                        .chunks_mut(cout * p)
+                        .enumerate()
+                        .for_each(copy_image);
                 }
             }
         });
@@ -594,6 +696,60 @@ mod tests {
     use burn::tensor::module::conv2d;
     use burn::tensor::{Device, Distribution};
 
+    /// `matmul` (synthetic values) against a plain triple loop, on one
+    /// thread and split over threads by rows, for plain and transposed
+    /// reads of A and with and without adding into C.
+    #[test]
+    fn matmul_matches_a_plain_product_split_or_not() {
+        let (m, n, k) = (201, 37, 29);
+        let a: Vec<f32> = (0..m * k)
+            .map(|i| ((i * 7) % 13) as f32 * 0.1 - 0.6)
+            .collect();
+        let b: Vec<f32> = (0..k * n)
+            .map(|i| ((i * 5) % 11) as f32 * 0.1 - 0.5)
+            .collect();
+        let c0: Vec<f32> = (0..m * n).map(|i| (i % 3) as f32).collect();
+        for (a_strides, accumulate) in [((1, k), false), ((m, 1), true)] {
+            let (a_cs, a_rs) = a_strides;
+            let mut want = vec![0f64; m * n];
+            for i in 0..m {
+                for j in 0..n {
+                    let dot: f64 = (0..k)
+                        .map(|l| a[i * a_rs + l * a_cs] as f64 * b[l * n + j] as f64)
+                        .sum();
+                    want[i * n + j] = dot
+                        + if accumulate {
+                            c0[i * n + j] as f64
+                        } else {
+                            0.0
+                        };
+                }
+            }
+            for par in [gemm::Parallelism::None, gemm::Parallelism::Rayon(0)] {
+                let mut c = c0.clone();
+                matmul(
+                    &mut c,
+                    accumulate,
+                    [m, n, k],
+                    &a,
+                    a_strides,
+                    &b,
+                    (1, n),
+                    par,
+                );
+                let worst = c
+                    .iter()
+                    .zip(&want)
+                    .map(|(x, y)| (*x as f64 - y).abs())
+                    .fold(0.0, f64::max);
+                assert!(
+                    worst < 1e-4,
+                    "off by {worst} ({par:?}, A strides {a_strides:?})"
+                );
+            }
+        }
+    }
+
     /// The strided copy and add (synthetic values) against plain indexing,
     /// for every stride the network uses and one it does not, and counts
     /// that end on the line's last element.
@@ -603,8 +759,10 @@ mod tests {
         for stride in 1..=3 {
             for count in 0..=(line.len() - 1) / stride + 1 {
                 let want: Vec<f32> = (0..count).map(|i| line[i * stride]).collect();
-                let mut got = vec![7.0];
-                strided_copy(&mut got, &line, stride, count);
+                let got = filled(count + 1, count + 1, false, |_, fill| {
+                    fill.zeros(1);
+                    fill.strided(&line, stride, count);
+                });
                 assert_eq!(got[1..], want[..], "copy, stride {stride}, count {count}");
                 let mut sum = line.clone();
                 strided_add(&mut sum, stride, &want);
