@@ -214,6 +214,32 @@ impl Fill<'_> {
     fn copy(&mut self, src: &[f32]) {
         self.take(src.len()).write_copy_of_slice(src);
     }
+    /// `len` elements of `plane` from index `first` on (which may start
+    /// before or run past it), zeros outside it and outside columns
+    /// `ox0..ox1` of each `width`-element row: a stride-1 kernel position
+    /// over whole rows of an image, in one copy rather than one per row.
+    fn shifted(
+        &mut self,
+        plane: &[f32],
+        first: isize,
+        len: usize,
+        width: usize,
+        ox: (usize, usize),
+    ) {
+        const ZERO: MaybeUninit<f32> = MaybeUninit::new(0.0);
+        let run = self.take(len);
+        let (lo, hi) = overlap(first, len, plane.len());
+        run[..lo].fill(ZERO);
+        if hi > lo {
+            let at = first.saturating_add_unsigned(lo) as usize;
+            run[lo..hi].write_copy_of_slice(&plane[at..at + (hi - lo)]);
+        }
+        run[hi..].fill(ZERO);
+        for row in run.chunks_exact_mut(width.max(1)) {
+            row[..ox.0].fill(ZERO);
+            row[ox.1..].fill(ZERO);
+        }
+    }
     /// `count` elements of `line`, every `stride`-th from the first.
     ///
     /// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
@@ -240,6 +266,16 @@ impl Fill<'_> {
             }
         }
     }
+}
+
+/// The part `lo..hi` of a run of `len` elements, starting at index `first`
+/// of a slice of `size`, that falls inside the slice.
+fn overlap(first: isize, len: usize, size: usize) -> (usize, usize) {
+    let lo = first.checked_neg().unwrap_or(0).clamp(0, len as isize) as usize;
+    let hi = (size as isize)
+        .saturating_sub(first)
+        .clamp(lo as isize, len as isize) as usize;
+    (lo, hi)
 }
 
 /// A buffer of `len` elements, written in runs of `run` elements by
@@ -350,6 +386,43 @@ impl Plan {
     fn groups(&self) -> usize {
         self.n.div_ceil(self.per_group)
     }
+    /// Stride 1 with outputs as wide as inputs (the 3x3 convolutions with
+    /// padding 1): a kernel position maps output pixel `i` to input pixel
+    /// `i + shift`, so whole rows of an image move in one copy.
+    fn flat(&self) -> bool {
+        self.g.stride == 1 && self.ow == self.w
+    }
+    /// Input pixel index minus output pixel index at kernel position
+    /// `(ky, kx)`, for [`Plan::flat`] plans.
+    fn shift(&self, ky: usize, kx: usize) -> isize {
+        let pad = self.g.padding as isize;
+        (ky as isize - pad) * self.w as isize + (kx as isize - pad)
+    }
+    /// Zero the entries of columns `[k, nb * p]` whose kernel position
+    /// falls outside the image's width (they wrap to the next row in a
+    /// [`Plan::flat`] plan's index arithmetic), so col2im adds whole rows.
+    fn clear_wraps(&self, cols: &mut [f32], nb: usize) {
+        let ncols = nb * self.p();
+        let clear = |(r, row): (usize, &mut [f32])| {
+            let kx = r % self.kw;
+            let (ox0, ox1) = valid(self.ow, 1, self.g.padding, kx, self.w);
+            if ox0 == 0 && ox1 == self.ow {
+                return;
+            }
+            for line in row.chunks_exact_mut(self.ow.max(1)) {
+                line[..ox0].fill(0.0);
+                line[ox1..].fill(0.0);
+            }
+        };
+        let rows = &mut cols[..self.k() * ncols];
+        if self.split_inside(nb) {
+            rows.par_chunks_mut(ncols.max(1))
+                .enumerate()
+                .for_each(clear);
+        } else {
+            rows.chunks_mut(ncols.max(1)).enumerate().for_each(clear);
+        }
+    }
     /// Whether the work on a group of `nb` images is itself split over the
     /// threads: when there are fewer groups than threads (deep layers,
     /// where a batch is one GEMM wide), else the groups keep them busy.
@@ -390,6 +463,13 @@ impl Plan {
                     for bl in 0..nb {
                         let plane = &x[((b0 + bl) * self.cin + ci) * hw..][..hw];
                         cols.zeros(oy0 * self.ow);
+                        if self.flat() {
+                            let len = (oy1 - oy0) * self.ow;
+                            let first = self.shift(ky, kx) + (oy0 * self.ow) as isize;
+                            cols.shifted(plane, first, len, self.ow, (ox0, ox1));
+                            cols.zeros((self.oh - oy1) * self.ow);
+                            continue;
+                        }
                         for oy in oy0..oy1 {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &plane[iy * self.w..][..self.w];
@@ -424,6 +504,21 @@ impl Plan {
                         }
                         let row = &cols[((ci * self.kh + ky) * self.kw + kx) * ncols..][..ncols];
                         let src = &row[bl * p..(bl + 1) * p];
+                        if self.flat() {
+                            // The columns outside ox0..ox1 were zeroed
+                            // (`clear_wraps`): whole rows add in one run.
+                            let src = &src[oy0 * self.ow..oy1 * self.ow];
+                            let first = self.shift(ky, kx) + (oy0 * self.ow) as isize;
+                            let (lo, hi) = overlap(first, src.len(), hw);
+                            if hi > lo {
+                                let at = first.saturating_add_unsigned(lo) as usize;
+                                let dst = &mut plane[at..at + (hi - lo)];
+                                for (d, v) in dst.iter_mut().zip(&src[lo..hi]) {
+                                    *d += v;
+                                }
+                            }
+                            continue;
+                        }
                         for oy in oy0..oy1 {
                             let iy = oy * s + ky - self.g.padding;
                             let line = &mut plane[iy * self.w..][..self.w];
@@ -617,6 +712,9 @@ pub fn conv2d_input_grad(
                 (1, n),
                 par,
             );
+            if plan.flat() {
+                plan.clear_wraps(&mut dcols, nb);
+            }
             plan.col2im(&dcols, dx_group, nb);
         });
     dx
