@@ -5,9 +5,10 @@ beside PyTorch's, measured in the same run on the same machine. The network
 matches train::net: ResNet-18 BasicBlocks (64-128-256-512), batch norm, Leaky
 ReLU 0.01, a two-layer head ending in a sigmoid, Glorot-uniform weights, and
 Adam with the paper's settings (beta1 0.5, beta2 0.999, eps 1e-10, weight
-decay 1e-7). Prints one JSON line per model kind: the best of three timed rounds.
+decay 1e-7). Prints one JSON line per model kind: the best of ROUNDS timed
+rounds (3 unless given).
 
-usage: python torch_resnet.py STEPS THREADS
+usage: python torch_resnet.py STEPS THREADS [ROUNDS]
 """
 
 import json
@@ -18,7 +19,9 @@ import torch
 from torch import nn
 
 SLOPE = 0.01
-# Best of this many timed rounds, as on the burn side: the machines are noisy.
+# Best of this many timed rounds unless told (the third argument): the
+# machines are noisy. The burn benchmark asks for one round at a time and
+# alternates with its own rounds, so both sides see the same machine.
 ROUNDS = 3
 
 
@@ -74,7 +77,7 @@ class ResNet18(nn.Module):
         return torch.sigmoid(self.fc2(self.act(self.fc1(x))))
 
 
-def rate(channels, h, w, outputs, steps, batch=16):
+def rate(channels, h, w, outputs, steps, rounds, batch=16):
     torch.manual_seed(0)
     net = ResNet18(channels, outputs).train()
     opt = torch.optim.Adam(
@@ -91,7 +94,7 @@ def rate(channels, h, w, outputs, steps, batch=16):
 
     step()  # warm-up, as the burn side does
     best = 0.0
-    for _ in range(ROUNDS):
+    for _ in range(rounds):
         t = time.perf_counter()
         for _ in range(steps):
             step()
@@ -102,12 +105,13 @@ def rate(channels, h, w, outputs, steps, batch=16):
 def main():
     steps = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     threads = int(sys.argv[2]) if len(sys.argv) > 2 else 2
+    rounds = int(sys.argv[3]) if len(sys.argv) > 3 else ROUNDS
     torch.set_num_threads(threads)
     for kind, shape, outputs, n in (
         ("blink", (1, 16, 40), 1, steps),
         ("special", (3, 128, 128), 2, max(1, steps // 2)),
     ):
-        r = rate(*shape, outputs, n)
+        r = rate(*shape, outputs, n, rounds)
         print(json.dumps({"kind": kind, "crops_per_s": r, "torch": torch.__version__}))
         sys.stdout.flush()
 

@@ -6,7 +6,7 @@
 //! Adam, augmentation on) on burn's flex CPU backend for each model kind, and
 //! inference crops/s of the exported ONNX model through ONNX Runtime. The
 //! same network trains in PyTorch on the CPU in the same run, as the
-//! reference (benches/torch_resnet.py, in the venv scripts/torch-venv.sh
+//! reference, in rounds that alternate with burn's (benches/torch_resnet.py, in the venv scripts/torch-venv.sh
 //! makes once: about 5 GB from PyPI; `FACEREEL_BENCH_NO_TORCH=1` skips it).
 
 use facereel::catalog::Catalog;
@@ -25,15 +25,17 @@ mod common;
 use common::{run, sample_catalog};
 const EPOCH: f64 = 17_000.0;
 
-/// The best of three measurements: these machines are noisy, and the
-/// PyTorch side takes its best of three rounds too.
-fn best_of_3(mut f: impl FnMut() -> f64) -> f64 {
-    (0..3).map(|_| f()).fold(0.0, f64::max)
-}
+/// Timed rounds per side. The rounds alternate (burn, PyTorch, burn, ...)
+/// and each side keeps its best: the machines' speed drifts by 20-30%
+/// within minutes, and a ratio of two measurements taken minutes apart
+/// would carry that drift.
+const ROUNDS: usize = 3;
 
-/// PyTorch's training crops/s per model kind, or why there are none.
+/// PyTorch's training crops/s per model kind over one timed round, or why
+/// there are none.
 fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
-    let out = common::torch_script("torch_resnet.py", &[steps.to_string(), threads.to_string()])?;
+    let args = [steps.to_string(), threads.to_string(), "1".to_string()];
+    let out = common::torch_script("torch_resnet.py", &args)?;
     let mut rates = HashMap::new();
     for line in out.lines() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
@@ -57,7 +59,7 @@ fn main() {
         .unwrap_or(20);
     println!("facereel train/eval benchmark ({cores} cores; full ResNet-18, width 64, batch 16)");
     println!();
-    let mut burn_rates = Vec::new();
+    let mut sets = Vec::new();
     for kind in [ModelKind::Blink, ModelKind::Special] {
         if kind == ModelKind::Special {
             // No puff or sneer footage exists here: for speed alone, the
@@ -75,19 +77,43 @@ fn main() {
             &mut |_, _| {},
         )
         .unwrap();
+        sets.push((kind, set));
+    }
+    // Rounds alternate between burn (both kinds) and PyTorch (both kinds,
+    // on the same shapes, with the machine to itself).
+    let mut best = [0f64; 2];
+    let mut torch: Result<HashMap<String, f64>, String> = Ok(HashMap::new());
+    for _ in 0..ROUNDS {
+        for (i, (kind, set)) in sets.iter().enumerate() {
+            let samples: Vec<_> = set.samples.iter().collect();
+            let rate = throughput(&TrainConfig::paper(*kind), &samples, steps).unwrap();
+            best[i] = best[i].max(rate);
+        }
+        if let Ok(so_far) = &mut torch {
+            match torch_rates(steps, cores) {
+                Ok(round) => {
+                    for (k, r) in round {
+                        let b = so_far.entry(k).or_insert(0.0);
+                        *b = b.max(r);
+                    }
+                }
+                Err(why) => torch = Err(why),
+            }
+        }
+    }
+    // Batch 16 keeps every kernel small; a larger batch shows what that costs.
+    let mut burn_rates = Vec::new();
+    for (i, (kind, set)) in sets.iter().enumerate() {
         let samples: Vec<_> = set.samples.iter().collect();
-        let config = TrainConfig::paper(kind);
-        let rate = best_of_3(|| throughput(&config, &samples, steps).unwrap());
-        // Batch 16 keeps every kernel small; a larger batch shows what that costs.
         let big = TrainConfig {
             batch: 64,
-            ..config.clone()
+            ..TrainConfig::paper(*kind)
         };
-        let rate64 = best_of_3(|| throughput(&big, &samples, steps.div_ceil(4)).unwrap());
-        burn_rates.push((kind, rate, rate64));
+        let rate64 = (0..ROUNDS)
+            .map(|_| throughput(&big, &samples, steps.div_ceil(4)).unwrap())
+            .fold(0.0, f64::max);
+        burn_rates.push((*kind, best[i], rate64));
     }
-    // PyTorch runs after burn, with the machine to itself, on the same shapes.
-    let torch = torch_rates(steps, cores);
     println!(
         "{:<34} {:>10} {:>10} {:>8} {:>20}",
         "", "burn", "PyTorch", "ratio", "17,000-crop epoch"
@@ -102,7 +128,7 @@ fn main() {
             None => ("-".to_string(), "-".to_string()),
         };
         println!(
-            "{what:<34} {rate:>10.1} {reference:>10} {ratio:>8} {:>16.1} min   (crops/s, batch 16, best of 3 x {steps} batches)",
+            "{what:<34} {rate:>10.1} {reference:>10} {ratio:>8} {:>16.1} min   (crops/s, batch 16, best of {ROUNDS} x {steps} batches)",
             EPOCH / rate / 60.0
         );
         println!(
