@@ -292,17 +292,27 @@ fn filled(
         write(i, &mut fill);
         assert_eq!(fill.at, fill.out.len(), "run {i} left partly unwritten");
     };
-    let runs = &mut v.spare_capacity_mut()[..len];
-    if parallel {
-        runs.par_chunks_mut(run.max(1)).enumerate().for_each(one);
-    } else {
-        runs.chunks_mut(run.max(1)).enumerate().for_each(one);
-    }
+    each_chunk(&mut v.spare_capacity_mut()[..len], run, parallel, one);
     // SAFETY: the first `len` elements were all written: every run of them
     // went through `one`, which panics (so this line is never reached)
     // unless its run was written in full.
     unsafe { v.set_len(len) };
     v
+}
+
+/// `f((index, chunk))` over the `size`-element chunks of `s` (the last
+/// may be shorter), on all threads when `parallel`.
+fn each_chunk<T: Send>(
+    s: &mut [T],
+    size: usize,
+    parallel: bool,
+    f: impl Fn((usize, &mut [T])) + Sync + Send,
+) {
+    if parallel {
+        s.par_chunks_mut(size.max(1)).enumerate().for_each(f);
+    } else {
+        s.chunks_mut(size.max(1)).enumerate().for_each(f);
+    }
 }
 
 /// Add `src` into every `stride`-th element of `line` from the first: the
@@ -415,13 +425,7 @@ impl Plan {
             }
         };
         let rows = &mut cols[..self.k() * ncols];
-        if self.split_inside(nb) {
-            rows.par_chunks_mut(ncols.max(1))
-                .enumerate()
-                .for_each(clear);
-        } else {
-            rows.chunks_mut(ncols.max(1)).enumerate().for_each(clear);
-        }
+        each_chunk(rows, ncols, self.split_inside(nb), clear);
     }
     /// Whether the work on a group of `nb` images is itself split over the
     /// threads: when there are fewer groups than threads (deep layers,
@@ -531,17 +535,7 @@ impl Plan {
             }
         };
         let images = &mut dx[..nb * self.image()];
-        if self.split_inside(nb) {
-            images
-                .par_chunks_mut(self.image().max(1))
-                .enumerate()
-                .for_each(add_image);
-        } else {
-            images
-                .chunks_mut(self.image().max(1))
-                .enumerate()
-                .for_each(add_image);
-        }
+        each_chunk(images, self.image(), self.split_inside(nb), add_image);
     }
 
     /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`.
@@ -661,17 +655,7 @@ pub fn conv2d_forward(
                         plane.copy_from_slice(&yt[c * n + bl * p..][..p]);
                     }
                 };
-                if plan.split_inside(nb) {
-                    y_group
-                        .par_chunks_mut(cout * p)
-                        .enumerate()
-                        .for_each(copy_image);
-                } else {
-                    y_group
-                        .chunks_mut(cout * p)
-                        .enumerate()
-                        .for_each(copy_image);
-                }
+                each_chunk(y_group, cout * p, plan.split_inside(nb), copy_image);
             }
         });
     y
