@@ -126,6 +126,7 @@ impl Optimizer for FusedAdam {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::train::flex::largest_difference;
     use burn::module::Param;
     use burn::nn::{Linear, LinearConfig};
     use burn::optim::decay::WeightDecayConfig;
@@ -185,19 +186,11 @@ mod tests {
         let a = train(reference, 5);
         let b = train(fused, 5);
         assert_eq!(a.len(), 300 * 300 + 300);
-        let worst = a
-            .iter()
-            .zip(&b)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let worst = largest_difference(&a, &b);
         assert!(worst < 1e-5, "largest weight difference {worst}");
         // The steps did move the weights (the comparison is not vacuous).
         let start = train(AdamConfig::new().init(), 0);
-        let moved = a
-            .iter()
-            .zip(&start)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0f32, f32::max);
+        let moved = largest_difference(&a, &start);
         assert!(moved > 1e-3, "weights moved only {moved}");
     }
 }

@@ -775,6 +775,7 @@ pub fn conv2d_weight_grad(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::train::flex::largest_difference;
     use burn::tensor::module::conv2d;
     use burn::tensor::{Device, Distribution};
 
@@ -913,13 +914,7 @@ mod tests {
             };
             let (y_ref, dx_ref, dw_ref) = run(false);
             let (y, dx, dw) = run(true);
-            let worst = |a: &[f32], b: &[f32]| {
-                assert_eq!(a.len(), b.len());
-                a.iter()
-                    .zip(b)
-                    .map(|(p, q)| (p - q).abs())
-                    .fold(0.0f32, f32::max)
-            };
+            let worst = largest_difference;
             assert!(
                 dx_ref.iter().any(|v| v.abs() > 1e-3),
                 "vacuous input gradient"

@@ -221,6 +221,7 @@ pub fn max_pool_backward(dy: &[f32], argmax: &[u32], [n, c, h, w]: [usize; 4]) -
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::train::flex::largest_difference;
     use burn::tensor::module::max_pool2d;
     use burn::tensor::ops::MaxPoolOptions;
     use burn::tensor::{Device, Distribution};
@@ -264,11 +265,7 @@ mod tests {
             let (y, dx) = run(true);
             assert_eq!(y, y_ref, "output {n}x{c}x{h}x{w} {g:?}");
             assert!(dx_ref.iter().any(|v| *v != 0.0));
-            let worst = dx
-                .iter()
-                .zip(&dx_ref)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0f32, f32::max);
+            let worst = largest_difference(&dx, &dx_ref);
             assert!(
                 worst < 1e-6,
                 "input gradient off by {worst}: {n}x{c}x{h}x{w} {g:?}"
