@@ -876,6 +876,9 @@ mod tests {
             // 256 output channels and more: the weight gradient's other GEMM.
             (3, 2, 256, [16, 16], 3, 1),
             (20, 4, 260, [2, 3], 3, 2),
+            // Larger images: column matrices of a megabyte and more.
+            (8, 64, 4, [32, 32], 3, 1),
+            (8, 3, 4, [64, 64], 7, 2),
             // Inputs smaller than the padding: kernel positions with no output.
             (2, 2, 3, [1, 1], 7, 2),
             (3, 2, 2, [2, 1], 7, 1),
@@ -914,20 +917,29 @@ mod tests {
             };
             let (y_ref, dx_ref, dw_ref) = run(false);
             let (y, dx, dw) = run(true);
-            let worst = largest_difference;
+            // Relative to the largest value (at least 1): a weight
+            // gradient sums n * oh * ow products (8,192 in the largest
+            // case), and another summation order alone moves it by 1e-4.
+            let worst = |a: &[f32], b: &[f32]| {
+                largest_difference(a, b) / b.iter().fold(1.0f32, |m, v| m.max(v.abs()))
+            };
             assert!(
                 dx_ref.iter().any(|v| v.abs() > 1e-3),
                 "vacuous input gradient"
             );
+            let case = format!("{n}x{cin}x{hw:?} -> {cout} k{k} s{stride}");
             let e = worst(&y, &y_ref);
-            assert!(e < 1e-4, "output off by {e}");
+            assert!(e < 1e-5, "output off by {e} of its largest value, {case}");
             let e = worst(&dx, &dx_ref);
             assert!(
-                e < 1e-4,
-                "input gradient off by {e} for {n}x{cin}x{hw:?} k{k} s{stride}"
+                e < 1e-5,
+                "input gradient off by {e} of its largest value, {case}"
             );
             let e = worst(&dw, &dw_ref);
-            assert!(e < 1e-4, "weight gradient off by {e}");
+            assert!(
+                e < 1e-5,
+                "weight gradient off by {e} of its largest value, {case}"
+            );
         }
     }
 }
