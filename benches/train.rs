@@ -79,14 +79,18 @@ fn main() {
         .unwrap();
         sets.push((kind, set));
     }
+    // The crops of each kind, as `throughput` takes them.
+    let samples: Vec<Vec<_>> = sets
+        .iter()
+        .map(|(_, s)| s.samples.iter().collect())
+        .collect();
     // Rounds alternate between burn (both kinds) and PyTorch (both kinds,
     // on the same shapes, with the machine to itself).
     let mut best = [0f64; 2];
     let mut torch: Result<HashMap<String, f64>, String> = Ok(HashMap::new());
     for _ in 0..ROUNDS {
-        for (i, (kind, set)) in sets.iter().enumerate() {
-            let samples: Vec<_> = set.samples.iter().collect();
-            let rate = throughput(&TrainConfig::paper(*kind), &samples, steps).unwrap();
+        for (i, (kind, _)) in sets.iter().enumerate() {
+            let rate = throughput(&TrainConfig::paper(*kind), &samples[i], steps).unwrap();
             best[i] = best[i].max(rate);
         }
         if let Ok(so_far) = &mut torch {
@@ -103,14 +107,13 @@ fn main() {
     }
     // Batch 16 keeps every kernel small; a larger batch shows what that costs.
     let mut burn_rates = Vec::new();
-    for (i, (kind, set)) in sets.iter().enumerate() {
-        let samples: Vec<_> = set.samples.iter().collect();
+    for (i, (kind, _)) in sets.iter().enumerate() {
         let big = TrainConfig {
             batch: 64,
             ..TrainConfig::paper(*kind)
         };
         let rate64 = (0..ROUNDS)
-            .map(|_| throughput(&big, &samples, steps.div_ceil(4)).unwrap())
+            .map(|_| throughput(&big, &samples[i], steps.div_ceil(4)).unwrap())
             .fold(0.0, f64::max);
         burn_rates.push((*kind, best[i], rate64));
     }
