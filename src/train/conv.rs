@@ -23,6 +23,7 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
+use std::cell::RefCell;
 use std::mem::MaybeUninit;
 
 use super::flex::{dims4, tensor, with_f32};
@@ -298,6 +299,28 @@ fn filled(
     // unless its run was written in full.
     unsafe { v.set_len(len) };
     v
+}
+
+thread_local! {
+    /// Buffers a thread reuses for GEMM outputs that are written in full
+    /// before they are read (input-gradient columns, the forward's
+    /// `[cout, nb * p]` product): a fresh zeroed `Vec` for each cost a
+    /// memset of every column. A stack, not one buffer, because a thread
+    /// waiting inside a parallel GEMM may run another group's work.
+    static SCRATCH: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
+}
+
+/// `f` on `len` elements of reused memory holding stale values: only for
+/// outputs `f` overwrites before reading them (a GEMM with `accumulate`
+/// off never reads its destination).
+fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+    let mut buf = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
+    if buf.len() < len {
+        buf.resize(len, 0.0);
+    }
+    let out = f(&mut buf[..len]);
+    SCRATCH.with(|s| s.borrow_mut().push(buf));
+    out
 }
 
 /// `f((index, chunk))` over the `size`-element chunks of `s` (the last
@@ -646,16 +669,17 @@ pub fn conv2d_forward(
             if nb == 1 {
                 matmul(y_group, false, [cout, p, k], w, (1, k), &cols, (1, p), par);
             } else {
-                let mut yt = vec![0f32; cout * nb * p];
                 let n = nb * p;
-                matmul(&mut yt, false, [cout, n, k], w, (1, k), &cols, (1, n), par);
-                // [cout, nb * p] -> [nb, cout, p]
-                let copy_image = |(bl, image): (usize, &mut [f32])| {
-                    for (c, plane) in image.chunks_exact_mut(p).enumerate() {
-                        plane.copy_from_slice(&yt[c * n + bl * p..][..p]);
-                    }
-                };
-                each_chunk(y_group, cout * p, plan.split_inside(nb), copy_image);
+                with_scratch(cout * n, |yt| {
+                    matmul(yt, false, [cout, n, k], w, (1, k), &cols, (1, n), par);
+                    // [cout, nb * p] -> [nb, cout, p]
+                    let copy_image = |(bl, image): (usize, &mut [f32])| {
+                        for (c, plane) in image.chunks_exact_mut(p).enumerate() {
+                            plane.copy_from_slice(&yt[c * n + bl * p..][..p]);
+                        }
+                    };
+                    each_chunk(y_group, cout * p, plan.split_inside(nb), copy_image);
+                });
             }
         });
     y
@@ -683,23 +707,15 @@ pub fn conv2d_input_grad(
             let (b0, nb) = (gi * plan.per_group, dx_group.len() / image);
             let n = nb * p;
             let dyt = plan.gather(dy, cout, b0, nb);
-            let mut dcols = vec![0f32; k * n];
-            // dcols = W^T dY: W^T [k, cout] read from W [cout, k].
-            let par = plan.parallelism(k, n, cout, true);
-            matmul(
-                &mut dcols,
-                false,
-                [k, n, cout],
-                w,
-                (k, 1),
-                &dyt,
-                (1, n),
-                par,
-            );
-            if plan.flat() {
-                plan.clear_wraps(&mut dcols, nb);
-            }
-            plan.col2im(&dcols, dx_group, nb);
+            with_scratch(k * n, |dcols| {
+                // dcols = W^T dY: W^T [k, cout] read from W [cout, k].
+                let par = plan.parallelism(k, n, cout, true);
+                matmul(dcols, false, [k, n, cout], w, (k, 1), &dyt, (1, n), par);
+                if plan.flat() {
+                    plan.clear_wraps(dcols, nb);
+                }
+                plan.col2im(dcols, dx_group, nb);
+            });
         });
     dx
 }
@@ -862,6 +878,8 @@ mod tests {
     /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
     /// strides, batches that make one and several image groups, and both
     /// weight-gradient products (fewer and more than 256 output channels).
+    /// The shapes run one after another on the same threads, so the reused
+    /// GEMM buffers (`with_scratch`) hold the previous shape's values.
     #[test]
     fn gradients_match_burns_convolution() {
         let device = Device::flex().autodiff();
