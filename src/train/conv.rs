@@ -181,6 +181,11 @@ fn gradients(
 /// well; images are grouped until a group's columns reach it.
 const MIN_COLUMNS: usize = 256;
 
+/// Image width from which stride-1 "same" layers skip im2col
+/// ([`Plan::shifted`]): each output row then carries `2 * padding` unused
+/// columns, 6% at 32 pixels, 12% at 16, where im2col measured faster.
+const SHIFTED_WIDTH: usize = 32;
+
 /// Multiply-adds above which one GEMM is worth splitting over threads.
 const PARALLEL_GEMM: usize = 192 * 192 * 192;
 
@@ -425,6 +430,23 @@ impl Plan {
     fn flat(&self) -> bool {
         self.g.stride == 1 && self.ow == self.w
     }
+    /// [`Plan::flat`] layers with images wide enough (32 pixels and more:
+    /// the first stage of face crops) that each image runs as shifted
+    /// GEMMs over a padded copy ([`Shifted`]) instead of through im2col.
+    fn shifted(&self) -> Option<Shifted> {
+        let square = self.kh == self.kw && self.oh == self.h && 2 * self.g.padding + 1 == self.kw;
+        (self.flat() && square && self.per_group == 1 && self.w >= SHIFTED_WIDTH).then(|| {
+            let wp = self.w + 2 * self.g.padding;
+            Shifted {
+                k: self.kw,
+                pad: self.g.padding,
+                h: self.h,
+                w: self.w,
+                wp,
+                plane: (self.h + 2 * self.g.padding) * wp + self.kw - 1,
+            }
+        })
+    }
     /// Input pixel index minus output pixel index at kernel position
     /// `(ky, kx)`, for [`Plan::flat`] plans.
     fn shift(&self, ky: usize, kx: usize) -> isize {
@@ -576,6 +598,122 @@ impl Plan {
     }
 }
 
+/// One image of a stride-1 convolution with "same" padding, computed
+/// without im2col. In a copy of the image padded to `wp = w + 2 * pad`
+/// columns, kernel position `(ky, kx)` reads output pixel `j`'s input at
+/// `j + ky * wp + kx` for every `j` of an output grid `wp` wide: each
+/// position is one GEMM on a shifted view of the copy, the products add
+/// up, and the grid's last `2 * pad` columns of each row are dropped. The
+/// input gradient is the same with the kernel flipped, over the padded
+/// output gradient. This moves one image copy instead of the nine of
+/// im2col (the first stage's column matrices are 2.3 MB per image).
+#[derive(Clone, Copy)]
+struct Shifted {
+    k: usize,
+    pad: usize,
+    h: usize,
+    w: usize,
+    wp: usize,
+    /// Elements per padded channel plane: `h + 2 * pad` rows of `wp`, and
+    /// `k - 1` more that the last position's view runs into.
+    plane: usize,
+}
+
+impl Shifted {
+    /// Output grid columns: `h` rows of `wp`.
+    fn grid(&self) -> usize {
+        self.h * self.wp
+    }
+    /// `planes` `[c, h, w]` into `out` `[c, plane]`, zero-padded.
+    fn pad(&self, planes: &[f32], out: &mut [f32]) {
+        let (top, row_pad) = (self.pad * self.wp, self.pad);
+        for (src, dst) in planes
+            .chunks_exact(self.h * self.w)
+            .zip(out.chunks_exact_mut(self.plane))
+        {
+            dst[..top + row_pad].fill(0.0);
+            for (y, line) in src.chunks_exact(self.w).enumerate() {
+                let at = top + y * self.wp + row_pad;
+                dst[at..at + self.w].copy_from_slice(line);
+                // This row's right padding and the next row's left.
+                let end = (at + self.w + 2 * row_pad).min(self.plane);
+                dst[at + self.w..end].fill(0.0);
+            }
+            let bottom = top + self.h * self.wp + row_pad;
+            let bottom = bottom.min(dst.len());
+            dst[bottom..].fill(0.0);
+        }
+    }
+    /// `out` `[rows, h * w]` from `grid` `[rows, h * wp]`, dropping each
+    /// grid row's unused columns.
+    fn crop(&self, grid: &[f32], out: &mut [f32]) {
+        for (g, o) in grid
+            .chunks_exact(self.grid())
+            .zip(out.chunks_exact_mut(self.h * self.w))
+        {
+            for (gl, ol) in g.chunks_exact(self.wp).zip(o.chunks_exact_mut(self.w)) {
+                ol.copy_from_slice(&gl[..self.w]);
+            }
+        }
+    }
+    /// `out` `[rows, h * w]` = the sum over kernel positions of
+    /// `taps[pos]` `[rows, cols]` times the padded `planes` `[cols, h, w]`
+    /// viewed at position `pos`'s shift (or the flipped one's, `flip`).
+    fn convolve(
+        &self,
+        taps: &[f32],
+        [rows, cols]: [usize; 2],
+        planes: &[f32],
+        flip: bool,
+        out: &mut [f32],
+    ) {
+        with_scratch(cols * self.plane, |padded| {
+            self.pad(planes, padded);
+            with_scratch(rows * self.grid(), |grid| {
+                for pos in 0..self.k * self.k {
+                    let (ky, kx) = (pos / self.k, pos % self.k);
+                    let (ky, kx) = if flip {
+                        (self.k - 1 - ky, self.k - 1 - kx)
+                    } else {
+                        (ky, kx)
+                    };
+                    let view = &padded[ky * self.wp + kx..];
+                    let a = &taps[pos * rows * cols..][..rows * cols];
+                    let shape = [rows, self.grid(), cols];
+                    let none = gemm::Parallelism::None;
+                    matmul(
+                        grid,
+                        pos > 0,
+                        shape,
+                        a,
+                        (1, cols),
+                        view,
+                        (1, self.plane),
+                        none,
+                    );
+                }
+                self.crop(grid, out);
+            });
+        });
+    }
+}
+
+/// Weights `[cout, cin, k, k]` as one `[cout, cin]` matrix per kernel
+/// position (`[cin, cout]` when `transpose`), for [`Shifted::convolve`].
+fn taps(w: &[f32], [cout, cin, kk]: [usize; 3], transpose: bool) -> Vec<f32> {
+    let mut out = Vec::with_capacity(w.len());
+    for pos in 0..kk {
+        if transpose {
+            for ci in 0..cin {
+                out.extend((0..cout).map(|c| w[(c * cin + ci) * kk + pos]));
+            }
+        } else {
+            out.extend(w[pos..].iter().step_by(kk).take(cout * cin));
+        }
+    }
+    out
+}
+
 /// `C = A B` for row-major `C` `[m, n]`, with `A` `[m, k]` and `B` `[k, n]`
 /// read through the given (column, row) strides.
 #[allow(clippy::too_many_arguments)]
@@ -660,6 +798,14 @@ pub fn conv2d_forward(
     if plan.empty() {
         return y;
     }
+    if let Some(sh) = plan.shifted() {
+        let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], false);
+        y.par_chunks_mut(cout * p).enumerate().for_each(|(b, y)| {
+            let x = &x[b * plan.image()..][..plan.image()];
+            sh.convolve(&taps, [cout, plan.cin], x, false, y);
+        });
+        return y;
+    }
     y.par_chunks_mut(plan.per_group * cout * p)
         .enumerate()
         .for_each(|(gi, y_group)| {
@@ -699,6 +845,14 @@ pub fn conv2d_input_grad(
     let (k, p, cout, image) = (plan.k(), plan.p(), plan.cout, plan.image());
     let mut dx = vec![0f32; plan.n * image];
     if plan.empty() {
+        return dx;
+    }
+    if let Some(sh) = plan.shifted() {
+        let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], true);
+        dx.par_chunks_mut(image).enumerate().for_each(|(b, dx)| {
+            let dy = &dy[b * cout * p..][..cout * p];
+            sh.convolve(&taps, [plan.cin, cout], dy, true, dx);
+        });
         return dx;
     }
     dx.par_chunks_mut(plan.per_group * image)
@@ -894,8 +1048,10 @@ mod tests {
             // 256 output channels and more: the weight gradient's other GEMM.
             (3, 2, 256, [16, 16], 3, 1),
             (20, 4, 260, [2, 3], 3, 2),
-            // Larger images: column matrices of a megabyte and more.
+            // Larger images: column matrices of a megabyte and more, and
+            // images wide enough for shifted GEMMs (`Plan::shifted`).
             (8, 64, 4, [32, 32], 3, 1),
+            (3, 5, 6, [9, 33], 3, 1),
             (8, 3, 4, [64, 64], 7, 2),
             // Inputs smaller than the padding: kernel positions with no output.
             (2, 2, 3, [1, 1], 7, 2),
