@@ -418,6 +418,19 @@ impl Plan {
     fn image(&self) -> usize {
         self.cin * self.h * self.w
     }
+    /// Row length of the column and gathered-gradient matrices of `nb`
+    /// images: their `nb * p` columns, and 16 unused ones when that is a
+    /// multiple of 1,024. Rows exactly 4 KB apart put a GEMM kernel's
+    /// loads down a matrix's column into the same few L1 sets: the stem's
+    /// weight-gradient GEMM measured 17% slower, the forward 3-5%.
+    fn ld(&self, nb: usize) -> usize {
+        let n = nb * self.p();
+        if n.is_multiple_of(1024) {
+            n + 16
+        } else {
+            n
+        }
+    }
     fn empty(&self) -> bool {
         self.n == 0 || self.p() == 0 || self.k() == 0 || self.cout == 0
     }
@@ -494,16 +507,17 @@ impl Plan {
         }
     }
 
-    /// `x`'s images `b0..b0 + nb` as columns `[k, nb * p]`.
+    /// `x`'s images `b0..b0 + nb` as columns `[k, nb * p]`, rows
+    /// [`Plan::ld`] apart.
     ///
     /// The columns are appended in their row-major order, zeros where the
     /// kernel overlaps the padding: a zero-filled buffer written over
     /// afterwards cost a memset of every column (2% of a face-crop step).
     fn im2col(&self, x: &[f32], b0: usize, nb: usize) -> Vec<f32> {
         let s = self.g.stride;
-        let (hw, ncols) = (self.h * self.w, nb * self.p());
+        let (hw, ld) = (self.h * self.w, self.ld(nb));
         // One run per input channel: its kh * kw rows.
-        let rows = self.kh * self.kw * ncols;
+        let rows = self.kh * self.kw * ld;
         filled(self.cin * rows, rows, self.split_inside(nb), |ci, cols| {
             for ky in 0..self.kh {
                 let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
@@ -531,6 +545,7 @@ impl Plan {
                         }
                         cols.zeros((self.oh - oy1) * self.ow);
                     }
+                    cols.zeros(ld - nb * self.p());
                 }
             }
         })
@@ -583,16 +598,18 @@ impl Plan {
         each_chunk(images, self.image(), self.split_inside(nb), add_image);
     }
 
-    /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`.
+    /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`, rows
+    /// [`Plan::ld`] apart.
     fn gather(&self, t: &[f32], c: usize, b0: usize, nb: usize) -> Vec<f32> {
-        let p = self.p();
+        let (p, ld) = (self.p(), self.ld(nb));
         // Appended in order, not written over zeros (as in `im2col`).
-        let mut out = Vec::with_capacity(c * nb * p);
+        let mut out = Vec::with_capacity(c * ld);
         for ch in 0..c {
             for bl in 0..nb {
                 let src = ((b0 + bl) * c + ch) * p;
                 out.extend_from_slice(&t[src..src + p]);
             }
+            out.resize(out.len() + ld - nb * p, 0.0);
         }
         out
     }
@@ -810,14 +827,14 @@ pub fn conv2d_forward(
         .enumerate()
         .for_each(|(gi, y_group)| {
             let (b0, nb) = (gi * plan.per_group, y_group.len() / (cout * p));
-            let cols = plan.im2col(x, b0, nb);
+            let (cols, ld) = (plan.im2col(x, b0, nb), plan.ld(nb));
             let par = plan.parallelism(cout, nb * p, k, true);
             if nb == 1 {
-                matmul(y_group, false, [cout, p, k], w, (1, k), &cols, (1, p), par);
+                matmul(y_group, false, [cout, p, k], w, (1, k), &cols, (1, ld), par);
             } else {
                 let n = nb * p;
                 with_scratch(cout * n, |yt| {
-                    matmul(yt, false, [cout, n, k], w, (1, k), &cols, (1, n), par);
+                    matmul(yt, false, [cout, n, k], w, (1, k), &cols, (1, ld), par);
                     // [cout, nb * p] -> [nb, cout, p]
                     let copy_image = |(bl, image): (usize, &mut [f32])| {
                         for (c, plane) in image.chunks_exact_mut(p).enumerate() {
@@ -864,7 +881,8 @@ pub fn conv2d_input_grad(
             with_scratch(k * n, |dcols| {
                 // dcols = W^T dY: W^T [k, cout] read from W [cout, k].
                 let par = plan.parallelism(k, n, cout, true);
-                matmul(dcols, false, [k, n, cout], w, (k, 1), &dyt, (1, n), par);
+                let ld = plan.ld(nb);
+                matmul(dcols, false, [k, n, cout], w, (k, 1), &dyt, (1, ld), par);
                 if plan.flat() {
                     plan.clear_wraps(dcols, nb);
                 }
@@ -906,19 +924,37 @@ pub fn conv2d_weight_grad(
         for gi in first..(first + per_part).min(groups) {
             let b0 = gi * plan.per_group;
             let nb = plan.per_group.min(plan.n - b0);
-            let n = nb * p;
+            let (n, ld) = (nb * p, plan.ld(nb));
             let cols = plan.im2col(x, b0, nb);
             let dyt = plan.gather(dy, cout, b0, nb);
             if transposed {
                 // dW^T += cols dY^T, dY^T [n, cout] read from dY [cout, n].
                 let par = plan.parallelism(k, cout, n, parts > 1);
                 let acc = gi > first;
-                matmul(&mut dw, acc, [k, cout, n], &cols, (1, n), &dyt, (n, 1), par);
+                matmul(
+                    &mut dw,
+                    acc,
+                    [k, cout, n],
+                    &cols,
+                    (1, ld),
+                    &dyt,
+                    (ld, 1),
+                    par,
+                );
             } else {
                 // dW += dY cols^T, cols^T [n, k] read from cols [k, n].
                 let par = plan.parallelism(cout, k, n, parts > 1);
                 let acc = gi > first;
-                matmul(&mut dw, acc, [cout, k, n], &dyt, (1, n), &cols, (n, 1), par);
+                matmul(
+                    &mut dw,
+                    acc,
+                    [cout, k, n],
+                    &dyt,
+                    (1, ld),
+                    &cols,
+                    (ld, 1),
+                    par,
+                );
             }
         }
         dw
