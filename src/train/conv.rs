@@ -23,8 +23,10 @@ use burn::backend::tensor::FloatTensor;
 use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
+use std::borrow::Cow;
 use std::cell::RefCell;
 use std::mem::MaybeUninit;
+use std::sync::Mutex;
 
 use super::flex::{dims4, tensor, with_f32};
 
@@ -315,6 +317,19 @@ thread_local! {
     static SCRATCH: RefCell<Vec<Vec<f32>>> = const { RefCell::new(Vec::new()) };
 }
 
+/// Weight-gradient partial sums between calls: made on worker threads and
+/// added up on the caller's, so shared rather than per thread. Each is
+/// written in full by its first GEMM, so reuse needs no zeroing.
+static PARTIALS: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// `len` elements of reused memory holding stale values (see [`PARTIALS`]).
+fn take_partial(len: usize) -> Vec<f32> {
+    let reused = PARTIALS.lock().ok().and_then(|mut p| p.pop());
+    let mut buf = reused.unwrap_or_default();
+    buf.resize(len, 0.0);
+    buf
+}
+
 /// `f` on `len` elements of reused memory holding stale values: only for
 /// outputs `f` overwrites before reading them (a GEMM with `accumulate`
 /// off never reads its destination).
@@ -599,9 +614,12 @@ impl Plan {
     }
 
     /// Images `b0..b0 + nb` of `t` `[n, c, p]` as `[c, nb * p]`, rows
-    /// [`Plan::ld`] apart.
-    fn gather(&self, t: &[f32], c: usize, b0: usize, nb: usize) -> Vec<f32> {
+    /// [`Plan::ld`] apart: a single image in place when its rows already are.
+    fn gather<'t>(&self, t: &'t [f32], c: usize, b0: usize, nb: usize) -> Cow<'t, [f32]> {
         let (p, ld) = (self.p(), self.ld(nb));
+        if nb == 1 && ld == p {
+            return Cow::Borrowed(&t[b0 * c * p..][..c * p]);
+        }
         // Appended in order, not written over zeros (as in `im2col`).
         let mut out = Vec::with_capacity(c * ld);
         for ch in 0..c {
@@ -611,7 +629,7 @@ impl Plan {
             }
             out.resize(out.len() + ld - nb * p, 0.0);
         }
-        out
+        Cow::Owned(out)
     }
 }
 
@@ -911,15 +929,17 @@ pub fn conv2d_weight_grad(
         return vec![0f32; cout * k];
     }
     let groups = plan.groups();
-    let parts = WEIGHT_GRAD_PARTS.min(groups);
-    let per_part = groups.div_ceil(parts);
+    // Parts that each get at least one group, so every part's first GEMM
+    // overwrites its (reused) buffer.
+    let per_part = groups.div_ceil(WEIGHT_GRAD_PARTS.min(groups));
+    let parts = groups.div_ceil(per_part);
     // With few output channels the GEMM's rows are too few for its 64-row
     // kernel: the transposed product (k as rows) measured 1.6x faster in
     // the first stages (64 channels), slower from 256 channels on.
     let transposed = cout < 256;
     // Each part adds its groups one after another into its own sum.
     let partial = |part: usize| -> Vec<f32> {
-        let mut dw = vec![0f32; cout * k];
+        let mut dw = take_partial(cout * k);
         let first = part * per_part;
         for gi in first..(first + per_part).min(groups) {
             let b0 = gi * plan.per_group;
@@ -927,10 +947,10 @@ pub fn conv2d_weight_grad(
             let (n, ld) = (nb * p, plan.ld(nb));
             let cols = plan.im2col(x, b0, nb);
             let dyt = plan.gather(dy, cout, b0, nb);
+            let acc = gi > first;
             if transposed {
                 // dW^T += cols dY^T, dY^T [n, cout] read from dY [cout, n].
                 let par = plan.parallelism(k, cout, n, parts > 1);
-                let acc = gi > first;
                 matmul(
                     &mut dw,
                     acc,
@@ -944,7 +964,6 @@ pub fn conv2d_weight_grad(
             } else {
                 // dW += dY cols^T, cols^T [n, k] read from cols [k, n].
                 let par = plan.parallelism(cout, k, n, parts > 1);
-                let acc = gi > first;
                 matmul(
                     &mut dw,
                     acc,
@@ -959,13 +978,14 @@ pub fn conv2d_weight_grad(
         }
         dw
     };
-    let sums: Vec<Vec<f32>> = (0..parts).into_par_iter().map(partial).collect();
-    let mut sums = sums.into_iter();
-    let mut dwt = sums.next().unwrap_or_else(|| vec![0f32; cout * k]);
-    for s in sums {
-        for (d, v) in dwt.iter_mut().zip(&s) {
-            *d += v;
-        }
+    let mut sums: Vec<Vec<f32>> = (0..parts).into_par_iter().map(partial).collect();
+    let dwt = match sums.len() {
+        1 => sums.pop().unwrap_or_default(),
+        _ => add_parts(&sums),
+    };
+    if let Ok(mut pool) = PARTIALS.lock() {
+        pool.extend(sums);
+        pool.truncate(2 * WEIGHT_GRAD_PARTS);
     }
     if !transposed {
         return dwt;
@@ -976,6 +996,24 @@ pub fn conv2d_weight_grad(
         dw.extend(dwt[c..].iter().step_by(cout));
     }
     dw
+}
+
+/// The element-wise sum of equal-length `parts`, added in their order
+/// (so the result does not depend on the threads), on all threads.
+fn add_parts(parts: &[Vec<f32>]) -> Vec<f32> {
+    const RUN: usize = 4096;
+    let len = parts.first().map_or(0, Vec::len);
+    filled(len, RUN, true, |i, out| {
+        let at = i * RUN;
+        let mut sum = [0f32; RUN];
+        let sum = &mut sum[..RUN.min(len - at)];
+        for part in parts {
+            for (s, v) in sum.iter_mut().zip(&part[at..]) {
+                *s += v;
+            }
+        }
+        out.copy(sum);
+    })
 }
 
 #[cfg(test)]
