@@ -25,10 +25,9 @@ use burn::tensor::Tensor;
 use rayon::prelude::*;
 use std::borrow::Cow;
 use std::cell::RefCell;
-use std::mem::MaybeUninit;
 use std::sync::Mutex;
 
-use super::flex::{dims4, tensor, with_f32};
+use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32, Fill};
 
 /// A square-kernel convolution without bias, as the ResNet uses them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -202,112 +201,6 @@ fn valid(out: usize, stride: usize, padding: usize, offset: usize, len: usize) -
     (lo, hi.max(lo))
 }
 
-/// Writes a run of not yet initialised elements front to back, the way
-/// `Vec` appends do: the column matrices are written once, with no zeroing
-/// pass before (a memset of every column cost 2% of a face-crop step).
-struct Fill<'a> {
-    out: &'a mut [MaybeUninit<f32>],
-    at: usize,
-}
-
-impl Fill<'_> {
-    fn take(&mut self, n: usize) -> &mut [MaybeUninit<f32>] {
-        let run = &mut self.out[self.at..self.at + n];
-        self.at += n;
-        run
-    }
-    fn zeros(&mut self, n: usize) {
-        self.take(n).fill(MaybeUninit::new(0.0));
-    }
-    fn copy(&mut self, src: &[f32]) {
-        self.take(src.len()).write_copy_of_slice(src);
-    }
-    /// `len` elements of `plane` from index `first` on (which may start
-    /// before or run past it), zeros outside it and outside columns
-    /// `ox0..ox1` of each `width`-element row: a stride-1 kernel position
-    /// over whole rows of an image, in one copy rather than one per row.
-    fn shifted(
-        &mut self,
-        plane: &[f32],
-        first: isize,
-        len: usize,
-        width: usize,
-        ox: (usize, usize),
-    ) {
-        const ZERO: MaybeUninit<f32> = MaybeUninit::new(0.0);
-        let run = self.take(len);
-        let (lo, hi) = overlap(first, len, plane.len());
-        run[..lo].fill(ZERO);
-        if hi > lo {
-            let at = first.saturating_add_unsigned(lo) as usize;
-            run[lo..hi].write_copy_of_slice(&plane[at..at + (hi - lo)]);
-        }
-        run[hi..].fill(ZERO);
-        for row in run.chunks_exact_mut(width.max(1)) {
-            row[..ox.0].fill(ZERO);
-            row[ox.1..].fill(ZERO);
-        }
-    }
-    /// `count` elements of `line`, every `stride`-th from the first.
-    ///
-    /// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
-    /// (13% of the convolution benchmark, in the stride-2 layers);
-    /// fixed-size chunks let the stride-2 case vectorise.
-    fn strided(&mut self, line: &[f32], stride: usize, count: usize) {
-        if count == 0 {
-            return;
-        }
-        let line = &line[..(count - 1) * stride + 1];
-        match stride {
-            1 => self.copy(line),
-            2 => {
-                let (pairs, last) = line.as_chunks::<2>();
-                for (d, p) in self.take(pairs.len()).iter_mut().zip(pairs) {
-                    d.write(p[0]);
-                }
-                self.copy(last);
-            }
-            _ => {
-                for (i, d) in self.take(count).iter_mut().enumerate() {
-                    d.write(line[i * stride]);
-                }
-            }
-        }
-    }
-}
-
-/// The part `lo..hi` of a run of `len` elements, starting at index `first`
-/// of a slice of `size`, that falls inside the slice.
-fn overlap(first: isize, len: usize, size: usize) -> (usize, usize) {
-    let lo = first.checked_neg().unwrap_or(0).clamp(0, len as isize) as usize;
-    let hi = (size as isize)
-        .saturating_sub(first)
-        .clamp(lo as isize, len as isize) as usize;
-    (lo, hi)
-}
-
-/// A buffer of `len` elements, written in runs of `run` elements by
-/// `write(run index, fill)`, the runs on all threads when `parallel`.
-fn filled(
-    len: usize,
-    run: usize,
-    parallel: bool,
-    write: impl Fn(usize, &mut Fill) + Sync,
-) -> Vec<f32> {
-    let mut v = Vec::with_capacity(len);
-    let one = |(i, out): (usize, &mut [MaybeUninit<f32>])| {
-        let mut fill = Fill { out, at: 0 };
-        write(i, &mut fill);
-        assert_eq!(fill.at, fill.out.len(), "run {i} left partly unwritten");
-    };
-    each_chunk(&mut v.spare_capacity_mut()[..len], run, parallel, one);
-    // SAFETY: the first `len` elements were all written: every run of them
-    // went through `one`, which panics (so this line is never reached)
-    // unless its run was written in full.
-    unsafe { v.set_len(len) };
-    v
-}
-
 thread_local! {
     /// Buffers a thread reuses for GEMM outputs that are written in full
     /// before they are read (input-gradient columns, the forward's
@@ -341,21 +234,6 @@ fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     let out = f(&mut buf[..len]);
     SCRATCH.with(|s| s.borrow_mut().push(buf));
     out
-}
-
-/// `f((index, chunk))` over the `size`-element chunks of `s` (the last
-/// may be shorter), on all threads when `parallel`.
-fn each_chunk<T: Send>(
-    s: &mut [T],
-    size: usize,
-    parallel: bool,
-    f: impl Fn((usize, &mut [T])) + Sync + Send,
-) {
-    if parallel {
-        s.par_chunks_mut(size.max(1)).enumerate().for_each(f);
-    } else {
-        s.chunks_mut(size.max(1)).enumerate().for_each(f);
-    }
 }
 
 /// Add `src` into every `stride`-th element of `line` from the first: the
@@ -679,19 +557,14 @@ impl Shifted {
             dst[bottom..].fill(0.0);
         }
     }
-    /// `out` `[rows, h * w]` from `grid` `[rows, h * wp]`, dropping each
-    /// grid row's unused columns.
-    fn crop(&self, grid: &[f32], out: &mut [f32]) {
-        for (g, o) in grid
-            .chunks_exact(self.grid())
-            .zip(out.chunks_exact_mut(self.h * self.w))
-        {
-            for (gl, ol) in g.chunks_exact(self.wp).zip(o.chunks_exact_mut(self.w)) {
-                ol.copy_from_slice(&gl[..self.w]);
-            }
+    /// `[rows, h * w]` into `out` from `grid` `[rows, h * wp]`, dropping
+    /// each grid row's unused columns.
+    fn crop(&self, grid: &[f32], out: &mut Fill) {
+        for line in grid.chunks_exact(self.wp) {
+            out.copy(&line[..self.w]);
         }
     }
-    /// `out` `[rows, h * w]` = the sum over kernel positions of
+    /// `[rows, h * w]` into `out`: the sum over kernel positions of
     /// `taps[pos]` `[rows, cols]` times the padded `planes` `[cols, h, w]`
     /// viewed at position `pos`'s shift (or the flipped one's, `flip`).
     fn convolve(
@@ -700,7 +573,7 @@ impl Shifted {
         [rows, cols]: [usize; 2],
         planes: &[f32],
         flip: bool,
-        out: &mut [f32],
+        out: &mut Fill,
     ) {
         with_scratch(cols * self.plane, |padded| {
             self.pad(planes, padded);
@@ -829,18 +702,17 @@ pub fn conv2d_forward(
 ) -> Vec<f32> {
     let plan = Plan::new(x_dims, w_dims, g);
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
-    let mut y = vec![0f32; plan.n * cout * p];
     if plan.empty() {
-        return y;
+        return vec![0f32; plan.n * cout * p];
     }
     if let Some(sh) = plan.shifted() {
         let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], false);
-        y.par_chunks_mut(cout * p).enumerate().for_each(|(b, y)| {
+        return filled(plan.n * cout * p, cout * p, true, |b, y| {
             let x = &x[b * plan.image()..][..plan.image()];
             sh.convolve(&taps, [cout, plan.cin], x, false, y);
         });
-        return y;
     }
+    let mut y = vec![0f32; plan.n * cout * p];
     y.par_chunks_mut(plan.per_group * cout * p)
         .enumerate()
         .for_each(|(gi, y_group)| {
@@ -878,18 +750,17 @@ pub fn conv2d_input_grad(
 ) -> Vec<f32> {
     let plan = Plan::new(x_dims, w_dims, g);
     let (k, p, cout, image) = (plan.k(), plan.p(), plan.cout, plan.image());
-    let mut dx = vec![0f32; plan.n * image];
     if plan.empty() {
-        return dx;
+        return vec![0f32; plan.n * image];
     }
     if let Some(sh) = plan.shifted() {
         let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], true);
-        dx.par_chunks_mut(image).enumerate().for_each(|(b, dx)| {
+        return filled(plan.n * image, image, true, |b, dx| {
             let dy = &dy[b * cout * p..][..cout * p];
             sh.convolve(&taps, [plan.cin, cout], dy, true, dx);
         });
-        return dx;
     }
+    let mut dx = vec![0f32; plan.n * image];
     dx.par_chunks_mut(plan.per_group * image)
         .enumerate()
         .for_each(|(gi, dx_group)| {

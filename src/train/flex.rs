@@ -1,8 +1,11 @@
 //! Reading and making burn-flex tensors for the training kernels
-//! ([`super::conv`], [`super::norm`]), which work on plain `f32` slices.
+//! ([`super::conv`], [`super::norm`], [`super::pool`]), which work on plain
+//! `f32` slices, and writing their outputs once, without a zeroing pass.
 
 use burn::backend::flex::FlexTensor;
 use burn::tensor::{Shape, TensorData};
+use rayon::prelude::*;
+use std::mem::MaybeUninit;
 
 /// The four dimensions of a rank-4 tensor.
 pub fn dims4(t: &FlexTensor) -> [usize; 4] {
@@ -41,4 +44,147 @@ pub fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
 /// A flex tensor holding `values` in the given shape.
 pub fn tensor<const D: usize>(values: Vec<f32>, dims: [usize; D]) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, Shape::new(dims)))
+}
+
+/// Writes a run of not yet initialised elements front to back, the way
+/// `Vec` appends do: the column matrices and the kernels' outputs are
+/// written once, with no zeroing pass before (a memset of every column
+/// cost 2% of a face-crop step). Every method writes all it takes, which
+/// [`filled`]'s safety rests on; `take` stays private to this module.
+pub struct Fill<'a> {
+    out: &'a mut [MaybeUninit<f32>],
+    at: usize,
+}
+
+impl Fill<'_> {
+    fn take(&mut self, n: usize) -> &mut [MaybeUninit<f32>] {
+        let run = &mut self.out[self.at..self.at + n];
+        self.at += n;
+        run
+    }
+    pub fn zeros(&mut self, n: usize) {
+        self.take(n).fill(MaybeUninit::new(0.0));
+    }
+    pub fn copy(&mut self, src: &[f32]) {
+        self.take(src.len()).write_copy_of_slice(src);
+    }
+    /// `f` of each element of `a`.
+    pub fn map(&mut self, a: &[f32], f: impl Fn(f32) -> f32) {
+        for (d, &u) in self.take(a.len()).iter_mut().zip(a) {
+            d.write(f(u));
+        }
+    }
+    /// `f` of the elements of `a` and `b` pairwise (as long as `a`).
+    pub fn map2(&mut self, a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) {
+        let b = &b[..a.len()];
+        for ((d, &u), &v) in self.take(a.len()).iter_mut().zip(a).zip(b) {
+            d.write(f(u, v));
+        }
+    }
+    /// `f` of the elements of `a`, `b` and `c` (as long as `a`).
+    pub fn map3(&mut self, a: &[f32], b: &[f32], c: &[f32], f: impl Fn(f32, f32, f32) -> f32) {
+        let (b, c) = (&b[..a.len()], &c[..a.len()]);
+        for (((d, &u), &v), &w) in self.take(a.len()).iter_mut().zip(a).zip(b).zip(c) {
+            d.write(f(u, v, w));
+        }
+    }
+    /// `len` elements of `plane` from index `first` on (which may start
+    /// before or run past it), zeros outside it and outside columns
+    /// `ox0..ox1` of each `width`-element row: a stride-1 kernel position
+    /// over whole rows of an image, in one copy rather than one per row.
+    pub fn shifted(
+        &mut self,
+        plane: &[f32],
+        first: isize,
+        len: usize,
+        width: usize,
+        ox: (usize, usize),
+    ) {
+        const ZERO: MaybeUninit<f32> = MaybeUninit::new(0.0);
+        let run = self.take(len);
+        let (lo, hi) = overlap(first, len, plane.len());
+        run[..lo].fill(ZERO);
+        if hi > lo {
+            let at = first.saturating_add_unsigned(lo) as usize;
+            run[lo..hi].write_copy_of_slice(&plane[at..at + (hi - lo)]);
+        }
+        run[hi..].fill(ZERO);
+        for row in run.chunks_exact_mut(width.max(1)) {
+            row[..ox.0].fill(ZERO);
+            row[ox.1..].fill(ZERO);
+        }
+    }
+    /// `count` elements of `line`, every `stride`-th from the first.
+    ///
+    /// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
+    /// (13% of the convolution benchmark, in the stride-2 layers);
+    /// fixed-size chunks let the stride-2 case vectorise.
+    pub fn strided(&mut self, line: &[f32], stride: usize, count: usize) {
+        if count == 0 {
+            return;
+        }
+        let line = &line[..(count - 1) * stride + 1];
+        match stride {
+            1 => self.copy(line),
+            2 => {
+                let (pairs, last) = line.as_chunks::<2>();
+                for (d, p) in self.take(pairs.len()).iter_mut().zip(pairs) {
+                    d.write(p[0]);
+                }
+                self.copy(last);
+            }
+            _ => {
+                for (i, d) in self.take(count).iter_mut().enumerate() {
+                    d.write(line[i * stride]);
+                }
+            }
+        }
+    }
+}
+
+/// The part `lo..hi` of a run of `len` elements, starting at index `first`
+/// of a slice of `size`, that falls inside the slice.
+pub fn overlap(first: isize, len: usize, size: usize) -> (usize, usize) {
+    let lo = first.checked_neg().unwrap_or(0).clamp(0, len as isize) as usize;
+    let hi = (size as isize)
+        .saturating_sub(first)
+        .clamp(lo as isize, len as isize) as usize;
+    (lo, hi)
+}
+
+/// A buffer of `len` elements, written in runs of `run` elements by
+/// `write(run index, fill)`, the runs on all threads when `parallel`.
+pub fn filled(
+    len: usize,
+    run: usize,
+    parallel: bool,
+    write: impl Fn(usize, &mut Fill) + Sync,
+) -> Vec<f32> {
+    let mut v = Vec::with_capacity(len);
+    let one = |(i, out): (usize, &mut [MaybeUninit<f32>])| {
+        let mut fill = Fill { out, at: 0 };
+        write(i, &mut fill);
+        assert_eq!(fill.at, fill.out.len(), "run {i} left partly unwritten");
+    };
+    each_chunk(&mut v.spare_capacity_mut()[..len], run, parallel, one);
+    // SAFETY: the first `len` elements were all written: every run of them
+    // went through `one`, which panics (so this line is never reached)
+    // unless its run was written in full.
+    unsafe { v.set_len(len) };
+    v
+}
+
+/// `f((index, chunk))` over the `size`-element chunks of `s` (the last
+/// may be shorter), on all threads when `parallel`.
+pub fn each_chunk<T: Send>(
+    s: &mut [T],
+    size: usize,
+    parallel: bool,
+    f: impl Fn((usize, &mut [T])) + Sync + Send,
+) {
+    if parallel {
+        s.par_chunks_mut(size.max(1)).enumerate().for_each(f);
+    } else {
+        s.chunks_mut(size.max(1)).enumerate().for_each(f);
+    }
 }

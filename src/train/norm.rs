@@ -25,7 +25,7 @@ use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Dispa
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use super::flex::{dims4, tensor, with_f32};
+use super::flex::{dims4, filled, tensor, with_f32, Fill};
 
 // burn's extension macro takes no optional tensors, so the residual add is
 // a second operation.
@@ -369,6 +369,20 @@ impl Planes {
     fn count(&self) -> f64 {
         (self.n * self.hw) as f64
     }
+    /// Plane `i` (image `i / c`, channel `i % c`) of `t`.
+    fn plane<'a>(&self, t: &'a [f32], i: usize) -> &'a [f32] {
+        &t[i * self.hw..][..self.hw]
+    }
+    /// A new `[n, c, hw]` buffer, each plane written by `write(plane index,
+    /// fill)` (`hw` elements), [`Planes::per_task`] planes to a task.
+    fn each_plane(&self, write: impl Fn(usize, &mut Fill) + Sync) -> Vec<f32> {
+        let (per_task, planes) = (self.per_task(), self.n * self.c);
+        filled(planes * self.hw, per_task * self.hw, true, |t, out| {
+            for plane in t * per_task..((t + 1) * per_task).min(planes) {
+                write(plane, out);
+            }
+        })
+    }
 }
 
 /// Lanes of the per-plane sums: eight `f32` partial sums, which the
@@ -483,30 +497,17 @@ pub fn norm_forward(
         .map(|ch| gamma[ch] / (var[ch] + epsilon).sqrt())
         .collect();
     let shift: Vec<f32> = (0..l.c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
-    let mut y = vec![0f32; x.len()];
-    if l.hw > 0 {
-        y.par_chunks_mut(l.hw)
-            .with_min_len(l.per_task())
-            .enumerate()
-            .for_each(|(plane, out)| {
-                let ch = plane % l.c;
-                let (a, b) = (scale[ch], shift[ch]);
-                let xs = &x[plane * l.hw..][..l.hw];
-                match residual {
-                    Some(r) => {
-                        let rs = &r[plane * l.hw..][..l.hw];
-                        for ((o, &v), &r) in out.iter_mut().zip(xs).zip(rs) {
-                            *o = leaky(v * a + b + r, slope);
-                        }
-                    }
-                    None => {
-                        for (o, &v) in out.iter_mut().zip(xs) {
-                            *o = leaky(v * a + b, slope);
-                        }
-                    }
-                }
-            });
-    }
+    // Written once, not over zeros (a memset of every output was 0.7% of
+    // a face-crop step).
+    let y = l.each_plane(|plane, out| {
+        let ch = plane % l.c;
+        let (a, b) = (scale[ch], shift[ch]);
+        let xs = &x[plane * l.hw..][..l.hw];
+        match residual {
+            Some(r) => out.map2(xs, &r[plane * l.hw..], |v, r| leaky(v * a + b + r, slope)),
+            None => out.map(xs, |v| leaky(v * a + b, slope)),
+        }
+    });
     Forward { y, mean, var }
 }
 
@@ -557,51 +558,57 @@ pub fn norm_backward(s: Saved, l: Planes, dy: &[f32], [want_dx, want_dr]: [bool;
         .unzip();
     // Pass 2: dx = gamma / std * (dz - mean(dz) - x_hat * mean(dz x_hat)),
     // written as dx = k dz + c x + c0 per channel.
-    let mut dx = vec![0f32; if want_dx { len } else { 0 }];
-    let mut dr = vec![0f32; if want_dr { len } else { 0 }];
-    if l.hw > 0 && (want_dx || want_dr) {
-        let count = l.count() as f32;
-        let plane = |i: usize, dxp: Option<&mut [f32]>, drp: Option<&mut [f32]>| {
-            let ch = i % l.c;
-            let (m, is) = (s.mean[ch], inv_std[ch]);
-            let k = s.gamma[ch] * is;
-            let (mean_dz, mean_hat) = (dbeta[ch] / count, dgamma[ch] / count);
-            let c = -k * is * mean_hat;
-            let c0 = -k * mean_dz - c * m;
-            let at = i * l.hw;
-            let (xp, yp, dp) = (&s.x[at..][..l.hw], &s.y[at..][..l.hw], &dy[at..][..l.hw]);
-            if let Some(dxp) = dxp {
-                for (((o, &xv), &yv), &dv) in dxp.iter_mut().zip(xp).zip(yp).zip(dp) {
-                    *o = k * through_act(yv, dv, slope) + c * xv + c0;
-                }
+    let count = l.count() as f32;
+    let coefficients = |ch: usize| {
+        let (m, is) = (s.mean[ch], inv_std[ch]);
+        let k = s.gamma[ch] * is;
+        let (mean_dz, mean_hat) = (dbeta[ch] / count, dgamma[ch] / count);
+        let c = -k * is * mean_hat;
+        (k, c, -k * mean_dz - c * m)
+    };
+    let (dx, dr) = match (want_dx, want_dr) {
+        // Both from one pass over x, y and dy: into zeroed buffers, as
+        // two write-once passes would read the inputs twice.
+        (true, true) => {
+            let (mut dx, mut dr) = (vec![0f32; len], vec![0f32; len]);
+            if l.hw > 0 {
+                dx.par_chunks_mut(l.hw)
+                    .zip(dr.par_chunks_mut(l.hw))
+                    .with_min_len(l.per_task())
+                    .enumerate()
+                    .for_each(|(i, (dxp, drp))| {
+                        let (k, c, c0) = coefficients(i % l.c);
+                        let (xp, yp, dp) = (l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i));
+                        for ((((o, r), &xv), &yv), &dv) in
+                            dxp.iter_mut().zip(drp.iter_mut()).zip(xp).zip(yp).zip(dp)
+                        {
+                            *r = through_act(yv, dv, slope);
+                            *o = k * *r + c * xv + c0;
+                        }
+                    });
             }
-            if let Some(drp) = drp {
-                for ((o, &yv), &dv) in drp.iter_mut().zip(yp).zip(dp) {
-                    *o = through_act(yv, dv, slope);
-                }
-            }
-        };
-        let per_task = l.per_task();
-        match (want_dx, want_dr) {
-            (true, true) => dx
-                .par_chunks_mut(l.hw)
-                .zip(dr.par_chunks_mut(l.hw))
-                .with_min_len(per_task)
-                .enumerate()
-                .for_each(|(i, (a, b))| plane(i, Some(a), Some(b))),
-            (true, false) => dx
-                .par_chunks_mut(l.hw)
-                .with_min_len(per_task)
-                .enumerate()
-                .for_each(|(i, a)| plane(i, Some(a), None)),
-            (false, true) => dr
-                .par_chunks_mut(l.hw)
-                .with_min_len(per_task)
-                .enumerate()
-                .for_each(|(i, b)| plane(i, None, Some(b))),
-            (false, false) => {}
+            (dx, dr)
         }
-    }
+        (true, false) => {
+            let dx = l.each_plane(|i, out| {
+                let (k, c, c0) = coefficients(i % l.c);
+                let (xp, yp, dp) = (l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i));
+                out.map3(xp, yp, dp, |xv, yv, dv| {
+                    k * through_act(yv, dv, slope) + c * xv + c0
+                });
+            });
+            (dx, Vec::new())
+        }
+        (false, true) => {
+            let dr = l.each_plane(|i, out| {
+                out.map2(l.plane(s.y, i), l.plane(dy, i), |yv, dv| {
+                    through_act(yv, dv, slope)
+                });
+            });
+            (Vec::new(), dr)
+        }
+        (false, false) => (Vec::new(), Vec::new()),
+    };
     Gradient {
         dx: want_dx.then_some(dx),
         dgamma,
@@ -616,6 +623,41 @@ mod tests {
     use burn::nn::BatchNormConfig;
     use burn::tensor::activation::leaky_relu;
     use burn::tensor::{Device, Distribution};
+
+    /// The input and residual gradients (synthetic values) come out the
+    /// same whether asked for alone or together: the write-once passes for
+    /// one of them against the pass that writes both.
+    #[test]
+    fn each_gradient_alone_matches_both_together() {
+        let l = Planes::of([3, 4, 5, 6]);
+        let len = 3 * 4 * 5 * 6;
+        let values = |m: usize, s: f32| -> Vec<f32> {
+            (0..len).map(|i| ((i * m) % 23) as f32 * s - 1.0).collect()
+        };
+        let (x, r, dy) = (values(7, 0.1), values(5, 0.07), values(11, 0.09));
+        let (gamma, beta) = (vec![0.9, 1.1, 1.3, 0.7], vec![0.1, -0.2, 0.3, 0.0]);
+        let f = norm_forward(&x, l, &gamma, &beta, Some(&r), 1e-5, 0.01);
+        let back = |want| {
+            let saved = Saved {
+                x: &x,
+                y: &f.y,
+                gamma: &gamma,
+                mean: &f.mean,
+                var: &f.var,
+                epsilon: 1e-5,
+                slope: 0.01,
+            };
+            norm_backward(saved, l, &dy, want)
+        };
+        let both = back([true, true]);
+        let (dx, dr) = (back([true, false]), back([false, true]));
+        assert!(dx.dresidual.is_none() && dr.dx.is_none());
+        assert_eq!(dx.dx, both.dx);
+        assert_eq!(dr.dresidual, both.dresidual);
+        assert_eq!((dx.dgamma, dx.dbeta), (both.dgamma, both.dbeta));
+        let dx = both.dx.unwrap_or_default();
+        assert!(dx.len() == len && dx.iter().any(|v| v.abs() > 1e-3));
+    }
 
     /// The fused batch norm gives what burn's BatchNorm, residual add and
     /// Leaky ReLU give (synthetic tensors): output, statistics, and the
