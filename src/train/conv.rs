@@ -549,12 +549,9 @@ impl Shifted {
                 let at = top + y * self.wp + row_pad;
                 dst[at..at + self.w].copy_from_slice(line);
                 // This row's right padding and the next row's left.
-                let end = (at + self.w + 2 * row_pad).min(self.plane);
-                dst[at + self.w..end].fill(0.0);
+                dst[at + self.w..at + self.w + 2 * row_pad].fill(0.0);
             }
-            let bottom = top + self.h * self.wp + row_pad;
-            let bottom = bottom.min(dst.len());
-            dst[bottom..].fill(0.0);
+            dst[top + self.h * self.wp + row_pad..].fill(0.0);
         }
     }
     /// `[rows, h * w]` into `out` from `grid` `[rows, h * wp]`, dropping

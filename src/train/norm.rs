@@ -502,9 +502,9 @@ pub fn norm_forward(
     let y = l.each_plane(|plane, out| {
         let ch = plane % l.c;
         let (a, b) = (scale[ch], shift[ch]);
-        let xs = &x[plane * l.hw..][..l.hw];
+        let xs = l.plane(x, plane);
         match residual {
-            Some(r) => out.map2(xs, &r[plane * l.hw..], |v, r| leaky(v * a + b + r, slope)),
+            Some(r) => out.map2(xs, l.plane(r, plane), |v, r| leaky(v * a + b + r, slope)),
             None => out.map(xs, |v| leaky(v * a + b, slope)),
         }
     });
