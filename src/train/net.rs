@@ -96,10 +96,17 @@ fn norm(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, activate: boo
             .add(batch.detach().mul_scalar(m))
             .detach()
     };
-    bn.running_mean
-        .update(blend(bn.running_mean.value_sync(), out.mean));
-    bn.running_var
-        .update(blend(bn.running_var.value_sync(), out.variance));
+    // burn keeps one pending update per thread and averages them when a
+    // thread that has one reads the value; a training step may run on any
+    // of rayon's threads (`fit::step`), so each update is folded in on its
+    // own thread at once: the statistics do not depend on the threads.
+    for (running, batch) in [
+        (&bn.running_mean, out.mean),
+        (&bn.running_var, out.variance),
+    ] {
+        running.update(blend(running.value_sync(), batch));
+        running.value_sync();
+    }
     out.output
 }
 
@@ -271,8 +278,9 @@ mod tests {
         use burn::tensor::Distribution;
         let device = Device::flex().autodiff();
         device.seed(9);
+        // Two modules, not a clone: clones share their running state.
         let ours = BatchNormConfig::new(3).init(&device);
-        let theirs = ours.clone();
+        let theirs = BatchNormConfig::new(3).init(&device);
         for _ in 0..3 {
             let x = Tensor::<4>::random([4, 3, 5, 6], Distribution::Normal(2.0, 3.0), &device);
             norm(&ours, x.clone(), None, true);
@@ -280,8 +288,14 @@ mod tests {
         }
         let flat = |t: Tensor<1>| -> Vec<f32> { t.into_data().try_into_vec().unwrap() };
         for (a, b) in [
-            (ours.running_mean.value(), theirs.running_mean.value()),
-            (ours.running_var.value(), theirs.running_var.value()),
+            (
+                ours.running_mean.value_sync(),
+                theirs.running_mean.value_sync(),
+            ),
+            (
+                ours.running_var.value_sync(),
+                theirs.running_var.value_sync(),
+            ),
         ] {
             let (a, b) = (flat(a), flat(b));
             assert!(
@@ -292,6 +306,35 @@ mod tests {
                 a.iter().all(|v| (v - 1.0).abs() > 0.05 && v.abs() > 0.05),
                 "not moved: {a:?}"
             );
+        }
+    }
+
+    /// The running statistics do not depend on the threads that train
+    /// (synthetic tensors): steps each on a thread of its own, as
+    /// `fit::step` runs steps on any of rayon's threads, move them as
+    /// steps on one thread do.
+    #[test]
+    fn running_statistics_do_not_depend_on_the_thread() {
+        use burn::tensor::Distribution;
+        let device = Device::flex().autodiff();
+        device.seed(4);
+        let xs: Vec<Tensor<4>> = (0..4)
+            .map(|_| Tensor::random([4, 3, 5, 6], Distribution::Normal(1.0, 2.0), &device))
+            .collect();
+        let one = BatchNormConfig::new(3).init(&device);
+        let spread = BatchNormConfig::new(3).init(&device);
+        for x in &xs {
+            norm(&one, x.clone(), None, true);
+            std::thread::scope(|s| {
+                s.spawn(|| norm(&spread, x.clone(), None, true));
+            });
+        }
+        let flat = |t: Tensor<1>| -> Vec<f32> { t.into_data().try_into_vec().unwrap() };
+        for (a, b) in [
+            (one.running_mean.value(), spread.running_mean.value()),
+            (one.running_var.value(), spread.running_var.value()),
+        ] {
+            assert_eq!(flat(a), flat(b));
         }
     }
 
