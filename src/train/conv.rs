@@ -28,6 +28,7 @@ use std::cell::RefCell;
 use std::sync::Mutex;
 
 use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32, Fill};
+use super::winograd;
 
 /// A square-kernel convolution without bias, as the ResNet uses them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -226,7 +227,7 @@ fn take_partial(len: usize) -> Vec<f32> {
 /// `f` on `len` elements of reused memory holding stale values: only for
 /// outputs `f` overwrites before reading them (a GEMM with `accumulate`
 /// off never reads its destination).
-fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
+pub(super) fn with_scratch<R>(len: usize, f: impl FnOnce(&mut [f32]) -> R) -> R {
     let mut buf = SCRATCH.with(|s| s.borrow_mut().pop()).unwrap_or_default();
     if buf.len() < len {
         buf.resize(len, 0.0);
@@ -323,6 +324,16 @@ impl Plan {
         } else {
             n
         }
+    }
+    /// 3x3 stride-1 "same" layers of 4 to 31 pixels a side: forward and
+    /// input gradient by [`winograd`] (measured faster there; images from
+    /// 32 pixels run as [`Plan::shifted`] GEMMs, and below 4 pixels most
+    /// of a 2x2 tile's 4x4 input block would be padding).
+    fn winograd(&self) -> bool {
+        winograd::applies([self.kh, self.kw], self.g.stride, self.g.padding)
+            && self.h >= 4
+            && self.w >= 4
+            && self.shifted().is_none()
     }
     fn empty(&self) -> bool {
         self.n == 0 || self.p() == 0 || self.k() == 0 || self.cout == 0
@@ -622,8 +633,34 @@ fn taps(w: &[f32], [cout, cin, kk]: [usize; 3], transpose: bool) -> Vec<f32> {
 /// `C = A B` for row-major `C` `[m, n]`, with `A` `[m, k]` and `B` `[k, n]`
 /// read through the given (column, row) strides.
 #[allow(clippy::too_many_arguments)]
-fn matmul(
+pub(super) fn matmul(
     c: &mut [f32],
+    accumulate: bool,
+    shape: [usize; 3],
+    a: &[f32],
+    a_strides: (usize, usize),
+    b: &[f32],
+    b_strides: (usize, usize),
+    parallelism: gemm::Parallelism,
+) {
+    let n = shape[1];
+    let c = (c, n);
+    matmul_rows(
+        c,
+        accumulate,
+        shape,
+        a,
+        a_strides,
+        b,
+        b_strides,
+        parallelism,
+    );
+}
+
+/// [`matmul`] with the rows of `C` `c_rs` (at least `n`) elements apart.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn matmul_rows(
+    (c, c_rs): (&mut [f32], usize),
     accumulate: bool,
     [m, n, k]: [usize; 3],
     a: &[f32],
@@ -637,7 +674,7 @@ fn matmul(
     };
     // The strides must stay inside the buffers; checked here so that the
     // GEMM's raw pointers below cannot read or write past them.
-    assert!(c.len() >= m * n && (m == 0 || n == 0 || last(1, n, m, n) < c.len()));
+    assert!(c_rs >= n && (m == 0 || n == 0 || last(1, c_rs, m, n) < c.len()));
     assert!(m == 0 || k == 0 || last(a_cs, a_rs, m, k) < a.len());
     assert!(k == 0 || n == 0 || last(b_cs, b_rs, k, n) < b.len());
     if m == 0 || n == 0 {
@@ -649,14 +686,15 @@ fn matmul(
     let threads = rayon::current_num_threads();
     let rows = m.div_ceil(threads).next_multiple_of(16);
     if matches!(parallelism, gemm::Parallelism::Rayon(_)) && threads > 1 && rows < m {
-        c[..m * n]
-            .par_chunks_mut(rows * n)
+        c[..(m - 1) * c_rs + n]
+            .par_chunks_mut(rows * c_rs)
             .enumerate()
             .for_each(|(i, c)| {
                 let a = &a[i * rows * a_rs..];
-                let shape = [c.len() / n, n, k];
+                let shape = [c.len().div_ceil(c_rs), n, k];
                 let none = gemm::Parallelism::None;
-                matmul(c, accumulate, shape, a, (a_cs, a_rs), b, (b_cs, b_rs), none);
+                let c = (c, c_rs);
+                matmul_rows(c, accumulate, shape, a, (a_cs, a_rs), b, (b_cs, b_rs), none);
             });
         return;
     }
@@ -670,7 +708,7 @@ fn matmul(
             k,
             c.as_mut_ptr(),
             1,
-            n as isize,
+            c_rs as isize,
             accumulate,
             a.as_ptr(),
             a_cs as isize,
@@ -701,6 +739,9 @@ pub fn conv2d_forward(
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
     if plan.empty() {
         return vec![0f32; plan.n * cout * p];
+    }
+    if plan.winograd() {
+        return winograd::forward(x, x_dims, w, cout);
     }
     if let Some(sh) = plan.shifted() {
         let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], false);
@@ -749,6 +790,9 @@ pub fn conv2d_input_grad(
     let (k, p, cout, image) = (plan.k(), plan.p(), plan.cout, plan.image());
     if plan.empty() {
         return vec![0f32; plan.n * image];
+    }
+    if plan.winograd() {
+        return winograd::input_grad(w, dy, x_dims, cout);
     }
     if let Some(sh) = plan.shifted() {
         let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], true);
@@ -893,7 +937,8 @@ mod tests {
 
     /// `matmul` (synthetic values) against a plain triple loop, on one
     /// thread and split over threads by rows, for plain and transposed
-    /// reads of A and with and without adding into C.
+    /// reads of A, with and without adding into C, and with C's rows
+    /// contiguous and further apart (`matmul_rows`).
     #[test]
     fn matmul_matches_a_plain_product_split_or_not() {
         let (m, n, k) = (201, 37, 29);
@@ -941,6 +986,36 @@ mod tests {
                     worst < 1e-4,
                     "off by {worst} ({par:?}, A strides {a_strides:?})"
                 );
+                // C's rows `ld` apart: the gaps between them stay as they were.
+                let ld = n + 5;
+                let mut c: Vec<f32> = (0..m * ld)
+                    .map(|i| {
+                        if i % ld < n {
+                            c0[i / ld * n + i % ld]
+                        } else {
+                            7.0
+                        }
+                    })
+                    .collect();
+                let shape = [m, n, k];
+                matmul_rows(
+                    (&mut c, ld),
+                    accumulate,
+                    shape,
+                    &a,
+                    a_strides,
+                    &b,
+                    (1, n),
+                    par,
+                );
+                for (i, v) in c.iter().enumerate() {
+                    let (r, j) = (i / ld, i % ld);
+                    let want = if j < n { want[r * n + j] } else { 7.0 };
+                    assert!(
+                        (*v as f64 - want).abs() < 1e-4,
+                        "rows {ld} apart: {v} at row {r}, column {j} ({par:?})"
+                    );
+                }
             }
         }
     }

@@ -14,6 +14,7 @@ pub mod norm;
 pub mod onnx;
 pub mod pool;
 pub mod run;
+pub mod winograd;
 
 /// Keep freed memory in the process for the next training step.
 ///
