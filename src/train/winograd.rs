@@ -359,32 +359,33 @@ mod tests {
     use super::*;
     use crate::train::flex::largest_difference;
 
-    /// A direct 3x3 "same" convolution, for the transforms' tests.
-    fn direct(x: &[f32], [n, cin, h, w]: [usize; 4], k: &[f32], cout: usize) -> Vec<f32> {
-        let mut y = vec![0f32; n * cout * h * w];
-        for b in 0..n {
-            for co in 0..cout {
-                for oy in 0..h {
-                    for ox in 0..w {
-                        let mut s = 0f64;
-                        for ci in 0..cin {
-                            for ky in 0..3 {
-                                for kx in 0..3 {
-                                    let (iy, ix) = (oy + ky, ox + kx);
-                                    if iy < 1 || ix < 1 || iy > h || ix > w {
-                                        continue;
-                                    }
-                                    let xv = x[((b * cin + ci) * h + iy - 1) * w + ix - 1];
-                                    s += xv as f64 * k[((co * cin + ci) * 3 + ky) * 3 + kx] as f64;
-                                }
-                            }
+    /// Every (input, kernel, output) index triple of a direct 3x3 "same"
+    /// convolution, for the transforms' tests: the forward adds
+    /// `x[xi] * k[ki]` into `y[yi]`, its adjoint `dy[yi] * k[ki]` into `dx[xi]`.
+    fn each_product(
+        [n, cin, h, w]: [usize; 4],
+        cout: usize,
+        mut f: impl FnMut(usize, usize, usize),
+    ) {
+        for (b, co, oy, ox) in (0..n).flat_map(|b| {
+            (0..cout).flat_map(move |co| {
+                (0..h).flat_map(move |oy| (0..w).map(move |ox| (b, co, oy, ox)))
+            })
+        }) {
+            let yi = ((b * cout + co) * h + oy) * w + ox;
+            for ci in 0..cin {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let (iy, ix) = (oy + ky, ox + kx);
+                        if iy < 1 || ix < 1 || iy > h || ix > w {
+                            continue;
                         }
-                        y[((b * cout + co) * h + oy) * w + ox] = s as f32;
+                        let xi = ((b * cin + ci) * h + iy - 1) * w + ix - 1;
+                        f(xi, ((co * cin + ci) * 3 + ky) * 3 + kx, yi);
                     }
                 }
             }
         }
-        y
     }
 
     fn values(len: usize, seed: usize) -> Vec<f32> {
@@ -411,35 +412,16 @@ mod tests {
             let k = values(cout * cin * 9, 2);
             let dy = values(n * cout * h * w, 3);
             let case = format!("{n}x{cin}x{h}x{w} -> {cout}");
-            let y = forward(&x, [n, cin, h, w], &k, cout);
-            let e = largest_difference(&y, &direct(&x, [n, cin, h, w], &k, cout));
-            assert!(e < 1e-5, "forward off by {e}, {case}");
-            // The input gradient against the direct convolution's adjoint.
-            let dx = input_grad(&k, &dy, [n, cin, h, w], cout);
-            let mut want_dx = vec![0f64; x.len()];
-            for b in 0..n {
-                for co in 0..cout {
-                    for oy in 0..h {
-                        for ox in 0..w {
-                            let g = dy[((b * cout + co) * h + oy) * w + ox] as f64;
-                            for ci in 0..cin {
-                                for ky in 0..3 {
-                                    for kx in 0..3 {
-                                        let (iy, ix) = (oy + ky, ox + kx);
-                                        if iy < 1 || ix < 1 || iy > h || ix > w {
-                                            continue;
-                                        }
-                                        let xi = ((b * cin + ci) * h + iy - 1) * w + ix - 1;
-                                        let ki = ((co * cin + ci) * 3 + ky) * 3 + kx;
-                                        want_dx[xi] += g * k[ki] as f64;
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-            }
+            let dims = [n, cin, h, w];
+            let (mut want_y, mut want_dx) = (vec![0f64; dy.len()], vec![0f64; x.len()]);
+            each_product(dims, cout, |xi, ki, yi| {
+                want_y[yi] += x[xi] as f64 * k[ki] as f64;
+                want_dx[xi] += dy[yi] as f64 * k[ki] as f64;
+            });
             let f32s = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|v| v as f32).collect() };
+            let e = largest_difference(&forward(&x, dims, &k, cout), &f32s(want_y));
+            assert!(e < 1e-5, "forward off by {e}, {case}");
+            let dx = input_grad(&k, &dy, dims, cout);
             let e = largest_difference(&dx, &f32s(want_dx));
             assert!(e < 1e-5, "input gradient off by {e}, {case}");
         }
