@@ -9,6 +9,9 @@
 //! matrix: `dcols = W^T dY` is a single well-shaped GEMM (4,608 x 32 x 512 in
 //! the last stage), and col2im adds the columns back into the input's shape.
 //!
+//! The 3x3 stride-1 layers of 4 to 31 pixels take their forward and input
+//! gradient through [`super::winograd`] instead of im2col.
+//!
 //! The operation is a burn backend extension with its own backward step, so
 //! the rest of the network keeps burn's autodiff. It runs only while
 //! training; evaluation and ONNX export use the `Conv2d` module itself.

@@ -13,11 +13,11 @@
 //! of the output gradient with the kernels turned 180 degrees and their
 //! channels swapped.
 //!
-//! Measured on the face-crop ResNet-18 (`cargo bench --bench conv`), this
-//! is faster than im2col for the layers of 4x4 to 16x16 pixels; the
-//! weight gradient the same way (the sum over tiles of `(A dY Aᵀ) ⊙ (Bᵀ d
-//! B)`) was slower than im2col's single GEMM, so it stays in
-//! [`super::conv`].
+//! Alternating with im2col on the face-crop ResNet-18's layers, this was
+//! faster on the 16x16 and 8x8 ones, and over a whole training step with
+//! the 4x4 ones included; the weight gradient the same way (the sum over
+//! tiles of `(A dY Aᵀ) ⊙ (Bᵀ d B)`) was slower than im2col's single GEMM,
+//! so it stays in [`super::conv`].
 
 use rayon::prelude::*;
 
