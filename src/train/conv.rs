@@ -636,7 +636,7 @@ fn taps(w: &[f32], [cout, cin, kk]: [usize; 3], transpose: bool) -> Vec<f32> {
 /// `C = A B` for row-major `C` `[m, n]`, with `A` `[m, k]` and `B` `[k, n]`
 /// read through the given (column, row) strides.
 #[allow(clippy::too_many_arguments)]
-pub(super) fn matmul(
+fn matmul(
     c: &mut [f32],
     accumulate: bool,
     shape: [usize; 3],

@@ -165,10 +165,6 @@ fn transform_input(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32], paralle
                 }
             }
         }
-        // The rows' unused tail: finite, so the GEMMs' reads are harmless.
-        for row in out.iter_mut() {
-            row[t.count()..].fill(0.0);
-        }
     };
     let rows = rows_by_channel(out, c, t.ld());
     if parallel {
