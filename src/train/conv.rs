@@ -9,7 +9,7 @@
 //! matrix: `dcols = W^T dY` is a single well-shaped GEMM (4,608 x 32 x 512 in
 //! the last stage), and col2im adds the columns back into the input's shape.
 //!
-//! The 3x3 stride-1 layers of 4 to 31 pixels take their forward and input
+//! The 3x3 stride-1 layers of 4 pixels and more take their forward and input
 //! gradient through [`super::winograd`] instead of im2col.
 //!
 //! The operation is a burn backend extension with its own backward step, so
@@ -30,7 +30,7 @@ use std::borrow::Cow;
 use std::cell::RefCell;
 use std::sync::Mutex;
 
-use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32, Fill};
+use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32};
 use super::winograd;
 
 /// A square-kernel convolution without bias, as the ResNet uses them.
@@ -186,11 +186,6 @@ fn gradients(
 /// well; images are grouped until a group's columns reach it.
 const MIN_COLUMNS: usize = 256;
 
-/// Image width from which stride-1 "same" layers skip im2col
-/// ([`Plan::shifted`]): each output row then carries `2 * padding` unused
-/// columns, 6% at 32 pixels, 12% at 16, where im2col measured faster.
-const SHIFTED_WIDTH: usize = 32;
-
 /// Multiply-adds above which one GEMM is worth splitting over threads.
 const PARALLEL_GEMM: usize = 192 * 192 * 192;
 
@@ -328,15 +323,20 @@ impl Plan {
             n
         }
     }
-    /// 3x3 stride-1 "same" layers of 4 to 31 pixels a side: forward and
-    /// input gradient by [`winograd`] (measured faster there; images from
-    /// 32 pixels run as [`Plan::shifted`] GEMMs, and below 4 pixels most
-    /// of a 2x2 tile's 4x4 input block would be padding).
-    fn winograd(&self) -> bool {
-        winograd::applies([self.kh, self.kw], self.g.stride, self.g.padding)
-            && self.h >= 4
-            && self.w >= 4
-            && self.shifted().is_none()
+    /// 3x3 stride-1 "same" layers of 4 pixels a side and more: forward
+    /// and input gradient by [`winograd`], F(4x4) from 8 pixels, F(2x2)
+    /// below (measured faster than im2col on every such layer of the
+    /// face-crop network, and than F(2x2) from 8 pixels; below 4 pixels
+    /// most of a tile's input block would be padding).
+    fn winograd(&self) -> Option<winograd::Algorithm> {
+        if !winograd::applies([self.kh, self.kw], self.g.stride, self.g.padding) {
+            return None;
+        }
+        match self.h.min(self.w) {
+            8.. => Some(winograd::Algorithm::F4),
+            4..8 => Some(winograd::Algorithm::F2),
+            _ => None,
+        }
     }
     fn empty(&self) -> bool {
         self.n == 0 || self.p() == 0 || self.k() == 0 || self.cout == 0
@@ -349,23 +349,6 @@ impl Plan {
     /// `i + shift`, so whole rows of an image move in one copy.
     fn flat(&self) -> bool {
         self.g.stride == 1 && self.ow == self.w
-    }
-    /// [`Plan::flat`] layers with images wide enough (32 pixels and more:
-    /// the first stage of face crops) that each image runs as shifted
-    /// GEMMs over a padded copy ([`Shifted`]) instead of through im2col.
-    fn shifted(&self) -> Option<Shifted> {
-        let square = self.kh == self.kw && self.oh == self.h && 2 * self.g.padding + 1 == self.kw;
-        (self.flat() && square && self.per_group == 1 && self.w >= SHIFTED_WIDTH).then(|| {
-            let wp = self.w + 2 * self.g.padding;
-            Shifted {
-                k: self.kw,
-                pad: self.g.padding,
-                h: self.h,
-                w: self.w,
-                wp,
-                plane: (self.h + 2 * self.g.padding) * wp + self.kw - 1,
-            }
-        })
     }
     /// Input pixel index minus output pixel index at kernel position
     /// `(ky, kx)`, for [`Plan::flat`] plans.
@@ -525,114 +508,6 @@ impl Plan {
     }
 }
 
-/// One image of a stride-1 convolution with "same" padding, computed
-/// without im2col. In a copy of the image padded to `wp = w + 2 * pad`
-/// columns, kernel position `(ky, kx)` reads output pixel `j`'s input at
-/// `j + ky * wp + kx` for every `j` of an output grid `wp` wide: each
-/// position is one GEMM on a shifted view of the copy, the products add
-/// up, and the grid's last `2 * pad` columns of each row are dropped. The
-/// input gradient is the same with the kernel flipped, over the padded
-/// output gradient. This moves one image copy instead of the nine of
-/// im2col (the first stage's column matrices are 2.3 MB per image).
-#[derive(Clone, Copy)]
-struct Shifted {
-    k: usize,
-    pad: usize,
-    h: usize,
-    w: usize,
-    wp: usize,
-    /// Elements per padded channel plane: `h + 2 * pad` rows of `wp`, and
-    /// `k - 1` more that the last position's view runs into.
-    plane: usize,
-}
-
-impl Shifted {
-    /// Output grid columns: `h` rows of `wp`.
-    fn grid(&self) -> usize {
-        self.h * self.wp
-    }
-    /// `planes` `[c, h, w]` into `out` `[c, plane]`, zero-padded.
-    fn pad(&self, planes: &[f32], out: &mut [f32]) {
-        let (top, row_pad) = (self.pad * self.wp, self.pad);
-        for (src, dst) in planes
-            .chunks_exact(self.h * self.w)
-            .zip(out.chunks_exact_mut(self.plane))
-        {
-            dst[..top + row_pad].fill(0.0);
-            for (y, line) in src.chunks_exact(self.w).enumerate() {
-                let at = top + y * self.wp + row_pad;
-                dst[at..at + self.w].copy_from_slice(line);
-                // This row's right padding and the next row's left.
-                dst[at + self.w..at + self.w + 2 * row_pad].fill(0.0);
-            }
-            dst[top + self.h * self.wp + row_pad..].fill(0.0);
-        }
-    }
-    /// `[rows, h * w]` into `out` from `grid` `[rows, h * wp]`, dropping
-    /// each grid row's unused columns.
-    fn crop(&self, grid: &[f32], out: &mut Fill) {
-        for line in grid.chunks_exact(self.wp) {
-            out.copy(&line[..self.w]);
-        }
-    }
-    /// `[rows, h * w]` into `out`: the sum over kernel positions of
-    /// `taps[pos]` `[rows, cols]` times the padded `planes` `[cols, h, w]`
-    /// viewed at position `pos`'s shift (or the flipped one's, `flip`).
-    fn convolve(
-        &self,
-        taps: &[f32],
-        [rows, cols]: [usize; 2],
-        planes: &[f32],
-        flip: bool,
-        out: &mut Fill,
-    ) {
-        with_scratch(cols * self.plane, |padded| {
-            self.pad(planes, padded);
-            with_scratch(rows * self.grid(), |grid| {
-                for pos in 0..self.k * self.k {
-                    let (ky, kx) = (pos / self.k, pos % self.k);
-                    let (ky, kx) = if flip {
-                        (self.k - 1 - ky, self.k - 1 - kx)
-                    } else {
-                        (ky, kx)
-                    };
-                    let view = &padded[ky * self.wp + kx..];
-                    let a = &taps[pos * rows * cols..][..rows * cols];
-                    let shape = [rows, self.grid(), cols];
-                    let none = gemm::Parallelism::None;
-                    matmul(
-                        grid,
-                        pos > 0,
-                        shape,
-                        a,
-                        (1, cols),
-                        view,
-                        (1, self.plane),
-                        none,
-                    );
-                }
-                self.crop(grid, out);
-            });
-        });
-    }
-}
-
-/// Weights `[cout, cin, k, k]` as one `[cout, cin]` matrix per kernel
-/// position (`[cin, cout]` when `transpose`), for [`Shifted::convolve`].
-fn taps(w: &[f32], [cout, cin, kk]: [usize; 3], transpose: bool) -> Vec<f32> {
-    let mut out = Vec::with_capacity(w.len());
-    for pos in 0..kk {
-        if transpose {
-            for ci in 0..cin {
-                out.extend((0..cout).map(|c| w[(c * cin + ci) * kk + pos]));
-            }
-        } else {
-            out.extend(w[pos..].iter().step_by(kk).take(cout * cin));
-        }
-    }
-    out
-}
-
 /// `C = A B` for row-major `C` `[m, n]`, with `A` `[m, k]` and `B` `[k, n]`
 /// read through the given (column, row) strides.
 #[allow(clippy::too_many_arguments)]
@@ -743,15 +618,8 @@ pub fn conv2d_forward(
     if plan.empty() {
         return vec![0f32; plan.n * cout * p];
     }
-    if plan.winograd() {
-        return winograd::forward(x, x_dims, w, cout);
-    }
-    if let Some(sh) = plan.shifted() {
-        let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], false);
-        return filled(plan.n * cout * p, cout * p, true, |b, y| {
-            let x = &x[b * plan.image()..][..plan.image()];
-            sh.convolve(&taps, [cout, plan.cin], x, false, y);
-        });
+    if let Some(alg) = plan.winograd() {
+        return winograd::forward(alg, x, x_dims, w, cout);
     }
     let mut y = vec![0f32; plan.n * cout * p];
     y.par_chunks_mut(plan.per_group * cout * p)
@@ -794,15 +662,8 @@ pub fn conv2d_input_grad(
     if plan.empty() {
         return vec![0f32; plan.n * image];
     }
-    if plan.winograd() {
-        return winograd::input_grad(w, dy, x_dims, cout);
-    }
-    if let Some(sh) = plan.shifted() {
-        let taps = taps(w, [cout, plan.cin, plan.kh * plan.kw], true);
-        return filled(plan.n * image, image, true, |b, dx| {
-            let dy = &dy[b * cout * p..][..cout * p];
-            sh.convolve(&taps, [plan.cin, cout], dy, true, dx);
-        });
+    if let Some(alg) = plan.winograd() {
+        return winograd::input_grad(alg, w, dy, x_dims, cout);
     }
     let mut dx = vec![0f32; plan.n * image];
     dx.par_chunks_mut(plan.per_group * image)
@@ -1069,7 +930,7 @@ mod tests {
             (3, 2, 256, [16, 16], 3, 1),
             (20, 4, 260, [2, 3], 3, 2),
             // Larger images: column matrices of a megabyte and more, and
-            // images wide enough for shifted GEMMs (`Plan::shifted`).
+            // images of 32 pixels and more (Winograd F(4x4) for the 3x3 ones).
             (8, 64, 4, [32, 32], 3, 1),
             (3, 5, 6, [9, 33], 3, 1),
             (8, 3, 4, [64, 64], 7, 2),
@@ -1122,16 +983,26 @@ mod tests {
                 "vacuous input gradient"
             );
             let case = format!("{n}x{cin}x{hw:?} -> {cout} k{k} s{stride}");
+            // Winograd F(4x4) (3x3 stride-1 layers of 8 pixels and more)
+            // loses a few more bits to its transform coefficients (up to 8
+            // and 1/24), and so does the weight gradient, as the output
+            // gradient is `sin(y)`; a wrong index or coefficient is off by
+            // far more.
+            let f4 = k == 3 && stride == 1 && hw[0].min(hw[1]) >= 8;
+            let tolerance = if f4 { 5e-5 } else { 1e-5 };
             let e = worst(&y, &y_ref);
-            assert!(e < 1e-5, "output off by {e} of its largest value, {case}");
+            assert!(
+                e < tolerance,
+                "output off by {e} of its largest value, {case}"
+            );
             let e = worst(&dx, &dx_ref);
             assert!(
-                e < 1e-5,
+                e < tolerance,
                 "input gradient off by {e} of its largest value, {case}"
             );
             let e = worst(&dw, &dw_ref);
             assert!(
-                e < 1e-5,
+                e < tolerance,
                 "weight gradient off by {e} of its largest value, {case}"
             );
         }

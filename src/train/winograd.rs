@@ -1,51 +1,187 @@
 //! The 3x3, stride-1, padding-1 convolutions of the training network by
-//! Winograd's minimal filtering, F(2x2, 3x3) (Lavin and Gray, 2016): the
-//! forward and the input gradient.
+//! Winograd's minimal filtering (Lavin and Gray, 2016): the forward and the
+//! input gradient, as F(2x2, 3x3) or F(4x4, 3x3).
 //!
-//! Each 2x2 block of output pixels (a tile) is computed from the 4x4 input
-//! block around it as `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`: 16 multiplications per
-//! input and output channel pair instead of the direct convolution's 36.
-//! Over a block of images, each of the 16 positions of the transformed
-//! tiles is one GEMM, `[cout, cin]` times `[cin, tiles]`, so the GEMMs do
-//! 2.25x fewer multiply-adds than im2col's. The transforms' coefficients are
-//! 0, ±1 and ±1/2, so the results stay within a few units in the last place
-//! of the direct convolution's. The input gradient is the same convolution
-//! of the output gradient with the kernels turned 180 degrees and their
-//! channels swapped.
+//! Each `m x m` block of output pixels (a tile) is computed from the
+//! `a x a` input block around it (`a = m + 2`) as
+//! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`: `a²` multiplications per input and output
+//! channel pair instead of the direct convolution's `9 m²`. Over a block of
+//! images, each of the `a²` positions of the transformed tiles is one GEMM,
+//! `[cout, cin]` times `[cin, tiles]`, so the GEMMs do 2.25x (F(2x2)) or 4x
+//! (F(4x4)) fewer multiply-adds than im2col's. F(2x2)'s coefficients are 0,
+//! ±1 and ±1/2, so its results stay within a few units in the last place of
+//! the direct convolution's; F(4x4)'s reach 8 and 1/24, and its results
+//! differ from the direct convolution's by up to a few 1e-5 of their
+//! largest value, far below what a gradient step can tell. The input
+//! gradient is the same convolution of the output gradient with the kernels
+//! turned 180 degrees and their channels swapped.
 //!
-//! Alternating with im2col on the face-crop ResNet-18's layers, this was
-//! faster on the 16x16 and 8x8 ones, and over a whole training step with
-//! the 4x4 ones included; the weight gradient the same way (the sum over
-//! tiles of `(A dY Aᵀ) ⊙ (Bᵀ d B)`) was slower than im2col's single GEMM,
-//! so it stays in [`super::conv`].
+//! [`super::conv`] takes F(4x4) for images of 8 pixels a side and more and
+//! F(2x2) for 4 to 7. Alternating on the face-crop network's layers (batch
+//! 16, 2 cores), F(4x4) ran the 32x32 ones 1.6x faster than shifted GEMMs,
+//! and the 16x16 and 8x8 ones 1.2-1.3x faster than F(2x2); on the 4x4 ones
+//! F(2x2) stays ahead (one tile an image: 36 positions for 16 pixels).
+//!
+//! The transforms run on [`L`] tiles at once, one per SIMD lane, with `Bᵀ`
+//! and `Aᵀ` written out for each [`Variant`].
+//!
+//! The weight gradient the same way (the sum over tiles of
+//! `(A dY Aᵀ) ⊙ (Bᵀ d B)`) was slower than im2col's single GEMM, so it stays
+//! in [`super::conv`].
 
 use rayon::prelude::*;
 
 use super::conv::{matmul_rows, with_scratch};
 use super::flex::{each_chunk, filled, Fill};
 
-/// Positions of a transformed 4x4 tile.
-const POS: usize = 16;
+/// Tiles transformed together: 8 `f32` fill a 256-bit vector register.
+const L: usize = 8;
 
-/// How `n` images of `h x w` pixels are cut into 2x2 output tiles.
+/// One value of each of [`L`] tiles.
+type Lanes = [f32; L];
+
+/// Which Winograd algorithm a layer runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Algorithm {
+    /// F(2x2, 3x3): 16 positions per 4 output pixels.
+    F2,
+    /// F(4x4, 3x3): 36 positions per 16 output pixels.
+    F4,
+}
+
+/// One algorithm F(m x m, 3x3): its sizes, `G`, and `Bᵀ` and `Aᵀ` as
+/// functions on [`L`] tiles at once, written out so that the zero
+/// coefficients cost nothing and shared sums are computed once.
+trait Variant {
+    /// Output tile side.
+    const M: usize;
+    /// Input tile side, `M + 2`.
+    const A: usize;
+    /// `G`, `A x 3` (rows past `A` unused).
+    const G: [[f32; 3]; 6];
+    /// Tiles per block of images: a block's transformed input and its
+    /// products (`A²` values per tile and channel) are meant to stay in a
+    /// core's L2 cache; the whole batch of the first stage at once was
+    /// 16 MB of each and ran at memory speed.
+    const BLOCK_TILES: usize;
+    /// `o = Bᵀ d` over the first `A` entries of each. In and out through
+    /// references, not arrays by value: copies of whole arrays of lanes
+    /// compiled to calls to `memmove`.
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]);
+    /// `o = Aᵀ m` over the first `A` entries of `m` and `M` of `o`.
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]);
+}
+
+fn add(a: &Lanes, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] + b[l])
+}
+
+fn sub(a: &Lanes, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] - b[l])
+}
+
+/// `a + k b`.
+fn add_k(a: &Lanes, k: f32, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] + k * b[l])
+}
+
+struct F2;
+struct F4;
+
+impl Variant for F2 {
+    const M: usize = 2;
+    const A: usize = 4;
+    const G: [[f32; 3]; 6] = [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+        [0.0; 3],
+        [0.0; 3],
+    ];
+    const BLOCK_TILES: usize = 256;
+    /// `Bᵀ` rows: `[1 0 -1 0]`, `[0 1 1 0]`, `[0 -1 1 0]`, `[0 1 0 -1]`.
+    #[inline(always)]
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]) {
+        let [o0, o1, o2, o3, ..] = o;
+        *o0 = sub(d[0], d[2]);
+        *o1 = add(d[1], d[2]);
+        *o2 = sub(d[2], d[1]);
+        *o3 = sub(d[1], d[3]);
+    }
+    /// `Aᵀ` rows: `[1 1 1 0]`, `[0 1 -1 -1]`.
+    #[inline(always)]
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]) {
+        let [o0, o1, ..] = o;
+        *o0 = add(&add(m[0], m[1]), m[2]);
+        *o1 = sub(&sub(m[1], m[2]), m[3]);
+    }
+}
+
+/// The interpolation points 0, ±1, ±2 and infinity (Lavin and Gray's).
+impl Variant for F4 {
+    const M: usize = 4;
+    const A: usize = 6;
+    const G: [[f32; 3]; 6] = [
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ];
+    const BLOCK_TILES: usize = 128;
+    /// `Bᵀ` rows: `[4 0 -5 0 1 0]`, `[0 -4 -4 1 1 0]`, `[0 4 -4 -1 1 0]`,
+    /// `[0 -2 -1 2 1 0]`, `[0 2 -1 -2 1 0]`, `[0 4 0 -5 0 1]`.
+    #[inline(always)]
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]) {
+        let a = add_k(d[4], -4.0, d[2]);
+        let b = add_k(d[3], -4.0, d[1]);
+        let c = sub(d[4], d[2]);
+        let e = sub(d[3], d[1]);
+        let [o0, o1, o2, o3, o4, o5] = o;
+        *o0 = add_k(&add_k(d[4], 4.0, d[0]), -5.0, d[2]);
+        *o1 = add(&a, &b);
+        *o2 = sub(&a, &b);
+        *o3 = add_k(&c, 2.0, &e);
+        *o4 = add_k(&c, -2.0, &e);
+        *o5 = add_k(&add_k(d[5], 4.0, d[1]), -5.0, d[3]);
+    }
+    /// `Aᵀ` rows: `[1 1 1 1 1 0]`, `[0 1 -1 2 -2 0]`, `[0 1 1 4 4 0]`,
+    /// `[0 1 -1 8 -8 1]`.
+    #[inline(always)]
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]) {
+        let (s12, d12) = (add(m[1], m[2]), sub(m[1], m[2]));
+        let (s34, d34) = (add(m[3], m[4]), sub(m[3], m[4]));
+        let [o0, o1, o2, o3] = o;
+        *o0 = add(&add(m[0], &s12), &s34);
+        *o1 = add_k(&d12, 2.0, &d34);
+        *o2 = add_k(&s12, 4.0, &s34);
+        *o3 = add(&add_k(&d12, 8.0, &d34), m[5]);
+    }
+}
+
+/// How `n` images of `h x w` pixels are cut into `m x m` output tiles.
 #[derive(Clone, Copy, Debug)]
 struct Tiles {
     n: usize,
     h: usize,
     w: usize,
-    /// Tile rows and columns per image: `ceil(h / 2)`, `ceil(w / 2)`.
+    m: usize,
+    /// Tile rows and columns per image: `ceil(h / m)`, `ceil(w / m)`.
     th: usize,
     tw: usize,
 }
 
 impl Tiles {
-    fn new(n: usize, h: usize, w: usize) -> Tiles {
+    fn new(n: usize, h: usize, w: usize, m: usize) -> Tiles {
         Tiles {
             n,
             h,
             w,
-            th: h.div_ceil(2),
-            tw: w.div_ceil(2),
+            m,
+            th: h.div_ceil(m),
+            tw: w.div_ceil(m),
         }
     }
     fn per_image(&self) -> usize {
@@ -60,9 +196,25 @@ impl Tiles {
     /// lines, and an odd number of lines. The network's tile counts are
     /// powers of two, and rows a power of two apart put a GEMM's loads
     /// down a column into the same few L1 sets (as `conv::Plan::ld` says).
+    /// At least `L - 1` past the last tile, so that the transforms move
+    /// whole lanes even at the end of a row: a copy of `len` of them
+    /// compiled to a call to `memcpy`, 13% of a layer's time.
     fn ld(&self) -> usize {
-        let lines = self.count().div_ceil(16);
+        let lines = (self.count() + L - 1).div_ceil(16);
         16 * (lines | 1)
+    }
+    /// Rows of a padded plane: one of padding above, the tiles' extent,
+    /// and the rows the last tile row's input block reaches below it.
+    fn padded_rows(&self) -> usize {
+        self.m * self.th + 2
+    }
+    /// Elements of one phase row of a padded plane (see [`pad_split`]).
+    fn half(&self) -> usize {
+        self.tw + 1
+    }
+    /// Elements of one image's padded, split plane.
+    fn split_plane(&self) -> usize {
+        self.m * self.padded_rows() * self.half()
     }
 }
 
@@ -72,33 +224,29 @@ pub fn applies(kernel: [usize; 2], stride: usize, padding: usize) -> bool {
 }
 
 /// `plane` `[h, w]`, zero-padded by one row and column before it and to
-/// the tiles' extent after it, into `even` and `odd`
-/// `[2 th + 2, tw + 1]`: its even and its odd columns. Split so that the
-/// transform's row pass reads each of them contiguously.
-fn pad_split(t: &Tiles, plane: &[f32], even: &mut [f32], odd: &mut [f32]) {
-    let half = t.tw + 1;
-    even.fill(0.0);
-    odd.fill(0.0);
+/// the tiles' extent after it, into `out` `[m][rows][tw + 1]`: padded
+/// column `X` goes to phase `X % m`, index `X / m`. Split so that input
+/// element `j` of the tiles of a tile row is one contiguous run for every
+/// `j` (phase `j % m`, from index `j / m`).
+fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
+    let (m, rows, half) = (V::M, t.padded_rows(), t.half());
+    out.fill(0.0);
     for (y, line) in plane.chunks_exact(t.w).enumerate() {
-        let (e, o) = (
-            &mut even[(y + 1) * half..][..half],
-            &mut odd[(y + 1) * half..][..half],
-        );
-        // Padded column x + 1 holds plane column x.
-        for (k, pair) in line.chunks(2).enumerate() {
-            o[k] = pair[0];
-            if let Some(v) = pair.get(1) {
-                e[k + 1] = *v;
+        for (k, chunk) in line.chunks(m).enumerate() {
+            for (q, &v) in chunk.iter().enumerate() {
+                // Plane column k m + q is padded column k m + q + 1.
+                let x = q + 1;
+                out[((x % m) * rows + y + 1) * half + k + x / m] = v;
             }
         }
     }
 }
 
-/// `out` `[POS][c][ld]` cut into one set of `POS` rows per channel, so
+/// `out` `[pos][c][ld]` cut into one set of `pos` rows per channel, so
 /// that the channels can be written on different threads.
-fn rows_by_channel(out: &mut [f32], c: usize, ld: usize) -> Vec<Vec<&mut [f32]>> {
-    let mut rows: Vec<Vec<&mut [f32]>> = (0..c).map(|_| Vec::with_capacity(POS)).collect();
-    for position in out[..POS * c * ld].chunks_exact_mut(c * ld) {
+fn rows_by_channel(out: &mut [f32], pos: usize, c: usize, ld: usize) -> Vec<Vec<&mut [f32]>> {
+    let mut rows: Vec<Vec<&mut [f32]>> = (0..c).map(|_| Vec::with_capacity(pos)).collect();
+    for position in out[..pos * c * ld].chunks_exact_mut(c * ld) {
         for (ci, row) in position.chunks_exact_mut(ld).enumerate() {
             rows[ci].push(row);
         }
@@ -107,66 +255,69 @@ fn rows_by_channel(out: &mut [f32], c: usize, ld: usize) -> Vec<Vec<&mut [f32]>>
 }
 
 /// `Bᵀ d B` of every tile of the channel planes `planes` (`[n, c, h, w]`)
-/// into `out` `[POS][c][ld]`, the channels on all threads when `parallel`.
-fn transform_input(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32], parallel: bool) {
-    let hw = t.h * t.w;
-    let (tw, half) = (t.tw, t.tw + 1);
+/// into `out` `[A²][c][ld]`, the channels on all threads when `parallel`.
+fn transform_input<V: Variant>(
+    t: &Tiles,
+    planes: &[f32],
+    c: usize,
+    out: &mut [f32],
+    parallel: bool,
+) {
+    let (m, a) = (V::M, V::A);
+    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
+    let (rows, half, split) = (t.padded_rows(), t.half(), t.split_plane());
+    // Input element (i, j) of a tile, from the tile's first element.
+    let offset = |i: usize, j: usize| ((j % m) * rows + i) * half + j / m;
     let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
-        let rows = 2 * t.th + 2;
-        let (mut even, mut odd) = (vec![0f32; rows * half], vec![0f32; rows * half]);
-        // B along each of a tile row's 4 padded rows: h[i][j] [tw].
-        let mut h = vec![0f32; 4 * 4 * tw];
-        let (quads, _) = out.as_chunks_mut::<4>();
-        for b in 0..t.n {
-            pad_split(t, &planes[(b * c + ci) * hw..][..hw], &mut even, &mut odd);
-            for ty in 0..t.th {
-                for (i, hi) in h.chunks_exact_mut(4 * tw).enumerate() {
-                    let y = 2 * ty + i;
-                    let (e, o) = (&even[y * half..][..half], &odd[y * half..][..half]);
-                    let (h0, rest) = hi.split_at_mut(tw);
-                    let (h1, rest) = rest.split_at_mut(tw);
-                    let (h2, h3) = rest.split_at_mut(tw);
-                    let (e0, e1) = (&e[..tw], &e[1..=tw]);
-                    let (o0, o1) = (&o[..tw], &o[1..=tw]);
-                    // Padded columns 2x .. 2x + 3 are e0[x], o0[x], e1[x], o1[x].
-                    for x in 0..tw {
-                        h0[x] = e0[x] - e1[x];
-                        h1[x] = o0[x] + e1[x];
-                        h2[x] = e1[x] - o0[x];
-                        h3[x] = o0[x] - o1[x];
+        with_scratch(t.n * split, |phases| {
+            for (b, image) in phases.chunks_exact_mut(split).enumerate() {
+                pad_split::<V>(t, &planes[(b * c + ci) * hw..][..hw], image);
+            }
+            let start = |tile: usize| {
+                let (b, r) = (tile / per, tile % per);
+                b * split + m * (r / t.tw) * half + r % t.tw
+            };
+            let mut d = [[[0f32; L]; 6]; 6];
+            for first in (0..count).step_by(L) {
+                let len = L.min(count - first);
+                let s0 = start(first);
+                if first % t.tw + L <= t.tw {
+                    // All in one tile row: each element one run of L.
+                    for (i, di) in d.iter_mut().enumerate().take(a) {
+                        for (j, dij) in di.iter_mut().enumerate().take(a) {
+                            dij.copy_from_slice(&phases[s0 + offset(i, j)..][..L]);
+                        }
                     }
-                }
-                // Then Bᵀ down the 4 rows: position 4 i + j.
-                let first = b * t.per_image() + ty * tw;
-                let row = |i: usize, j: usize| &h[(4 * i + j) * tw..][..tw];
-                for j in 0..4 {
-                    let (d0, d1, d2, d3) = (row(0, j), row(1, j), row(2, j), row(3, j));
-                    for (i, quad) in quads.iter_mut().enumerate() {
-                        let o = &mut quad[j][first..first + tw];
-                        match i {
-                            0 => o
-                                .iter_mut()
-                                .zip(d0.iter().zip(d2))
-                                .for_each(|(o, (a, b))| *o = a - b),
-                            1 => o
-                                .iter_mut()
-                                .zip(d1.iter().zip(d2))
-                                .for_each(|(o, (a, b))| *o = a + b),
-                            2 => o
-                                .iter_mut()
-                                .zip(d2.iter().zip(d1))
-                                .for_each(|(o, (a, b))| *o = a - b),
-                            _ => o
-                                .iter_mut()
-                                .zip(d1.iter().zip(d3))
-                                .for_each(|(o, (a, b))| *o = a - b),
+                } else {
+                    let mut starts = [s0; L];
+                    for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
+                        *s = start(first + l);
+                    }
+                    for (i, di) in d.iter_mut().enumerate().take(a) {
+                        for (j, dij) in di.iter_mut().enumerate().take(a) {
+                            let o = offset(i, j);
+                            for (v, s) in dij.iter_mut().zip(starts) {
+                                *v = phases[s + o];
+                            }
                         }
                     }
                 }
+                // d B along the rows, then Bᵀ down the columns.
+                let mut db = [[[0f32; L]; 6]; 6];
+                for (dbi, di) in db.iter_mut().zip(&d).take(a) {
+                    V::bt(di.each_ref(), dbi.each_mut());
+                }
+                let mut column = [[0f32; L]; 6];
+                for j in 0..a {
+                    V::bt(std::array::from_fn(|i| &db[i][j]), column.each_mut());
+                    for (i, v) in column.iter().enumerate().take(a) {
+                        out[i * a + j][first..first + L].copy_from_slice(v);
+                    }
+                }
             }
-        }
+        })
     };
-    let rows = rows_by_channel(out, c, t.ld());
+    let rows = rows_by_channel(out, a * a, c, t.ld());
     if parallel {
         rows.into_par_iter().enumerate().for_each(channel);
     } else {
@@ -175,49 +326,74 @@ fn transform_input(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32], paralle
 }
 
 /// `G g Gᵀ` of every kernel of `w` `[cout, cin, 3, 3]` into `out`
-/// `[rows][POS][cols]`: rows `cout` and columns `cin`, or, with `flip`, the
+/// `[rows][A²][cols]`: rows `cout` and columns `cin`, or, with `flip`, the
 /// kernels turned 180 degrees with rows `cin` and columns `cout` (the
 /// input gradient's).
-fn transform_weights(w: &[f32], [cout, cin]: [usize; 2], flip: bool, out: &mut [f32]) {
+fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool, out: &mut [f32]) {
+    let (a, pos) = (V::A, V::A * V::A);
     let (rows, cols) = if flip { (cin, cout) } else { (cout, cin) };
-    out[..rows * POS * cols]
-        .par_chunks_mut(POS * cols)
+    // [L] kernels at a time, one per lane, so that each transformed
+    // position is stored as one run: one kernel at a time, storing `A²`
+    // values `cols` apart, was 38% of an 8x8 layer's time.
+    out[..rows * pos * cols]
+        .par_chunks_mut(pos * cols)
         .enumerate()
         .for_each(|(r, out)| {
-            for col in 0..cols {
-                let (co, ci) = if flip { (col, r) } else { (r, col) };
-                let mut k = [0f32; 9];
-                k.copy_from_slice(&w[(co * cin + ci) * 9..][..9]);
-                if flip {
-                    k.reverse();
+            for first in (0..cols).step_by(L) {
+                let len = L.min(cols - first);
+                let mut k = [[0f32; L]; 9];
+                for l in 0..len {
+                    let col = first + l;
+                    let (co, ci) = if flip { (col, r) } else { (r, col) };
+                    let kernel = &w[(co * cin + ci) * 9..][..9];
+                    for (t, kt) in k.iter_mut().enumerate() {
+                        kt[l] = kernel[if flip { 8 - t } else { t }];
+                    }
                 }
-                // G g: 4x3.
-                let mut gg = [[0f32; 3]; 4];
-                for x in 0..3 {
-                    let (a, b, c) = (k[x], k[3 + x], k[6 + x]);
-                    gg[0][x] = a;
-                    gg[1][x] = 0.5 * (a + b + c);
-                    gg[2][x] = 0.5 * (a - b + c);
-                    gg[3][x] = c;
+                // G g: A x 3, then (G g) Gᵀ: A x A.
+                let mut gg = [[[0f32; L]; 3]; 6];
+                for (row, g) in gg.iter_mut().zip(&V::G).take(a) {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v = dot3(g, [&k[x], &k[3 + x], &k[6 + x]]);
+                    }
                 }
-                // (G g) Gᵀ: 4x4.
-                for (i, [a, b, c]) in gg.into_iter().enumerate() {
-                    let u = [a, 0.5 * (a + b + c), 0.5 * (a - b + c), c];
-                    for (j, v) in u.into_iter().enumerate() {
-                        out[(4 * i + j) * cols + col] = v;
+                for (i, row) in gg.iter().enumerate().take(a) {
+                    for (j, g) in V::G.iter().enumerate().take(a) {
+                        let v = dot3(g, row.each_ref());
+                        let dst = &mut out[(a * i + j) * cols + first..];
+                        if len == L {
+                            dst[..L].copy_from_slice(&v);
+                        } else {
+                            for (d, v) in dst.iter_mut().zip(&v[..len]) {
+                                *d = *v;
+                            }
+                        }
                     }
                 }
             }
         });
 }
 
+/// `g · x` lane by lane, skipping the zero coefficients (constants where
+/// it is inlined).
+#[inline(always)]
+fn dot3(g: &[f32; 3], x: [&Lanes; 3]) -> Lanes {
+    let mut acc = [0f32; L];
+    for (&gk, xk) in g.iter().zip(x) {
+        if gk != 0.0 {
+            acc = add_k(&acc, gk, xk);
+        }
+    }
+    acc
+}
+
 /// `out[p]` `[rows, tiles] = taps[.][p]` `[rows, cols]` times `v[p]`
-/// `[cols, tiles]` for every position `p` (`taps` `[rows][POS][cols]`,
-/// `v` and `out` with rows `ld` apart), each GEMM whole on one thread, the
-/// positions on all threads when `parallel`.
+/// `[cols, tiles]` for every one of the `pos` positions `p` (`taps`
+/// `[rows][pos][cols]`, `v` and `out` with rows `ld` apart), each GEMM
+/// whole on one thread, the positions on all threads when `parallel`.
 fn products(
     taps: &[f32],
-    [rows, cols]: [usize; 2],
+    [pos, rows, cols]: [usize; 3],
     v: &[f32],
     t: &Tiles,
     out: &mut [f32],
@@ -229,59 +405,61 @@ fn products(
         let b = &v[p * cols * ld..][..cols * ld];
         let none = gemm::Parallelism::None;
         let shape = [rows, tiles, cols];
-        matmul_rows((m, ld), false, shape, a, (1, POS * cols), b, (1, ld), none);
+        matmul_rows((m, ld), false, shape, a, (1, pos * cols), b, (1, ld), none);
     };
-    each_chunk(&mut out[..POS * rows * ld], rows * ld, parallel, one);
+    each_chunk(&mut out[..pos * rows * ld], rows * ld, parallel, one);
 }
 
 /// `Aᵀ m A` of every tile of plane `plane` (image `plane / rows`, row
-/// `plane % rows`) of `m` `[POS][rows][ld]`, written to `out` `[h, w]`.
-fn transform_output(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
-    let ld = t.ld();
-    let tw = t.tw;
+/// `plane % rows`) of `m` `[A²][rows][ld]`, written to `out` `[h, w]`.
+fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
+    let (mt, a) = (V::M, V::A);
+    let (ld, per, tw) = (t.ld(), t.per_image(), t.tw);
     let (b, r) = (plane / rows, plane % rows);
-    // Aᵀ down the tiles' rows per column j, s[j] = m0 + m1 + m2 and
-    // d[j] = m1 - m2 - m3, then along them into the output pixels
-    // [[s0 + s1 + s2, s1 - s2 - s3], [d0 + d1 + d2, d1 - d2 - d3]].
-    let mut sd = vec![0f32; 8 * tw];
-    let mut line = vec![0f32; 4 * tw];
-    for ty in 0..t.th {
-        let first = r * ld + b * t.per_image() + ty * tw;
-        let at = |p: usize| &m[p * rows * ld + first..][..tw];
-        for (j, sd) in sd.chunks_exact_mut(2 * tw).enumerate() {
-            let (m0, m1, m2, m3) = (at(j), at(4 + j), at(8 + j), at(12 + j));
-            let (s, d) = sd.split_at_mut(tw);
-            for x in 0..tw {
-                s[x] = m0[x] + m1[x] + m2[x];
-                d[x] = m1[x] - m2[x] - m3[x];
+    // The plane's tiles cover `m th x m tw` pixels; rows and columns past
+    // `h x w` are dropped when it is copied out.
+    let wide = mt * tw;
+    with_scratch(mt * t.th * wide, |pixels| {
+        let mut v = [[0f32; L]; 36];
+        for first in (0..per).step_by(L) {
+            let len = L.min(per - first);
+            let at = r * ld + b * per + first;
+            // Each tile's first pixel.
+            let mut bases = [0usize; L];
+            for (l, base) in bases.iter_mut().enumerate().take(len) {
+                let tile = first + l;
+                *base = mt * ((tile / tw) * wide + tile % tw);
+            }
+            for (p, vp) in v.iter_mut().enumerate().take(a * a) {
+                vp.copy_from_slice(&m[p * rows * ld + at..][..L]);
+            }
+            // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
+            // (i, j) of each tile.
+            let mut s = [[[0f32; L]; 6]; 4];
+            for j in 0..a {
+                let [s0, s1, s2, s3] = s.each_mut();
+                let column = [&mut s0[j], &mut s1[j], &mut s2[j], &mut s3[j]];
+                V::at(std::array::from_fn(|i| &v[i * a + j]), column);
+            }
+            let mut y = [[0f32; L]; 4];
+            for (i, si) in s.iter().enumerate().take(mt) {
+                V::at(si.each_ref(), y.each_mut());
+                for (j, yj) in y.iter().enumerate().take(mt) {
+                    for (&y, base) in yj.iter().zip(bases).take(len) {
+                        pixels[base + i * wide + j] = y;
+                    }
+                }
             }
         }
-        let part = |j: usize, k: usize| &sd[(2 * j + k) * tw..][..tw];
-        let (l0, l1) = line.split_at_mut(2 * tw);
-        for (k, l) in [l0, l1].into_iter().enumerate() {
-            let (v0, v1, v2, v3) = (part(0, k), part(1, k), part(2, k), part(3, k));
-            let (pairs, _) = l.as_chunks_mut::<2>();
-            for (x, pair) in pairs[..tw].iter_mut().enumerate() {
-                *pair = [v0[x] + v1[x] + v2[x], v1[x] - v2[x] - v3[x]];
-            }
+        for line in pixels.chunks_exact(wide).take(t.h) {
+            out.copy(&line[..t.w]);
         }
-        let (l0, l1) = line.split_at(2 * tw);
-        out.copy(&l0[..t.w]);
-        if 2 * ty + 1 < t.h {
-            out.copy(&l1[..t.w]);
-        }
-    }
+    });
 }
 
-/// Tiles per block of images: a block's transformed input and products
-/// (`POS` values per tile and channel) stay in a core's L2 cache; the
-/// whole batch of the first stage at once was 16 MB of each and ran at
-/// memory speed.
-const BLOCK_TILES: usize = 256;
-
 /// Images per block, and the blocks of a batch of `n`.
-fn blocks(n: usize, per_image: usize) -> (usize, usize) {
-    let per = BLOCK_TILES.div_ceil(per_image.max(1)).clamp(1, n.max(1));
+fn blocks<V: Variant>(n: usize, per_image: usize) -> (usize, usize) {
+    let per = V::BLOCK_TILES.div_ceil(per_image.max(1)).clamp(1, n.max(1));
     (per, n.div_ceil(per))
 }
 
@@ -292,7 +470,7 @@ fn blocks(n: usize, per_image: usize) -> (usize, usize) {
 ///
 /// A batch of one block runs its transforms and GEMMs on all threads;
 /// several blocks run on all threads, each block on one.
-fn convolve(
+fn convolve<V: Variant>(
     x: &[f32],
     [n, c, h, wd]: [usize; 4],
     w: &[f32],
@@ -300,30 +478,30 @@ fn convolve(
     flip: bool,
 ) -> Vec<f32> {
     let rows = if flip { cin } else { cout };
-    let hw = h * wd;
-    let (per, count) = blocks(n, Tiles::new(1, h, wd).per_image());
+    let (hw, pos) = (h * wd, V::A * V::A);
+    let (per, count) = blocks::<V>(n, Tiles::new(1, h, wd, V::M).per_image());
     let one = count == 1;
     // Block `bi`'s output planes, `fill` taking each in turn.
     let block = |taps: &[f32], bi: usize, fill: &mut dyn FnMut(&Tiles, &[f32])| {
         let b0 = bi * per;
-        let t = Tiles::new(per.min(n - b0), h, wd);
+        let t = Tiles::new(per.min(n - b0), h, wd, V::M);
         let ld = t.ld();
-        with_scratch(POS * c * ld, |v| {
-            transform_input(&t, &x[b0 * c * hw..], c, v, one);
-            with_scratch(POS * rows * ld, |m| {
-                products(taps, [rows, c], v, &t, m, one);
+        with_scratch(pos * c * ld, |v| {
+            transform_input::<V>(&t, &x[b0 * c * hw..], c, v, one);
+            with_scratch(pos * rows * ld, |m| {
+                products(taps, [pos, rows, c], v, &t, m, one);
                 fill(&t, m);
             })
         })
     };
-    with_scratch(rows * POS * c, |taps| {
-        transform_weights(w, [cout, cin], flip, taps);
+    with_scratch(rows * pos * c, |taps| {
+        transform_weights::<V>(w, [cout, cin], flip, taps);
         let taps = &*taps;
         if one {
             let mut y = Vec::new();
             block(taps, 0, &mut |t, m| {
                 y = filled(n * rows * hw, hw, true, |plane, out| {
-                    transform_output(t, m, rows, plane, out);
+                    transform_output::<V>(t, m, rows, plane, out);
                 });
             });
             return y;
@@ -331,7 +509,7 @@ fn convolve(
         filled(n * rows * hw, per * rows * hw, true, |bi, out| {
             block(taps, bi, &mut |t, m| {
                 for plane in 0..t.n * rows {
-                    transform_output(t, m, rows, plane, out);
+                    transform_output::<V>(t, m, rows, plane, out);
                 }
             });
         })
@@ -340,14 +518,28 @@ fn convolve(
 
 /// The forward: `x` `[n, cin, h, w]` with `w` `[cout, cin, 3, 3]`, padding
 /// 1: `[n, cout, h, w]`.
-pub fn forward(x: &[f32], x_dims: [usize; 4], w: &[f32], cout: usize) -> Vec<f32> {
-    convolve(x, x_dims, w, [cout, x_dims[1]], false)
+pub fn forward(alg: Algorithm, x: &[f32], x_dims: [usize; 4], w: &[f32], cout: usize) -> Vec<f32> {
+    let channels = [cout, x_dims[1]];
+    match alg {
+        Algorithm::F2 => convolve::<F2>(x, x_dims, w, channels, false),
+        Algorithm::F4 => convolve::<F4>(x, x_dims, w, channels, false),
+    }
 }
 
 /// The input gradient `[n, cin, h, w]` from the output gradient `dy`
 /// `[n, cout, h, w]` and the weights `w` `[cout, cin, 3, 3]`.
-pub fn input_grad(w: &[f32], dy: &[f32], [n, cin, h, wd]: [usize; 4], cout: usize) -> Vec<f32> {
-    convolve(dy, [n, cout, h, wd], w, [cout, cin], true)
+pub fn input_grad(
+    alg: Algorithm,
+    w: &[f32],
+    dy: &[f32],
+    [n, cin, h, wd]: [usize; 4],
+    cout: usize,
+) -> Vec<f32> {
+    let dims = [n, cout, h, wd];
+    match alg {
+        Algorithm::F2 => convolve::<F2>(dy, dims, w, [cout, cin], true),
+        Algorithm::F4 => convolve::<F4>(dy, dims, w, [cout, cin], true),
+    }
 }
 
 #[cfg(test)]
@@ -390,9 +582,11 @@ mod tests {
             .collect()
     }
 
-    /// Forward and input gradient (synthetic values) against the direct
-    /// convolution and its adjoint, for even and odd sizes (odd ones leave
-    /// half-empty tiles), single-pixel planes and batches of several blocks.
+    /// Forward and input gradient of both algorithms (synthetic values)
+    /// against the direct convolution and its adjoint, for sizes that fill
+    /// the tiles and ones that leave them partly empty, single-pixel
+    /// planes, tile rows shorter and longer than the [`L`] lanes, and
+    /// batches of several blocks.
     #[test]
     fn transforms_match_the_direct_convolution() {
         for (n, cin, cout, h, w) in [
@@ -400,26 +594,32 @@ mod tests {
             (3, 5, 2, 5, 7),
             (1, 2, 3, 1, 1),
             (2, 4, 3, 2, 3),
+            (2, 3, 2, 9, 40),
             // Batches of several blocks (`BLOCK_TILES`), the last one short.
             (5, 2, 3, 16, 16),
             (9, 3, 2, 12, 11),
+            (3, 2, 2, 36, 34),
         ] {
             let x = values(n * cin * h * w, 1);
             let k = values(cout * cin * 9, 2);
             let dy = values(n * cout * h * w, 3);
-            let case = format!("{n}x{cin}x{h}x{w} -> {cout}");
             let dims = [n, cin, h, w];
             let (mut want_y, mut want_dx) = (vec![0f64; dy.len()], vec![0f64; x.len()]);
             each_product(dims, cout, |xi, ki, yi| {
                 want_y[yi] += x[xi] as f64 * k[ki] as f64;
                 want_dx[xi] += dy[yi] as f64 * k[ki] as f64;
             });
-            let f32s = |v: Vec<f64>| -> Vec<f32> { v.into_iter().map(|v| v as f32).collect() };
-            let e = largest_difference(&forward(&x, dims, &k, cout), &f32s(want_y));
-            assert!(e < 1e-5, "forward off by {e}, {case}");
-            let dx = input_grad(&k, &dy, dims, cout);
-            let e = largest_difference(&dx, &f32s(want_dx));
-            assert!(e < 1e-5, "input gradient off by {e}, {case}");
+            let f32s = |v: &[f64]| -> Vec<f32> { v.iter().map(|&v| v as f32).collect() };
+            // F(4x4)'s larger coefficients cost a few more units in the
+            // last place; a wrong coefficient or index is off by O(1).
+            for (alg, tolerance) in [(Algorithm::F2, 1e-5), (Algorithm::F4, 4e-5)] {
+                let case = format!("{alg:?} {n}x{cin}x{h}x{w} -> {cout}");
+                let e = largest_difference(&forward(alg, &x, dims, &k, cout), &f32s(&want_y));
+                assert!(e < tolerance, "forward off by {e}, {case}");
+                let dx = input_grad(alg, &k, &dy, dims, cout);
+                let e = largest_difference(&dx, &f32s(&want_dx));
+                assert!(e < tolerance, "input gradient off by {e}, {case}");
+            }
         }
     }
 }
