@@ -18,7 +18,8 @@
 //!
 //! [`super::conv`] takes F(4x4) for images of 8 pixels a side and more and
 //! F(2x2) for 4 to 7. Alternating on the face-crop network's layers (batch
-//! 16, 2 cores), F(4x4) ran the 32x32 ones 1.6x faster than shifted GEMMs,
+//! 16, 2 cores), F(4x4) ran the 32x32 ones 1.6x faster than the shifted GEMMs
+//! (one GEMM per kernel position over a padded image copy) they replaced,
 //! and the 16x16 and 8x8 ones 1.2-1.3x faster than F(2x2); on the 4x4 ones
 //! F(2x2) stays ahead (one tile an image: 36 positions for 16 pixels).
 //!
@@ -416,8 +417,9 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
     let (mt, a) = (V::M, V::A);
     let (ld, per, tw) = (t.ld(), t.per_image(), t.tw);
     let (b, r) = (plane / rows, plane % rows);
-    // The plane's tiles cover `m th x m tw` pixels; rows and columns past
-    // `h x w` are dropped when it is copied out.
+    // The plane's tiles cover `m th x m tw` pixels, written tile by tile
+    // into a scratch plane and then copied out row by row (`Fill` only
+    // appends), dropping the rows and columns past `h x w`.
     let wide = mt * tw;
     with_scratch(mt * t.th * wide, |pixels| {
         let mut v = [[0f32; L]; 36];
