@@ -8,7 +8,11 @@ Adam with the paper's settings (beta1 0.5, beta2 0.999, eps 1e-10, weight
 decay 1e-7). Prints one JSON line per model kind: the best of ROUNDS timed
 rounds (3 unless given).
 
+With `eval`, times inference instead (eval mode, no autograd) on the batches
+the ort side of the benchmark feeds: 64 frames, so 128 eye crops or 64 faces.
+
 usage: python torch_resnet.py STEPS THREADS [ROUNDS]
+       python torch_resnet.py eval THREADS [ROUNDS]
 """
 
 import json
@@ -102,7 +106,38 @@ def rate(channels, h, w, outputs, steps, rounds, batch=16):
     return best
 
 
+def eval_rate(channels, h, w, outputs, crops, rounds, seconds=2.0):
+    torch.manual_seed(0)
+    net = ResNet18(channels, outputs).eval()
+    x = torch.rand(crops, channels, h, w)
+    best = 0.0
+    with torch.inference_mode():
+        net(x)  # warm-up
+        for _ in range(rounds):
+            n, t = 0, time.perf_counter()
+            while time.perf_counter() - t < seconds:
+                net(x)
+                n += crops
+            best = max(best, n / (time.perf_counter() - t))
+    return best
+
+
+def main_eval():
+    threads = int(sys.argv[2]) if len(sys.argv) > 2 else 2
+    rounds = int(sys.argv[3]) if len(sys.argv) > 3 else ROUNDS
+    torch.set_num_threads(threads)
+    for kind, shape, outputs, crops in (
+        ("blink", (1, 16, 40), 1, 128),
+        ("special", (3, 128, 128), 2, 64),
+    ):
+        r = eval_rate(*shape, outputs, crops, rounds)
+        print(json.dumps({"kind": kind, "eval_crops_per_s": r, "torch": torch.__version__}))
+        sys.stdout.flush()
+
+
 def main():
+    if len(sys.argv) > 1 and sys.argv[1] == "eval":
+        return main_eval()
     steps = int(sys.argv[1]) if len(sys.argv) > 1 else 20
     threads = int(sys.argv[2]) if len(sys.argv) > 2 else 2
     rounds = int(sys.argv[3]) if len(sys.argv) > 3 else ROUNDS

@@ -4,9 +4,9 @@
 //! decodes it with the face stage, reads its eye and face crops, then prints
 //! in one run: training crops/s of the full ResNet-18 (width 64, batch 16,
 //! Adam, augmentation on) on burn's flex CPU backend for each model kind, and
-//! inference crops/s of the exported ONNX model through ONNX Runtime. The
-//! same network trains in PyTorch on the CPU in the same run, as the
-//! reference, in rounds that alternate with burn's (benches/torch_resnet.py, in the venv scripts/torch-venv.sh
+//! inference crops/s of the exported ONNX model through ONNX Runtime, in the
+//! form `facereel train` writes and as trained. The same network trains and
+//! evaluates in PyTorch on the CPU in the same run, as the reference, in rounds that alternate with burn's (benches/torch_resnet.py, in the venv scripts/torch-venv.sh
 //! makes once: about 5 GB from PyPI; `FACEREEL_BENCH_NO_TORCH=1` skips it).
 
 use facereel::catalog::Catalog;
@@ -16,7 +16,7 @@ use facereel::models::infer::{Classifier, KIND_KEY};
 use facereel::models::kind::ModelKind;
 use facereel::train::fit::{throughput, TrainConfig};
 use facereel::train::net::{BlinkPair, NetShape, ResNet18};
-use facereel::train::onnx::{export, Exportable};
+use facereel::train::onnx::{export_as, Exportable, Form};
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -31,23 +31,27 @@ const EPOCH: f64 = 17_000.0;
 /// would carry that drift.
 const ROUNDS: usize = 3;
 
-/// PyTorch's training crops/s per model kind over one timed round, or why
-/// there are none.
-fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
-    let args = [steps.to_string(), threads.to_string(), "1".to_string()];
-    let out = common::torch_script("torch_resnet.py", &args)?;
+/// What benches/torch_resnet.py prints under `key` per model kind, run
+/// with `args`, or why there is nothing.
+fn torch_figures(args: &[String], key: &str) -> Result<HashMap<String, f64>, String> {
+    let out = common::torch_script("torch_resnet.py", args)?;
     let mut rates = HashMap::new();
     for line in out.lines() {
         let v: serde_json::Value = serde_json::from_str(line).map_err(|e| e.to_string())?;
-        if let (Some(k), Some(r)) = (v["kind"].as_str(), v["crops_per_s"].as_f64()) {
+        if let (Some(k), Some(r)) = (v["kind"].as_str(), v[key].as_f64()) {
             rates.insert(k.to_string(), r);
         }
     }
     Ok(rates)
 }
 
+/// PyTorch's training crops/s per model kind over one timed round.
+fn torch_rates(steps: usize, threads: usize) -> Result<HashMap<String, f64>, String> {
+    let args = [steps.to_string(), threads.to_string(), "1".to_string()];
+    torch_figures(&args, "crops_per_s")
+}
+
 fn main() {
-    use burn::module::Module;
     let dir = tempfile::tempdir().unwrap();
     let db = sample_catalog(dir.path(), Some(&["--no-iris"]));
     let cores = std::thread::available_parallelism()
@@ -150,37 +154,72 @@ fn main() {
         Err(why) => println!("(PyTorch: {why})"),
     }
     println!();
+    eval_through_ort(&db, dir.path(), cores);
+}
+
+/// Seconds per timed evaluation round.
+const EVAL_SECONDS: f64 = 2.0;
+
+/// Crops/s of `model` over `frames` frames of `pixels`, over one round.
+fn ort_rate(model: &mut Classifier, pixels: &[u8], frames: usize) -> f64 {
+    model.predict(pixels, frames).unwrap();
+    let mut n = 0usize;
+    let t = Instant::now();
+    while t.elapsed().as_secs_f64() < EVAL_SECONDS {
+        model.predict(pixels, frames).unwrap();
+        n += frames;
+    }
+    let crops = if model.kind == ModelKind::Blink { 2 } else { 1 };
+    (crops * n) as f64 / t.elapsed().as_secs_f64()
+}
+
+/// PyTorch's evaluation crops/s per model kind over one round.
+fn torch_eval_rates(threads: usize) -> Result<HashMap<String, f64>, String> {
+    let args = ["eval".to_string(), threads.to_string(), "1".to_string()];
+    torch_figures(&args, "eval_crops_per_s")
+}
+
+/// Evaluation crops/s of the exported model through ONNX Runtime, in the
+/// form `facereel train` writes and as trained, beside PyTorch's inference
+/// on the same batches, in alternating rounds.
+fn eval_through_ort(db: &std::path::Path, dir: &std::path::Path, cores: usize) {
+    use burn::module::Module;
+    // (kind, model files of both forms, 64 frames of real crops)
+    let mut cases = Vec::new();
     for kind in [ModelKind::Blink, ModelKind::Special] {
         let device = burn::tensor::Device::flex();
-        let shape = match kind {
-            ModelKind::Blink => NetShape {
-                channels: 1,
-                outputs: 1,
-                width: 64,
-            },
-            ModelKind::Special => NetShape {
-                channels: 3,
-                outputs: 2,
-                width: 64,
-            },
+        let (channels, outputs) = match kind {
+            ModelKind::Blink => (1, 1),
+            ModelKind::Special => (3, 2),
+        };
+        let shape = NetShape {
+            channels,
+            outputs,
+            width: 64,
         };
         let net = ResNet18::new(shape, &device).valid();
         let props = [(KIND_KEY.to_string(), kind.name().to_string())];
-        let bytes = match kind {
-            ModelKind::Blink => export(Exportable::Blink(&BlinkPair { eye: net }), kind, &props),
-            ModelKind::Special => export(Exportable::Special(&net), kind, &props),
-        }
-        .unwrap();
-        let path = dir.path().join(format!("{kind}.onnx"));
-        std::fs::write(&path, &bytes).unwrap();
+        let paths = [Form::Inference, Form::AsTrained].map(|form| {
+            let bytes = match kind {
+                ModelKind::Blink => {
+                    let pair = BlinkPair { eye: net.clone() };
+                    export_as(Exportable::Blink(&pair), kind, &props, form)
+                }
+                ModelKind::Special => export_as(Exportable::Special(&net), kind, &props, form),
+            }
+            .unwrap();
+            let path = dir.join(format!("{kind}-{form:?}.onnx"));
+            std::fs::write(&path, &bytes).unwrap();
+            path
+        });
         let labels: [&str; 3] = match kind {
             ModelKind::Blink => ["closed", "open", "open"],
             ModelKind::Special => ["sneer", "puff", "puff"],
         };
         for (clip, label) in ["1", "2", "3"].iter().zip(labels) {
-            run(&db, &["label", clip, label]);
+            run(db, &["label", clip, label]);
         }
-        let cat = Catalog::open(&db).unwrap();
+        let cat = Catalog::open(db).unwrap();
         let set = from_catalog(
             &cat,
             kind,
@@ -189,29 +228,69 @@ fn main() {
             &mut |_, _| {},
         )
         .unwrap();
-        for threads in [1, cores] {
-            let mut model = Classifier::load(&path, Some(kind), threads).unwrap();
-            let frames = 64.min(set.samples.len());
-            let pixels: Vec<u8> = set.samples[..frames]
-                .iter()
-                .flat_map(|s| s.pixels.iter().copied())
-                .collect();
-            model.predict(&pixels, frames).unwrap();
-            let mut n = 0usize;
-            let t = Instant::now();
-            while t.elapsed().as_secs_f64() < 3.0 {
-                model.predict(&pixels, frames).unwrap();
-                n += frames;
+        let frames = 64.min(set.samples.len());
+        let pixels: Vec<u8> = set.samples[..frames]
+            .iter()
+            .flat_map(|s| s.pixels.iter().copied())
+            .collect();
+        cases.push((kind, paths, pixels, frames));
+    }
+    println!(
+        "{:<38} {:>8} {:>10} {:>8} {:>12} {:>12}",
+        "", "ort", "as trained", "PyTorch", "ort/trained", "ort/PyTorch"
+    );
+    let mut torch_note = None;
+    for threads in [1, cores] {
+        // best crops/s per case: [ort, ort as trained, PyTorch]
+        let mut best = vec![[0f64; 3]; cases.len()];
+        let mut torch: Result<(), String> = Ok(());
+        for _ in 0..ROUNDS {
+            for (i, (kind, paths, pixels, frames)) in cases.iter().enumerate() {
+                for (form, path) in paths.iter().enumerate() {
+                    let mut model = Classifier::load(path, Some(*kind), threads).unwrap();
+                    best[i][form] = best[i][form].max(ort_rate(&mut model, pixels, *frames));
+                }
             }
-            let fps = n as f64 / t.elapsed().as_secs_f64();
-            let (crops, unit) = match kind {
-                ModelKind::Blink => (2.0 * fps, "eye crops/s"),
-                ModelKind::Special => (fps, "face crops/s"),
+            if torch.is_ok() {
+                match torch_eval_rates(threads) {
+                    Ok(rates) => {
+                        for (i, (kind, ..)) in cases.iter().enumerate() {
+                            let r = rates.get(kind.name()).copied().unwrap_or(0.0);
+                            best[i][2] = best[i][2].max(r);
+                        }
+                    }
+                    Err(why) => torch = Err(why),
+                }
+            }
+        }
+        for (i, (kind, ..)) in cases.iter().enumerate() {
+            let unit = match kind {
+                ModelKind::Blink => "eye crops/s",
+                ModelKind::Special => "face crops/s",
             };
-            println!(
-                "eval {kind} through ort, {threads} thread{}: {crops:.0} {unit} ({fps:.0} frames/s, batch {frames} frames)",
+            let what = format!(
+                "eval {kind}, {threads} thread{} ({unit})",
                 if threads == 1 { "" } else { "s" }
             );
+            let [ort, trained, py] = best[i];
+            let (py, vs_py) = if py > 0.0 {
+                (format!("{py:.0}"), format!("{:.2}x", ort / py))
+            } else {
+                ("-".to_string(), "-".to_string())
+            };
+            println!(
+                "{what:<38} {ort:>8.0} {trained:>10.0} {py:>8} {:>12} {vs_py:>12}",
+                format!("{:.2}x", ort / trained)
+            );
         }
+        if let Err(why) = torch {
+            torch_note = Some(why);
+        }
+    }
+    println!(
+        "(batch 64 frames: 128 eye crops or 64 faces; best of {ROUNDS} rounds of {EVAL_SECONDS} s, alternating; ort: the form `facereel train` writes; as trained: one Conv per convolution; PyTorch: the same network in eval mode, benches/torch_resnet.py)"
+    );
+    if let Some(why) = torch_note {
+        println!("(PyTorch: {why})");
     }
 }

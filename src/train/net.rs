@@ -8,6 +8,11 @@
 //! (1x16x40) and gives that eye's closure; [`BlinkPair`] runs it over the
 //! subject's left eye and mirrored right eye of a frame and gives
 //! `[blink_left, blink_right]`, which is what the exported ONNX model does.
+//!
+//! The network is generic over how a convolution runs ([`Convolution`]):
+//! trained and checkpointed with burn's `Conv2d` ([`ResNet18`]), exported
+//! with the forms of `train::inference`, which [`ResNet::map_convs`] builds
+//! from the trained weights.
 
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -63,6 +68,28 @@ fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         }
         _ => conv.forward(x),
     }
+}
+
+/// How a layer of the network convolves: given `[n, c, h, w]`, the next
+/// feature map.
+pub trait Convolution {
+    fn apply(&self, x: Tensor<4>) -> Tensor<4>;
+}
+
+impl Convolution for Conv2d {
+    fn apply(&self, x: Tensor<4>) -> Tensor<4> {
+        conv_forward(self, x)
+    }
+}
+
+/// `[h, w]` of what `conv` makes of an `input`-sized map (the network's
+/// convolutions pad every side alike).
+pub fn conv_output(conv: &Conv2d, input: [usize; 2]) -> [usize; 2] {
+    let pad = match conv.padding {
+        PaddingConfig2d::Explicit(p, ..) => p,
+        _ => 0,
+    };
+    std::array::from_fn(|i| (input[i] + 2 * pad - conv.kernel_size[i]) / conv.stride[i] + 1)
 }
 
 /// Batch norm, then `residual` added, then Leaky ReLU where `activate`.
@@ -143,22 +170,22 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Co
 }
 
 #[derive(Module, Debug)]
-pub struct Downsample {
-    conv: Conv2d,
+pub struct Downsample<C> {
+    conv: C,
     bn: BatchNorm,
 }
 
 #[derive(Module, Debug)]
-pub struct BasicBlock {
-    conv1: Conv2d,
+pub struct BasicBlock<C> {
+    conv1: C,
     bn1: BatchNorm,
-    conv2: Conv2d,
+    conv2: C,
     bn2: BatchNorm,
-    downsample: Option<Downsample>,
+    downsample: Option<Downsample<C>>,
 }
 
-impl BasicBlock {
-    fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> BasicBlock {
+impl BasicBlock<Conv2d> {
+    fn new(cin: usize, cout: usize, stride: usize, device: &Device) -> Self {
         BasicBlock {
             conv1: conv(cin, cout, 3, stride, device),
             bn1: BatchNormConfig::new(cout).init(device),
@@ -170,19 +197,16 @@ impl BasicBlock {
             }),
         }
     }
+}
 
+impl<C: Convolution> BasicBlock<C> {
     fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let identity = match &self.downsample {
-            Some(d) => norm(&d.bn, conv_forward(&d.conv, x.clone()), None, false),
+            Some(d) => norm(&d.bn, d.conv.apply(x.clone()), None, false),
             None => x.clone(),
         };
-        let out = norm(&self.bn1, conv_forward(&self.conv1, x), None, true);
-        norm(
-            &self.bn2,
-            conv_forward(&self.conv2, out),
-            Some(identity),
-            true,
-        )
+        let out = norm(&self.bn1, self.conv1.apply(x), None, true);
+        norm(&self.bn2, self.conv2.apply(out), Some(identity), true)
     }
 }
 
@@ -196,15 +220,18 @@ pub struct NetShape {
 }
 
 #[derive(Module, Debug)]
-pub struct ResNet18 {
-    conv1: Conv2d,
+pub struct ResNet<C> {
+    conv1: C,
     bn1: BatchNorm,
     maxpool: MaxPool2d,
-    blocks: Vec<BasicBlock>,
+    blocks: Vec<BasicBlock<C>>,
     avgpool: AdaptiveAvgPool2d,
     fc1: Linear,
     fc2: Linear,
 }
+
+/// The network as trained and checkpointed.
+pub type ResNet18 = ResNet<Conv2d>;
 
 impl ResNet18 {
     pub fn new(shape: NetShape, device: &Device) -> ResNet18 {
@@ -237,9 +264,68 @@ impl ResNet18 {
         }
     }
 
+    /// The same network, its other layers cloned, with every convolution
+    /// made over by `f`, which is given the convolution and the `[h, w]` of
+    /// its input when the network's input is `input`.
+    pub fn map_convs<D>(
+        &self,
+        input: [usize; 2],
+        mut f: impl FnMut(&Conv2d, [usize; 2]) -> D,
+    ) -> ResNet<D> {
+        let stem = conv_output(&self.conv1, input);
+        let [k, s, p] = [
+            self.maxpool.kernel_size[0],
+            self.maxpool.stride[0],
+            match self.maxpool.padding {
+                PaddingConfig2d::Explicit(p, ..) => p,
+                _ => 0,
+            },
+        ];
+        let mut hw = stem.map(|d| (d + 2 * p - k) / s + 1);
+        let mut blocks = Vec::with_capacity(self.blocks.len());
+        for b in &self.blocks {
+            let mid = conv_output(&b.conv1, hw);
+            blocks.push(BasicBlock {
+                conv1: f(&b.conv1, hw),
+                bn1: b.bn1.clone(),
+                conv2: f(&b.conv2, mid),
+                bn2: b.bn2.clone(),
+                downsample: b.downsample.as_ref().map(|d| Downsample {
+                    conv: f(&d.conv, hw),
+                    bn: d.bn.clone(),
+                }),
+            });
+            hw = conv_output(&b.conv2, mid);
+        }
+        ResNet {
+            conv1: f(&self.conv1, input),
+            bn1: self.bn1.clone(),
+            maxpool: self.maxpool.clone(),
+            blocks,
+            avgpool: self.avgpool.clone(),
+            fc1: self.fc1.clone(),
+            fc2: self.fc2.clone(),
+        }
+    }
+}
+
+impl<C> ResNet<C> {
+    /// Every convolution, stem first, each block's in turn (its first,
+    /// second, then the downsample).
+    pub fn convs(&self) -> Vec<&C> {
+        let mut all = vec![&self.conv1];
+        for b in &self.blocks {
+            all.extend([&b.conv1, &b.conv2]);
+            all.extend(b.downsample.as_ref().map(|d| &d.conv));
+        }
+        all
+    }
+}
+
+impl<C: Convolution> ResNet<C> {
     /// `[n, channels, h, w]` in [0, 1] -> `[n, outputs]` in (0, 1).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let stem = norm(&self.bn1, conv_forward(&self.conv1, x), None, true);
+        let stem = norm(&self.bn1, self.conv1.apply(x), None, true);
         let mut x = pool_forward(&self.maxpool, stem);
         for b in &self.blocks {
             x = b.forward(x);
@@ -253,11 +339,11 @@ impl ResNet18 {
 /// the right eye mirrored) -> `[n, 2]` (`blink_left`, `blink_right`). One
 /// eye network serves both eyes, so the pair is folded into the batch.
 #[derive(Module, Debug)]
-pub struct BlinkPair {
-    pub eye: ResNet18,
+pub struct BlinkPair<C = Conv2d> {
+    pub eye: ResNet<C>,
 }
 
-impl BlinkPair {
+impl<C: Convolution> BlinkPair<C> {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [n, _, h, w] = x.dims();
         // Two steps, so that ONNX export can tell every dimension's origin

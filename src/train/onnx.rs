@@ -1,5 +1,6 @@
 //! ONNX export of a trained network with burn-onnx, with a dynamic batch
-//! axis, then labelled with `metadata_props`.
+//! axis, in the form ONNX Runtime runs fastest ([`Form`]), then labelled
+//! with `metadata_props`.
 //!
 //! burn-onnx 0.22 leaves a BatchNorm model unusable for burn's own forward
 //! pass once it has been captured ("Cannot move a tensor from a capture
@@ -7,10 +8,13 @@
 //! whatever burn outputs they need first.
 
 use anyhow::{anyhow, Result};
+use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use burn_onnx::export::{AxisSpec, InputSpec, OnnxExporter};
 
-use super::net::{BlinkPair, ResNet18};
+use super::inference;
+use super::net::{BlinkPair, ResNet, ResNet18};
+use super::onnx_fuse;
 use crate::models::kind::ModelKind;
 use crate::models::onnx_meta;
 
@@ -20,9 +24,59 @@ pub enum Exportable<'a> {
     Special(&'a ResNet18),
 }
 
-/// Serialized ONNX bytes of `net` (inference mode) with `props` appended as
-/// `metadata_props`.
+/// What the exported graph is made of. Both forms compute the same function
+/// of the same weights.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Form {
+    /// As trained: one `Conv` per convolution, and Leaky ReLU as burn-onnx
+    /// writes it (four nodes).
+    AsTrained,
+    /// For ONNX Runtime to run fast: the convolutions over the tiniest maps
+    /// as matrix products over the batch (`train::inference`), and Leaky
+    /// ReLU as one node (`train::onnx_fuse`). What `facereel train` writes.
+    Inference,
+}
+
+/// Serialized ONNX bytes of `net` (inference mode, [`Form::Inference`])
+/// with `props` appended as `metadata_props`.
 pub fn export(net: Exportable<'_>, kind: ModelKind, props: &[(String, String)]) -> Result<Vec<u8>> {
+    export_as(net, kind, props, Form::Inference)
+}
+
+/// [`export`] in the given form.
+pub fn export_as(
+    net: Exportable<'_>,
+    kind: ModelKind,
+    props: &[(String, String)],
+    form: Form,
+) -> Result<Vec<u8>> {
+    let [_, h, w] = kind.input_chw();
+    let model = match (net, form) {
+        (Exportable::Blink(m), Form::AsTrained) => trace(m, kind, BlinkPair::forward),
+        (Exportable::Blink(m), Form::Inference) => {
+            let pair = BlinkPair {
+                eye: inference::for_inference(&m.eye, [h, w]),
+            };
+            trace(&pair, kind, BlinkPair::forward)
+        }
+        (Exportable::Special(m), Form::AsTrained) => trace(m, kind, ResNet::forward),
+        (Exportable::Special(m), Form::Inference) => {
+            trace(&inference::for_inference(m, [h, w]), kind, ResNet::forward)
+        }
+    }?;
+    let bytes = match form {
+        Form::AsTrained => model,
+        Form::Inference => onnx_fuse::fuse_leaky_relu(&model)?.0,
+    };
+    Ok(onnx_meta::with_props(bytes, props))
+}
+
+/// The ONNX bytes of `forward` over `module`, with a dynamic batch axis.
+fn trace<M: Module>(
+    module: &M,
+    kind: ModelKind,
+    forward: fn(&M, Tensor<4>) -> Tensor<2>,
+) -> Result<Vec<u8>> {
     let device = Device::flex();
     let [c, h, w] = kind.input_chw();
     // Two traces with different batch sizes tell the batch axis from constants.
@@ -34,17 +88,10 @@ pub fn export(net: Exportable<'_>, kind: ModelKind, props: &[(String, String)]) 
         AxisSpec::Static,
         AxisSpec::Static,
     ])];
-    let exporter = OnnxExporter::new();
-    let model = match net {
-        Exportable::Blink(m) => {
-            exporter.export_dynamic(m, sample, validation, &specs, BlinkPair::forward)
-        }
-        Exportable::Special(m) => {
-            exporter.export_dynamic(m, sample, validation, &specs, ResNet18::forward)
-        }
-    }
-    .map_err(|e| anyhow!("ONNX export failed: {e}"))?;
-    Ok(onnx_meta::with_props(model.into_bytes(), props))
+    OnnxExporter::new()
+        .export_dynamic(module, sample, validation, &specs, forward)
+        .map(|m| m.into_bytes())
+        .map_err(|e| anyhow!("ONNX export failed: {e}"))
 }
 
 /// How far ONNX Runtime's outputs may be from burn's before an exported
@@ -87,6 +134,23 @@ mod tests {
     use burn::module::Module;
     use burn::tensor::TensorData;
 
+    /// How many nodes of each op type a serialized model has.
+    fn op_counts(bytes: &[u8]) -> std::collections::HashMap<String, usize> {
+        use onnx_ir::{Message, ModelProto};
+        let model = ModelProto::parse_from_bytes(bytes).unwrap();
+        let mut counts = std::collections::HashMap::new();
+        for n in &model.graph.node {
+            *counts.entry(n.op_type.clone()).or_default() += 1;
+        }
+        counts
+    }
+
+    /// Both forms of an eye model run in ort as burn runs the trained
+    /// network (synthetic weights and pixels), for a batch size neither
+    /// trace saw; the inference form has the rewrites it is for: 7 of the
+    /// 20 convolutions as matrix products (one per output pixel: 3 x 3 on
+    /// the 1x3 stage, 4 x 2 on the 1x2 one, besides the head's two), and
+    /// 18 Leaky ReLUs as single nodes.
     #[test]
     fn blink_pair_exports_with_a_dynamic_batch_and_matches_ort() {
         let device = Device::flex();
@@ -112,26 +176,49 @@ mod tests {
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
-        let bytes = export(
-            Exportable::Blink(&pair),
-            ModelKind::Blink,
-            &[(KIND_KEY.to_string(), "blink".to_string())],
-        )
-        .unwrap();
+        let spread = burn_out
+            .iter()
+            .fold(0f32, |m, v| m.max((v - burn_out[0]).abs()));
+        assert!(spread > 1e-4, "the outputs hardly differ: {burn_out:?}");
         let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("b.onnx");
-        std::fs::write(&path, bytes).unwrap();
-        let mut c = Classifier::load(&path, None, 1).unwrap();
-        let ort_out = c.predict(&pixels, n).unwrap();
-        for (i, p) in ort_out.iter().enumerate() {
-            for k in 0..2 {
-                let d = (p[k] - burn_out[i * 2 + k]).abs();
-                assert!(
-                    d < 1e-5,
-                    "sample {i} output {k}: {} vs {}",
-                    p[k],
-                    burn_out[i * 2 + k]
-                );
+        for form in [Form::Inference, Form::AsTrained] {
+            let bytes = export_as(
+                Exportable::Blink(&pair),
+                ModelKind::Blink,
+                &[(KIND_KEY.to_string(), "blink".to_string())],
+                form,
+            )
+            .unwrap();
+            let ops = op_counts(&bytes);
+            let count = |op: &str| ops.get(op).copied().unwrap_or(0);
+            let expected = match form {
+                Form::Inference => [13, 19, 18, 0],
+                Form::AsTrained => [20, 2, 0, 18],
+            };
+            assert_eq!(
+                [
+                    count("Conv"),
+                    count("MatMul"),
+                    count("LeakyRelu"),
+                    count("Relu")
+                ],
+                expected,
+                "{form:?}: {ops:?}"
+            );
+            let path = dir.path().join(format!("{form:?}.onnx"));
+            std::fs::write(&path, bytes).unwrap();
+            let mut c = Classifier::load(&path, None, 1).unwrap();
+            let ort_out = c.predict(&pixels, n).unwrap();
+            for (i, p) in ort_out.iter().enumerate() {
+                for k in 0..2 {
+                    let d = (p[k] - burn_out[i * 2 + k]).abs();
+                    assert!(
+                        d < 1e-5,
+                        "{form:?} sample {i} output {k}: {} vs {}",
+                        p[k],
+                        burn_out[i * 2 + k]
+                    );
+                }
             }
         }
     }
