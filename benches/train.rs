@@ -236,7 +236,7 @@ fn eval_through_ort(db: &std::path::Path, dir: &std::path::Path, cores: usize) {
         cases.push((kind, paths, pixels, frames));
     }
     println!(
-        "{:<38} {:>8} {:>10} {:>8} {:>12} {:>12}",
+        "{:<38} {:>8} {:>12} {:>9} {:>12} {:>12}",
         "", "ort", "as trained", "PyTorch", "ort/trained", "ort/PyTorch"
     );
     let mut torch_note = None;
@@ -279,7 +279,7 @@ fn eval_through_ort(db: &std::path::Path, dir: &std::path::Path, cores: usize) {
                 ("-".to_string(), "-".to_string())
             };
             println!(
-                "{what:<38} {ort:>8.0} {trained:>10.0} {py:>8} {:>12} {vs_py:>12}",
+                "{what:<38} {ort:>8.0} {trained:>12.0} {py:>9} {:>12} {vs_py:>12}",
                 format!("{:.2}x", ort / trained)
             );
         }
