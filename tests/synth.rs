@@ -71,7 +71,7 @@ fn synth_is_reproducible_keeps_the_rules_and_replaces_atomically() {
     // No footage to measure the landmark noise on: the default level, said so.
     assert_eq!(m["noise"]["nme"], Noise::default().nme);
     let from = m["noise"]["from"].as_str().unwrap();
-    assert!(from.starts_with("the default"), "{from}");
+    assert!(from.starts_with("the default: fewer than"), "{from}");
     let ch = Character::default_character().unwrap();
     assert_eq!(m["character"]["sha256"], ch.hash());
     assert_eq!(m["pose"]["kind"], "default");

@@ -116,8 +116,13 @@ fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, St
             "--noise-nme".into(),
         ));
     }
-    let measured = footage.and_then(|f| jitter::measure(&f.runs));
-    Ok(match measured {
+    let Some(footage) = footage else {
+        return Ok((
+            Noise::default(),
+            "the default: no catalog to measure it on".into(),
+        ));
+    };
+    Ok(match jitter::measure(&footage.runs) {
         Some(m) => {
             let from = format!(
                 "measured on the catalog: {} triples of consecutive pictures",
@@ -128,7 +133,7 @@ fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, St
         None => (
             Noise::default(),
             format!(
-                "the default (fewer than {} consecutive face pictures in the catalog to measure)",
+                "the default: fewer than {} consecutive face pictures in the catalog to measure",
                 jitter::MIN_TRIPLES
             ),
         ),
@@ -173,7 +178,7 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
     let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
     let gen = Generator::new(character, poses, Camera::default(), noise)?;
     eprintln!(
-        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} from {noise_from}, into {}",
+        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} ({noise_from}), into {}",
         a.samples,
         gen.character.name,
         gen.character.blendshapes.len(),
@@ -212,4 +217,25 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         );
     }
     Ok(0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_noise_says_where_it_came_from() {
+        let (noise, from) = noise_for(None, None).unwrap();
+        assert_eq!(noise.nme, Noise::default().nme);
+        assert_eq!(from, "the default: no catalog to measure it on");
+        let empty = Footage {
+            poses: Vec::new(),
+            pose_clips: 0,
+            runs: Vec::new(),
+        };
+        let (_, from) = noise_for(Some(&empty), None).unwrap();
+        assert!(from.starts_with("the default: fewer than"), "{from}");
+        let (noise, from) = noise_for(Some(&empty), Some(0.02)).unwrap();
+        assert_eq!((noise.nme, from.as_str()), (0.02, "--noise-nme"));
+    }
 }
