@@ -823,10 +823,10 @@ fn run_clips(
                 let faces = if stages.is_empty() {
                     String::new()
                 } else {
-                    format!(", a face in {}", o.faces)
+                    format!(", a face in {},", o.faces)
                 };
                 progress.println(format!(
-                    "{verb} clip {}: {} frames at 30 fps from {} source frames{faces} in {:.2}s",
+                    "{verb} clip {}: {} frames at 30 fps ({} source pictures decoded from the file's start){faces} in {:.2}s",
                     c.id, o.frames, o.source_frames, o.seconds
                 ));
                 report.ok.push(o);
@@ -845,9 +845,10 @@ fn run_clips(
         print_json(&report)?;
     } else {
         let frames: u64 = report.ok.iter().map(|o| o.frames).sum();
+        let done = report.ok.len();
+        let clips = if done == 1 { "clip" } else { "clips" };
         println!(
-            "{verb}: {} clips done ({frames} frames), {} failed",
-            report.ok.len(),
+            "{verb}: {done} {clips} done ({frames} frames), {} failed",
             report.errors.len()
         );
     }

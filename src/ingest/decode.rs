@@ -13,6 +13,8 @@ use crate::media::{Fps30Decoder, RgbConverter, Window};
 pub struct DecodeOutcome {
     pub clip_id: i64,
     pub frames: u64,
+    /// Source pictures decoded: from the file's start, so a segment's
+    /// lead-in is counted too.
     pub source_frames: u64,
     /// Frames in which the face stage found a face (0 without a face stage).
     pub faces: u64,
