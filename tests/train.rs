@@ -527,6 +527,31 @@ fn real_footage_trains_and_evaluates_from_an_export_folder() {
     assert!(eval["run_id"].is_null());
     assert!(eval["metrics"]["frames"].as_u64().unwrap() > 0);
     assert_eq!(eval["dataset"]["dataset_hash"], want.as_str());
+    // The manifest-only count (which picks train's closing hint) agrees with the frames
+    // an evaluation of each split reads from the PNGs.
+    let per_split = facereel::export::memory::export_frames_per_split(
+        &ds,
+        facereel::models::kind::ModelKind::Blink,
+    )
+    .unwrap();
+    for (i, split) in ["train", "validation", "test"].iter().enumerate() {
+        let e = env.json(&[
+            "eval",
+            "--model",
+            model.to_str().unwrap(),
+            "--from-export",
+            ds.to_str().unwrap(),
+            "--split",
+            split,
+            "--no-store",
+        ]);
+        assert_eq!(
+            e["metrics"]["frames"].as_u64().unwrap() as usize,
+            per_split[i],
+            "{split}"
+        );
+        assert!(per_split[i] > 0, "{split} is empty in the test catalog");
+    }
 }
 
 /// No puff or sneer footage exists here: the closed and open stretches are

@@ -140,8 +140,12 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
         splits: vec![0, 1],
         clip: None,
     };
-    let set = match &a.from_export {
-        Some(dir) => memory::from_export(dir, kind, &sel)?,
+    // The test split's size only picks which split the closing hint suggests.
+    let (set, test_frames) = match &a.from_export {
+        Some(dir) => (
+            memory::from_export(dir, kind, &sel)?,
+            memory::export_frames_per_split(dir, kind)?[2],
+        ),
         None => {
             let cat = Catalog::open(db)?;
             let options = Options {
@@ -164,7 +168,14 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
                 last = done;
             });
             bar.finish();
-            set?
+            let test_frames = plan
+                .clips
+                .iter()
+                .filter(|c| c.split == 2)
+                .flat_map(|c| &c.frames)
+                .filter(|f| !f.samples.is_empty())
+                .count();
+            (set?, test_frames)
         }
     };
     let (train_n, val_n) = (set.count(0), set.count(1));
@@ -242,8 +253,51 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
         summary.parity_frames
     );
     println!(
-        "evaluate it: facereel eval --model {} --split test",
-        summary.model.display()
+        "{}",
+        eval_hint(&summary.model, a.from_export.as_deref(), test_frames, val_n)
     );
     Ok(0)
+}
+
+#[cfg(feature = "train")]
+/// The closing line of `facereel train`: an eval command that reads frames, so a catalog
+/// whose test split is empty (too few actors) is not sent to an evaluation that fails.
+fn eval_hint(model: &Path, from_export: Option<&Path>, test_frames: usize, val_n: usize) -> String {
+    let source = from_export.map_or(String::new(), |d| format!(" --from-export {}", d.display()));
+    let cmd = format!("facereel eval --model {}{source}", model.display());
+    if test_frames > 0 {
+        format!("evaluate it: {cmd} --split test")
+    } else if val_n > 0 {
+        format!(
+            "evaluate it: {cmd} --split validation (the test split is empty: add actors for one)"
+        )
+    } else {
+        format!("evaluate it on one clip: {cmd} --clip N (the validation and test splits are empty: add actors for them)")
+    }
+}
+
+#[cfg(all(test, feature = "train"))]
+mod tests {
+    use super::eval_hint;
+    use std::path::Path;
+
+    #[test]
+    fn the_eval_hint_names_a_split_that_holds_frames() {
+        let m = Path::new("m.onnx");
+        let test = eval_hint(m, None, 40, 10);
+        assert!(test.ends_with("--model m.onnx --split test"), "{test}");
+        let val = eval_hint(m, None, 0, 10);
+        assert!(val.contains("--split validation"), "{val}");
+        assert!(!val.contains("--split test"), "{val}");
+        let clip = eval_hint(m, None, 0, 0);
+        assert!(
+            clip.contains("--clip N") && !clip.contains("--split"),
+            "{clip}"
+        );
+        let export = eval_hint(m, Some(Path::new("out/ds")), 5, 0);
+        assert!(
+            export.contains("--model m.onnx --from-export out/ds --split test"),
+            "{export}"
+        );
+    }
 }

@@ -11,8 +11,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use serde_json::Value;
 use sha2::{Digest, Sha256};
-use std::collections::BTreeMap;
-use std::path::Path;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
 
 use super::crops::{visit_clip, Crop};
 use super::{plan, Options, PlannedClip, SPLITS};
@@ -233,21 +233,56 @@ pub fn from_catalog(
     })
 }
 
+/// An export folder's `dataset.json`: its path (for errors), its bytes (hashed into a model's
+/// provenance) and the parsed manifest.
+struct Manifest {
+    path: PathBuf,
+    bytes: Vec<u8>,
+    value: Value,
+}
+
+impl Manifest {
+    fn read(dir: &Path) -> Result<Manifest> {
+        let path = dir.join("dataset.json");
+        let bytes = std::fs::read(&path).with_context(|| {
+            format!(
+                "cannot read {}: point --from-export at a folder written by `facereel export`",
+                path.display()
+            )
+        })?;
+        let value: Value = serde_json::from_slice(&bytes)
+            .with_context(|| format!("{} is not JSON", path.display()))?;
+        Ok(Manifest { path, bytes, value })
+    }
+
+    fn samples(&self) -> Result<&Vec<Value>> {
+        self.value["samples"]
+            .as_array()
+            .ok_or_else(|| anyhow!("{} has no samples list", self.path.display()))
+    }
+}
+
+/// Frames of `kind` in each split (train, validation, test) of an export folder, from its
+/// manifest alone (no PNG is opened): enough to tell which split an evaluation can read.
+pub fn export_frames_per_split(dir: &Path, kind: ModelKind) -> Result<[usize; 3]> {
+    let manifest = Manifest::read(dir)?;
+    let mut frames: [BTreeSet<(i64, u64)>; 3] = Default::default();
+    let rows = manifest.samples()?;
+    for r in rows.iter().filter(|r| r["kind"] == kind.name()) {
+        let split = split_index(r["split"].as_str().unwrap_or_default())?;
+        if let (Some(clip), Some(frame)) = (r["clip"].as_i64(), r["frame"].as_u64()) {
+            frames[split].insert((clip, frame));
+        }
+    }
+    Ok(frames.map(|f| f.len()))
+}
+
 /// Read the samples of `kind` from an exported folder (`facereel export`):
 /// the manifest's rows and their PNGs, each checked against its SHA-256.
 pub fn from_export(dir: &Path, kind: ModelKind, sel: &Selection) -> Result<CropSet> {
-    let manifest_path = dir.join("dataset.json");
-    let bytes = std::fs::read(&manifest_path).with_context(|| {
-        format!(
-            "cannot read {}: point --from-export at a folder written by `facereel export`",
-            manifest_path.display()
-        )
-    })?;
-    let manifest: Value = serde_json::from_slice(&bytes)
-        .with_context(|| format!("{} is not JSON", manifest_path.display()))?;
-    let rows = manifest["samples"]
-        .as_array()
-        .ok_or_else(|| anyhow!("{} has no samples list", manifest_path.display()))?;
+    let m = Manifest::read(dir)?;
+    let (manifest_path, manifest, bytes) = (&m.path, &m.value, &m.bytes);
+    let rows = m.samples()?;
     let [c, h, w] = kind.input_chw();
     let mut by_frame: BTreeMap<(i64, u32), FrameSample> = BTreeMap::new();
     let text = |r: &Value, k: &str| -> Result<String> {
@@ -350,7 +385,7 @@ pub fn from_export(dir: &Path, kind: ModelKind, sel: &Selection) -> Result<CropS
         provenance: Provenance {
             source: "export".into(),
             path: dir.display().to_string(),
-            dataset_hash: hex(&Sha256::digest(&bytes)),
+            dataset_hash: hex(&Sha256::digest(bytes)),
             label_set_hash: manifest["label_set"]["hash"]
                 .as_str()
                 .unwrap_or_default()
