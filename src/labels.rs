@@ -13,6 +13,13 @@ use std::path::Path;
 pub const SCHEMA: &str = include_str!("../schemas/label-set.schema.json");
 pub const DEFAULT_TOML: &str = include_str!("../labels/default.toml");
 
+/// Keys the TUI itself uses: a label set must not take them (its label keys
+/// are typed in the same views).
+pub const RESERVED_KEYS: &[char] = &[
+    'q', '?', 'j', 'k', 'h', 'l', 'H', 'L', 'g', 'G', '/', 'r', 'u', 'U', 'a', 't', '[', ']', 'T',
+    'm', 'x', 'X', 'n', 'N', ':', ' ', '1', '2', '3', '4', 'z', 'd',
+];
+
 /// What a label says about one classifier output.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]

@@ -216,11 +216,7 @@ pub struct App {
     pub quit: bool,
 }
 
-/// Keys the TUI itself uses: a label set must not take them.
-pub const RESERVED_KEYS: &[char] = &[
-    'q', '?', 'j', 'k', 'h', 'l', 'H', 'L', 'g', 'G', '/', 'r', 'u', 'a', 't', '[', ']', 'T', 'm',
-    'x', 'X', 'n', 'N', ':', ' ', '1', '2', '3', '4',
-];
+pub use crate::labels::RESERVED_KEYS;
 
 /// How far a prediction may be from the label's target before the frame is
 /// marked as disagreeing (targets are 0, 0.5 or 1: half the range).
