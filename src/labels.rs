@@ -82,6 +82,23 @@ pub struct Label {
     pub targets: BTreeMap<String, Target>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sides: Option<Sides>,
+    /// How far a prediction may be from this label's targets before the TUI
+    /// marks the frame as disagreeing; unset, [`default_tolerance`] applies.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tolerance: Option<f64>,
+}
+
+/// The disagreement tolerance of a target no label set overrides: half the
+/// range for a target at either end (0 or 1), and half the distance to the
+/// nearer end for a mid-range one, so a `partial` (0.5) frame read fully
+/// open or fully shut disagrees.
+pub fn default_tolerance(target: f64) -> f64 {
+    let to_end = target.min(1.0 - target).max(0.0);
+    if to_end < 1e-6 {
+        0.5
+    } else {
+        to_end / 2.0
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -205,6 +222,16 @@ impl LabelSet {
     pub fn targets(&self, name: &str, side: Option<Side>) -> Result<BTreeMap<String, Target>> {
         let l = self.validate(name, side)?;
         Ok(self.resolve(l, side))
+    }
+
+    /// The disagreement tolerance of a label's target: the label's own
+    /// `tolerance`, else [`default_tolerance`].
+    pub fn tolerance(&self, name: &str, target: f64) -> f64 {
+        self.labels
+            .iter()
+            .find(|l| l.name == name)
+            .and_then(|l| l.tolerance)
+            .unwrap_or_else(|| default_tolerance(target))
     }
 
     /// Canonical JSON: field order fixed by the types, maps sorted.

@@ -11,7 +11,7 @@ mod common;
 use common::*;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
 use facereel::catalog::Catalog;
-use facereel::tui::state::View;
+use facereel::tui::state::{Review, View};
 use facereel::tui::update::Msg;
 use facereel::tui::{view, Driver};
 use ratatui::backend::TestBackend;
@@ -101,9 +101,9 @@ fn label_of(db: &Path, clip: i64) -> (String, Option<String>) {
 }
 
 #[test]
-fn real_footage_every_view_at_80x24_and_160x48() {
+fn real_footage_every_view_at_40x12_80x24_and_160x48() {
     let (_dir, db) = copy();
-    for (w, h) in [(80, 24), (160, 48)] {
+    for (w, h) in [(40, 12), (80, 24), (160, 48)] {
         let mut d = driver(&db);
         insta::assert_snapshot!(format!("overview_{w}x{h}"), screen(&mut d, w, h));
         key(&mut d, KeyCode::Char('2'));
@@ -114,11 +114,16 @@ fn real_footage_every_view_at_80x24_and_160x48() {
         let s = screen(&mut d, w, h);
         assert!(s.contains("30/59"), "{s}");
         assert!(s.contains("▀") || s.contains("▄"), "no picture drawn:\n{s}");
-        // The posed character beside it, on a braille canvas.
-        assert!(
-            s.contains("┐┌ facereel-") && s.chars().any(|c| ('\u{2801}'..='\u{28ff}').contains(&c)),
-            "no character drawn:\n{s}"
-        );
+        // The title keeps the clip's label at every size.
+        assert!(s.lines().nth(1).unwrap().contains("closed"), "{s}");
+        if w >= 80 {
+            // The posed character beside or under it, on a braille canvas.
+            assert!(
+                s.contains(" facereel-")
+                    && s.chars().any(|c| ('\u{2801}'..='\u{28ff}').contains(&c)),
+                "no character drawn:\n{s}"
+            );
+        }
         insta::assert_snapshot!(format!("player_{w}x{h}"), s);
         key(&mut d, KeyCode::Char('4'));
         insta::assert_snapshot!(format!("models_{w}x{h}"), screen(&mut d, w, h));
@@ -216,15 +221,20 @@ fn real_footage_disagreeing_frames_marked_and_excluded_with_one_key() {
     key(&mut d, KeyCode::Enter);
     // Closed eyes agree with `closed`...
     assert_eq!(d.app.player.as_ref().unwrap().clip, 1);
-    let agree = d.app.disagreements();
+    let agree = d.app.review();
     assert_eq!(agree.len(), 60);
     assert!(
-        agree.iter().filter(|x| **x).count() < 10,
+        agree.iter().filter(|x| **x == Review::Disagrees).count() < 10,
         "closed eyes read as open: {agree:?}"
     );
     // ...and disagree with `open`: the geometric blink reads them as shut.
     keys(&mut d, "o");
-    let dis = d.app.disagreements();
+    let dis: Vec<bool> = d
+        .app
+        .review()
+        .iter()
+        .map(|x| *x == Review::Disagrees)
+        .collect();
     let n = dis.iter().filter(|x| **x).count();
     assert!(
         n > 50,
@@ -288,8 +298,7 @@ fn seek_prompt_and_filters() {
     key(&mut d, KeyCode::Enter);
     let ids: Vec<i64> = d.app.visible_clips().iter().map(|c| c.id).collect();
     assert_eq!(ids, vec![2, 3]);
-    // The prompt starts from the current filter; Esc clears it.
-    key(&mut d, KeyCode::Esc);
+    // A new filter starts afresh (nothing appended to the old one).
     keys(&mut d, "/actor=bo label=open");
     key(&mut d, KeyCode::Enter);
     let ids: Vec<i64> = d.app.visible_clips().iter().map(|c| c.id).collect();
@@ -476,4 +485,720 @@ fn real_binary_in_a_terminal_changes_a_label_and_quits() {
         ),
         ("label", Some("open"), Some("closed"), "tmux-tester")
     );
+}
+
+/// A small seeded generator for the property tests (xorshift64*), so a
+/// failing case is reproduced by its seed.
+struct Rng(u64);
+
+impl Rng {
+    fn new(seed: u64) -> Rng {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_F491_4F6C_DD1D)
+    }
+    fn below(&mut self, n: u64) -> u64 {
+        if n == 0 {
+            0
+        } else {
+            self.next() % n
+        }
+    }
+    fn pick<'a, T>(&mut self, v: &'a [T]) -> &'a T {
+        &v[self.below(v.len() as u64) as usize]
+    }
+    fn chance(&mut self, pct: u64) -> bool {
+        self.below(100) < pct
+    }
+}
+
+/// Names a catalog may hold: long ones, non-ASCII ones, wide ones, and
+/// ones with terminal control sequences in them.
+const HOSTILE: &[&str] = &[
+    "ana",
+    "Zoë-Łukasz",
+    "李小龍",
+    "🙂🙂🙂",
+    "a\u{1b}[31mred\u{1b}[0m",
+    "tab\there",
+    "line\nbreak",
+    "e\u{301}\u{301}\u{301}",
+    "x",
+];
+
+fn hostile(r: &mut Rng) -> String {
+    let base = r.pick(HOSTILE).to_string();
+    if r.chance(20) {
+        base.repeat(40)
+    } else {
+        base
+    }
+}
+
+fn probe(r: &mut Rng) -> facereel::media::Probe {
+    let rat = |num, den| facereel::media::Rational { num, den };
+    let (w, h) = *r.pick(&[(640, 360), (176, 144), (1920, 1080), (360, 640), (1, 1)]);
+    facereel::media::Probe {
+        container: "mov,mp4,m4a,3gp,3g2,mj2".into(),
+        codec: "h264".into(),
+        width: w,
+        height: h,
+        rotation: *r.pick(&[0, 0, 90]),
+        duration_s: 10.0,
+        avg_fps: rat(30, 1),
+        real_fps: rat(30, 1),
+        vfr: false,
+        frames: 300,
+        time_base: rat(1, 15360),
+    }
+}
+
+/// A random catalog: the decoded real-footage sample, or an empty one, with
+/// clips added of every status (pending, failed, decoded with and without
+/// faces), hostile names, sided labels, and random trims, exclusions and
+/// relabels on top.
+fn random_catalog(r: &mut Rng, faces: &[facereel::face::record::FaceRecord]) -> tempfile::TempDir {
+    use facereel::catalog::NewClip;
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("facereel.db");
+    if r.chance(25) {
+        let set = facereel::labels::LabelSet::default_set().unwrap();
+        let cat = Catalog::create(&db, &set).unwrap();
+        if r.chance(50) {
+            return dir;
+        }
+        cat.add_session("day1", "2026-12-12", "", None).unwrap();
+    } else {
+        std::fs::copy(sample(), &db).unwrap();
+    }
+    let cat = Catalog::open(&db).unwrap();
+    let labels: Vec<String> = cat.labels().names().iter().map(|s| s.to_string()).collect();
+    for _ in 0..r.below(6) {
+        // Names the catalog refuses are fine: what it takes is drawn.
+        let _ = cat.add_actor(&hostile(r), &hostile(r));
+    }
+    let actors: Vec<String> = cat.actors().unwrap().into_iter().map(|a| a.name).collect();
+    let session = cat.sessions().unwrap()[0].name.clone();
+    if !actors.is_empty() {
+        for n in 0..r.below(8) {
+            let label = r.pick(&labels).clone();
+            let side =
+                cat.labels().get(&label).unwrap().sided.then(|| {
+                    *r.pick(&[facereel::labels::Side::Left, facereel::labels::Side::Right])
+                });
+            let added = cat.add_clip(&NewClip {
+                sha256: format!("{:064x}", r.next() as u128 * 7 + n as u128),
+                path: format!("/nonexistent/{}.mp4", hostile(r)),
+                size: 1000,
+                probe: probe(r),
+                actor: r.pick(&actors).clone(),
+                session: session.clone(),
+                label,
+                side,
+                take: hostile(r),
+                seg_from: 0.0,
+                seg_to: None,
+            });
+            let Ok(facereel::catalog::NewOutcome::Added(id)) = added else {
+                continue;
+            };
+            match r.below(3) {
+                0 => {}
+                1 => cat.mark_failed(id, &hostile(r)).unwrap(),
+                _ => {
+                    let n = r.below(400) as u32;
+                    let mut w = cat.frame_writer(id).unwrap();
+                    for i in 0..n {
+                        w.push(facereel::catalog::FrameRow {
+                            idx: i,
+                            src_pts: i as i64 * 512,
+                            src_time: i as f64 / 30.0,
+                        })
+                        .unwrap();
+                        if !faces.is_empty() && r.chance(70) {
+                            let face = r.chance(80).then(|| r.pick(faces).clone());
+                            w.push_face(i, face).unwrap();
+                        }
+                    }
+                    w.commit().unwrap();
+                }
+            }
+        }
+    }
+    // Edits on whatever is there: trims (beyond the clip's end too),
+    // exclusions, relabels.
+    let clips = cat.clips(&Default::default()).unwrap();
+    for _ in 0..r.below(10) {
+        let Some(c) = clips.get(r.below(clips.len() as u64) as usize) else {
+            break;
+        };
+        let n = c.frame_count.max(1) as u64 + 20;
+        match r.below(3) {
+            0 => {
+                let a = r.chance(70).then(|| r.below(n) as u32);
+                let b = r.chance(70).then(|| r.below(n) as u32);
+                let _ = cat.set_trim(c.id, a, b, "prop");
+            }
+            1 => {
+                let a = r.below(n) as u32;
+                let b = a + r.below(40) as u32;
+                let _ = cat.add_exclusion(c.id, a, b, &hostile(r), "prop");
+            }
+            _ => {
+                let label = r.pick(&labels).clone();
+                let side = cat
+                    .labels()
+                    .get(&label)
+                    .unwrap()
+                    .sided
+                    .then_some(facereel::labels::Side::Left);
+                let _ = cat.set_label(c.id, &label, side, "prop");
+            }
+        }
+    }
+    dir
+}
+
+/// The screen's cells hold no control character: stored text never reaches
+/// the terminal as an escape sequence.
+fn assert_clean(s: &str, what: &str) {
+    assert!(
+        !s.chars().any(|c| c.is_control() && c != '\n'),
+        "{what}: a control character reached the screen:\n{s}"
+    );
+}
+
+#[test]
+fn property_random_catalogs_draw_every_view_at_random_sizes_without_panic() {
+    let faces: Vec<_> = Catalog::open(sample())
+        .unwrap()
+        .faces(1, 0, 40)
+        .unwrap()
+        .into_iter()
+        .filter_map(|f| f.record)
+        .collect();
+    assert!(!faces.is_empty(), "the sample has faces to copy");
+    let keys_pool: Vec<KeyCode> = "jklhHLgGnNXzdmx[]Tuw o2345?"
+        .chars()
+        .map(KeyCode::Char)
+        .chain([
+            KeyCode::Enter,
+            KeyCode::Esc,
+            KeyCode::PageDown,
+            KeyCode::PageUp,
+            KeyCode::Tab,
+            KeyCode::Down,
+        ])
+        .collect();
+    for seed in 0..14 {
+        let mut r = Rng::new(seed);
+        let dir = random_catalog(&mut r, &faces);
+        let db = dir.path().join("facereel.db");
+        let mut d = driver(&db);
+        for step in 0..6 {
+            let view = *r.pick(&["1", "2", "3", "4", "?"]);
+            keys(&mut d, view);
+            if view == "2" && r.chance(60) {
+                for _ in 0..r.below(4) {
+                    key(&mut d, KeyCode::Down);
+                }
+                key(&mut d, KeyCode::Enter);
+            }
+            for _ in 0..r.below(6) {
+                let k = *r.pick(&keys_pool);
+                key(&mut d, k);
+                // A prompt takes typed text, then goes.
+                if d.app.prompt.is_some() {
+                    keys(&mut d, &hostile(&mut r));
+                    key(&mut d, *r.pick(&[KeyCode::Enter, KeyCode::Esc]));
+                    if d.app.prompt.is_some() {
+                        key(&mut d, KeyCode::Esc);
+                    }
+                }
+            }
+            for _ in 0..3 {
+                let (w, h) = (20 + r.below(281) as u16, 6 + r.below(95) as u16);
+                let s = screen(&mut d, w, h);
+                assert_eq!(s.lines().count(), h as usize, "seed {seed} step {step}");
+                assert_clean(&s, &format!("seed {seed} step {step} at {w}x{h}"));
+            }
+        }
+    }
+}
+
+/// The sample catalog with a trim and an exclusion on every clip: the
+/// catalog the Overview once could not draw.
+fn trimmed_and_excluded() -> (tempfile::TempDir, PathBuf) {
+    let (dir, db) = copy();
+    let env = Env { dir };
+    for clip in ["1", "2", "3"] {
+        env.ok(&["trim", clip, "--in", "3", "--out", "40"]);
+        env.ok(&["exclude", clip, "10", "12", "--reason", "blink"]);
+    }
+    let Env { dir } = env;
+    (dir, db)
+}
+
+#[test]
+fn real_footage_trimmed_and_excluded_catalog_draws_every_view() {
+    let (_dir, db) = trimmed_and_excluded();
+    let mut d = driver(&db);
+    let s = screen(&mut d, 80, 24);
+    // The face stage counts against every decoded frame, trimmed ones too.
+    let st = &d.app.data.status;
+    assert!(st.face_frames <= st.decoded_frames, "{st:?}");
+    assert!(st.frames < st.decoded_frames, "{st:?}");
+    assert!(
+        s.contains(&format!("{}/{}", st.face_frames, st.decoded_frames)),
+        "{s}"
+    );
+    insta::assert_snapshot!("overview_trimmed_excluded_80x24", s);
+    for v in ["2", "3", "4", "?"] {
+        keys(&mut d, v);
+        if v == "2" {
+            key(&mut d, KeyCode::Enter);
+        }
+        for (w, h) in [(40, 12), (80, 24), (160, 48)] {
+            assert_eq!(screen(&mut d, w, h).lines().count(), h as usize);
+        }
+    }
+}
+
+#[test]
+fn real_footage_review_follows_trims_and_exclusions_and_jumps_by_run() {
+    let (_dir, db) = copy();
+    let mut d = driver(&db);
+    keys(&mut d, "2");
+    key(&mut d, KeyCode::Enter);
+    // Eyes shut under `open`: nearly every frame disagrees.
+    keys(&mut d, "o");
+    let before = d.app.review();
+    let dis = |r: &[Review]| r.iter().filter(|x| **x == Review::Disagrees).count();
+    let n0 = dis(&before);
+    assert!(n0 > 50, "{before:?}");
+    // Exclude frames 20..=29 and trim off the last 10 frames: those are no
+    // longer counted, nor marked, nor stopped at.
+    let cat = Catalog::open(&db).unwrap();
+    cat.add_exclusion(1, 20, 29, "hand over the face", "t")
+        .unwrap();
+    cat.set_trim(1, None, Some(49), "t").unwrap();
+    d.refresh_if_changed();
+    let after = d.app.review();
+    for i in (20..30).chain(50..60) {
+        assert_ne!(after[i], Review::Disagrees, "frame {i} still counted");
+    }
+    let aside = after.iter().filter(|x| **x == Review::SetAside).count();
+    assert_eq!(dis(&after) + aside, n0);
+    let s = screen(&mut d, 120, 30);
+    assert!(
+        s.contains(&format!("{} disagree ({aside} excluded)", dis(&after))),
+        "{s}"
+    );
+    // n jumps over a whole run to the start of the next one, N back.
+    let first = after.iter().position(|x| *x == Review::Disagrees).unwrap() as u32;
+    keys(&mut d, "g");
+    if first > 0 {
+        keys(&mut d, "n");
+    }
+    assert_eq!(d.app.player.as_ref().unwrap().frame, first);
+    keys(&mut d, "n");
+    let second = d.app.player.as_ref().unwrap().frame as usize;
+    let end = (first as usize..)
+        .take_while(|&i| after.get(i) == Some(&Review::Disagrees))
+        .last()
+        .unwrap();
+    assert!(second > end + 1, "n stopped inside a run at {second}");
+    assert_eq!(after[second], Review::Disagrees);
+    assert!(after[end + 1..second]
+        .iter()
+        .all(|x| *x != Review::Disagrees));
+    keys(&mut d, "N");
+    assert_eq!(d.app.player.as_ref().unwrap().frame, first);
+}
+
+#[test]
+fn real_footage_a_partial_clip_can_disagree() {
+    let (_dir, db) = copy();
+    let mut d = driver(&db);
+    keys(&mut d, "2");
+    key(&mut d, KeyCode::Enter);
+    // `partial` aims at 0.5 with a tolerance of 0.25: fully shut eyes
+    // (the closed stretch) are outside it.
+    keys(&mut d, "p");
+    let n = d
+        .app
+        .review()
+        .iter()
+        .filter(|x| **x == Review::Disagrees)
+        .count();
+    assert!(
+        n > 30,
+        "only {n} of 60 shut-eye frames disagree with partial"
+    );
+    let set = facereel::labels::LabelSet::default_set().unwrap();
+    assert_eq!(set.tolerance("partial", 0.5), 0.25);
+    assert_eq!(set.tolerance("open", 0.0), 0.5);
+}
+
+/// The style of the first cell of `text` on the screen.
+fn style_of(d: &mut Driver, w: u16, h: u16, text: &str) -> ratatui::style::Style {
+    let mut t = Terminal::new(TestBackend::new(w, h)).unwrap();
+    for _ in 0..2 {
+        t.draw(|f| view::draw(f, &mut d.app)).unwrap();
+        d.after_draw();
+    }
+    let buf = t.backend().buffer();
+    for y in 0..h {
+        let line: String = (0..w).map(|x| buf[(x, y)].symbol().to_string()).collect();
+        if let Some(byte) = line.find(text) {
+            let x = line[..byte].chars().count() as u16;
+            return buf[(x, y)].style();
+        }
+    }
+    panic!("{text:?} is not on the screen");
+}
+
+#[test]
+fn real_footage_no_disagreement_is_not_drawn_as_an_alarm() {
+    let (_dir, db) = copy();
+    let mut d = driver(&db);
+    keys(&mut d, "2jj");
+    key(&mut d, KeyCode::Enter);
+    // single_face.mp4 under `open`: what disagrees (a blink) is excluded
+    // run by run with n and X, until nothing does.
+    assert_eq!(d.app.player.as_ref().unwrap().clip, 3);
+    keys(&mut d, "g");
+    for _ in 0..20 {
+        let r = d.app.review();
+        if !r.contains(&Review::Disagrees) {
+            break;
+        }
+        let at = d.app.player.as_ref().unwrap().frame as usize;
+        if r[at] != Review::Disagrees {
+            keys(&mut d, "n");
+        }
+        keys(&mut d, "X");
+    }
+    let r = d.app.review();
+    assert!(!r.contains(&Review::Disagrees), "{r:?}");
+    let aside = r.iter().filter(|x| **x == Review::SetAside).count();
+    let st = style_of(&mut d, 120, 30, &format!("0 disagree ({aside} excluded)"));
+    assert_ne!(st.fg, Some(ratatui::style::Color::Red));
+    keys(&mut d, "c");
+    let st = style_of(&mut d, 120, 30, " disagree");
+    assert_eq!(st.fg, Some(ratatui::style::Color::Red));
+}
+
+#[test]
+fn real_footage_safer_edits_warn_undo_in_words_and_redo() {
+    let (_dir, db) = copy();
+    let mut d = driver(&db);
+    keys(&mut d, "2j");
+    key(&mut d, KeyCode::Enter);
+    keys(&mut d, "lllll[L]");
+    let trim = |db: &Path| {
+        let c = Catalog::open(db).unwrap().clip(2).unwrap();
+        (c.trim_in, c.trim_out)
+    };
+    assert_eq!(trim(&db), (Some(5), Some(35)));
+    // An out point before the in point changes nothing, and says so.
+    keys(&mut d, "gl]");
+    assert_eq!(trim(&db), (Some(5), Some(35)));
+    let m = d.app.message.clone().unwrap();
+    assert!(m.contains("before the in point 5"), "{m}");
+    // Undo says what came back; redo puts the edit back.
+    keys(&mut d, "u");
+    assert_eq!(trim(&db), (Some(5), None));
+    assert_eq!(
+        d.app.message.as_deref(),
+        Some("undone: clip 2: restored trim 5..")
+    );
+    keys(&mut d, "U");
+    assert_eq!(trim(&db), (Some(5), Some(35)));
+    assert_eq!(d.app.message.as_deref(), Some("redone: clip 2: trim 5..35"));
+    d.dispatch(Msg::Key(KeyEvent::new(
+        KeyCode::Char('r'),
+        KeyModifiers::CONTROL,
+    )));
+    assert_eq!(d.app.message.as_deref(), Some("nothing to redo"));
+    // The mark and the range x would exclude are on the timeline.
+    keys(&mut d, "gm");
+    keys(&mut d, "llllllllll");
+    let s = screen(&mut d, 120, 30);
+    assert!(s.contains('M'), "no mark on the timeline:\n{s}");
+    // An empty reason asks again; esc cancels, nothing is stored.
+    keys(&mut d, "x");
+    key(&mut d, KeyCode::Enter);
+    let p = d.app.prompt.as_ref().expect("the reason is asked again");
+    assert!(p.note.as_deref().unwrap().contains("reason is needed"));
+    key(&mut d, KeyCode::Esc);
+    assert!(Catalog::open(&db)
+        .unwrap()
+        .exclusions(2)
+        .unwrap()
+        .is_empty());
+    // Popups show their keys.
+    keys(&mut d, "w");
+    let s = screen(&mut d, 120, 30);
+    assert!(s.contains("esc    cancel"), "{s}");
+    key(&mut d, KeyCode::Esc);
+    // An unknown key says so; esc leaves the player for the clips.
+    keys(&mut d, "y");
+    assert!(
+        d.app.message.as_deref().unwrap().contains("does nothing"),
+        "{:?}",
+        d.app.message
+    );
+    key(&mut d, KeyCode::Esc);
+    assert_eq!(d.app.view, View::Clips);
+}
+
+#[test]
+fn real_footage_filter_matches_substrings_as_typed_and_keeps_the_edited_clip() {
+    let (_dir, db) = copy();
+    let mut d = driver(&db);
+    keys(&mut d, "2/an");
+    // Applied while typing, before enter.
+    let ids: Vec<i64> = d.app.visible_clips().iter().map(|c| c.id).collect();
+    assert_eq!(ids, vec![1, 2]);
+    // Esc goes back to the filter before (none).
+    key(&mut d, KeyCode::Esc);
+    assert_eq!(d.app.visible_clips().len(), 3);
+    // A prefix of a label.
+    keys(&mut d, "/label=op");
+    key(&mut d, KeyCode::Enter);
+    let ids: Vec<i64> = d.app.visible_clips().iter().map(|c| c.id).collect();
+    assert_eq!(ids, vec![2, 3]);
+    // Relabelled out of the filter, the clip stays listed and selected, so
+    // the next key edits it again and not its neighbour.
+    assert_eq!(d.app.selected_clip().unwrap().id, 2);
+    keys(&mut d, "c");
+    assert_eq!(d.app.selected_clip().unwrap().id, 2);
+    keys(&mut d, "p");
+    assert_eq!(label_of(&db, 2).0, "partial");
+    assert_eq!(label_of(&db, 3).0, "open");
+    let s = screen(&mut d, 120, 20);
+    assert!(s.contains("clip 2 kept"), "{s}");
+}
+
+#[test]
+fn the_models_view_lists_each_file_once_and_names_repeats_by_path() {
+    let (_dir, db) = copy();
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    std::fs::write(a.path().join("blink.onnx"), b"not a model").unwrap();
+    std::fs::write(b.path().join("blink.onnx"), b"another").unwrap();
+    std::fs::write(a.path().join("l2w.onnx"), b"not a model").unwrap();
+    // The same folder twice, once through a `..` detour.
+    let again = a.path().join("..").join(a.path().file_name().unwrap());
+    let dirs = vec![a.path().to_path_buf(), again, b.path().to_path_buf()];
+    let d = Driver::open_in(&db, Picker::halfblocks(), false, dirs).unwrap();
+    let m = &d.app.data.models;
+    assert_eq!(m.len(), 3, "{m:?}");
+    let blinks: Vec<&str> = m
+        .iter()
+        .filter(|e| e.kind == "blink")
+        .map(|e| e.name.as_str())
+        .collect();
+    assert_eq!(blinks.len(), 2);
+    assert!(blinks.iter().all(|n| n.contains('/')), "{blinks:?}");
+    assert!(m.iter().any(|e| e.kind == "l2w" && e.name == "l2w.onnx"));
+}
+
+#[test]
+fn real_footage_zoom_and_landmark_toggle_change_the_picture() {
+    use facereel::tui::state::Look;
+    let cat = Catalog::open(sample()).unwrap();
+    let faces = facereel::tui::worker::clip_faces(&cat, 3).unwrap();
+    let region = facereel::tui::worker::face_region(&faces).unwrap();
+    let mut p = facereel::tui::worker::Pictures::open(&cat, 3, faces).unwrap();
+    let px = (120, 100);
+    let whole = p.render_look(10, px, Look::default()).unwrap();
+    let bare = p
+        .render_look(
+            10,
+            px,
+            Look {
+                zoom: false,
+                dots: false,
+            },
+        )
+        .unwrap();
+    let zoom = p
+        .render_look(
+            10,
+            px,
+            Look {
+                zoom: true,
+                dots: true,
+            },
+        )
+        .unwrap();
+    assert_eq!(whole.dimensions(), bare.dimensions());
+    assert!(whole != bare, "the landmarks are not drawn");
+    // The face region fills the panel's shape, and is not the whole frame.
+    assert!(zoom.width() <= px.0 && zoom.height() <= px.1);
+    assert!(
+        zoom.width() == px.0 || zoom.height() == px.1,
+        "{:?}",
+        zoom.dimensions()
+    );
+    assert!(
+        (zoom.width() as f32 / zoom.height() as f32 - 1.2).abs() < 0.1,
+        "{:?}",
+        zoom.dimensions()
+    );
+    assert!(
+        region[2] - region[0] < 640.0 && region[3] - region[1] < 360.0,
+        "{region:?}"
+    );
+}
+
+/// The real binary in a private tmux server, `cmd` run through the shell.
+struct TmuxTui {
+    sock: PathBuf,
+    target: String,
+}
+
+impl TmuxTui {
+    fn start(dir: &Path, w: u16, h: u16, cmd: &str) -> TmuxTui {
+        let session = format!("facereel-test-{}-{w}", std::process::id());
+        let sock = dir.join("tmux.sock");
+        let (ws, hs) = (w.to_string(), h.to_string());
+        tmux(&[
+            "-S",
+            sock.to_str().unwrap(),
+            "new-session",
+            "-d",
+            "-s",
+            &session,
+            "-x",
+            &ws,
+            "-y",
+            &hs,
+            cmd,
+        ]);
+        TmuxTui {
+            sock,
+            target: format!("{session}:0"),
+        }
+    }
+
+    /// Wait until the pane shows `text`; the pane's text.
+    fn pane(&self, text: &str) -> String {
+        let t0 = Instant::now();
+        loop {
+            let o = Command::new("tmux")
+                .args([
+                    "-S",
+                    self.sock.to_str().unwrap(),
+                    "capture-pane",
+                    "-p",
+                    "-t",
+                ])
+                .arg(&self.target)
+                .output()
+                .unwrap();
+            let out = String::from_utf8_lossy(&o.stdout).into_owned();
+            if out.contains(text) {
+                return out;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the TUI never showed {text:?}:\n{out}"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
+    fn send(&self, k: &str) {
+        tmux(&[
+            "-S",
+            self.sock.to_str().unwrap(),
+            "send-keys",
+            "-t",
+            &self.target,
+            k,
+        ]);
+    }
+}
+
+impl Drop for TmuxTui {
+    fn drop(&mut self) {
+        let _ = Command::new("tmux")
+            .args(["-S", self.sock.to_str().unwrap(), "kill-server"])
+            .output();
+    }
+}
+
+fn wait_for(file: &Path) -> String {
+    let t0 = Instant::now();
+    while !file.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(15),
+            "the TUI did not exit"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    std::fs::read_to_string(file).unwrap()
+}
+
+#[test]
+fn real_binary_in_a_terminal_opens_a_trimmed_and_excluded_catalog() {
+    let (dir, db) = trimmed_and_excluded();
+    let done = dir.path().join("exit");
+    let cmd = format!(
+        "{BIN} --db {} tui --images halfblocks; echo $? > {}",
+        db.display(),
+        done.display()
+    );
+    let t = TmuxTui::start(dir.path(), 80, 24, &cmd);
+    t.pane("coverage");
+    t.send("2");
+    t.pane("clips: 3 of 3");
+    t.send("Enter");
+    let s = t.pane("disagree");
+    assert!(s.contains("closed"), "{s}");
+    t.send("q");
+    assert_eq!(wait_for(&done).trim(), "0");
+}
+
+#[test]
+fn real_binary_a_crash_restores_the_terminal_and_keeps_the_edits() {
+    let (dir, db) = copy();
+    let done = dir.path().join("exit");
+    let stty = dir.path().join("stty");
+    let cmd = format!(
+        "{PANIC}=y {BIN} --db {db} tui --images halfblocks; echo $? > {done}.part; \
+         stty -a > {stty}; mv {done}.part {done}; sleep 30",
+        PANIC = facereel::tui::PANIC_KEY_ENV,
+        db = db.display(),
+        done = done.display(),
+        stty = stty.display(),
+    );
+    let t = TmuxTui::start(dir.path(), 100, 30, &cmd);
+    t.pane("coverage");
+    t.send("2");
+    t.pane("clips: 3 of 3");
+    t.send("j");
+    t.send("j");
+    t.send("c");
+    t.pane("clip 3: label closed");
+    t.send("y");
+    let code = wait_for(&done);
+    assert_ne!(code.trim(), "0", "a crash exited 0");
+    // The terminal is back in its normal mode: line editing and echo on.
+    let modes = std::fs::read_to_string(&stty).unwrap();
+    assert!(
+        modes.contains(" icanon") && modes.contains(" echo "),
+        "the terminal was left raw:\n{modes}"
+    );
+    let s = t.pane("internal error");
+    assert!(s.contains("Every edit made before it is saved"), "{s}");
+    assert_eq!(label_of(&db, 3).0, "closed");
 }

@@ -32,6 +32,9 @@ pub struct Status {
     pub clips_decoded: u32,
     pub clips_failed: u32,
     pub frames: u64,
+    /// Frames of the decoded clips, trimmed away and excluded ones included:
+    /// what the face stage runs on.
+    pub decoded_frames: u64,
     /// Frames the face stage has run on, and those with a face.
     pub face_frames: u64,
     pub faces_found: u64,
@@ -69,7 +72,7 @@ impl Catalog {
             })
             .collect();
         let (mut pending, mut decoded, mut failed, mut frames) = (0, 0, 0, 0u64);
-        let (mut face_frames, mut faces_found) = (0u64, 0u64);
+        let (mut face_frames, mut faces_found, mut decoded_frames) = (0u64, 0u64, 0u64);
         for c in self.clips(&Default::default())? {
             if session.is_some_and(|s| s != c.session) {
                 continue;
@@ -80,6 +83,9 @@ impl Catalog {
                 _ => failed += 1,
             }
             frames += c.usable_frames as u64;
+            if c.status == "decoded" {
+                decoded_frames += c.frame_count as u64;
+            }
             face_frames += c.face_frames as u64;
             faces_found += c.faces_found as u64;
             if let Some(cell) = coverage.get_mut(&c.actor).and_then(|m| m.get_mut(&c.label)) {
@@ -117,6 +123,7 @@ impl Catalog {
             clips_decoded: decoded,
             clips_failed: failed,
             frames,
+            decoded_frames,
             face_frames,
             faces_found,
         })

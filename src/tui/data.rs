@@ -22,9 +22,22 @@ pub struct Snapshot {
     pub evals: Vec<EvalRun>,
     /// SQLite's data_version when this was read.
     pub version: i64,
+    /// Width over height of each media file's picture as displayed, by file id.
+    pub aspects: std::collections::BTreeMap<i64, f32>,
 }
 
 impl Snapshot {
+    /// Width over height of a clip's picture (16:9 when unknown).
+    pub fn aspect(&self, clip: i64) -> f32 {
+        self.clips
+            .iter()
+            .find(|c| c.id == clip)
+            .and_then(|c| self.aspects.get(&c.file_id))
+            .copied()
+            .filter(|a| a.is_finite() && *a > 0.0)
+            .unwrap_or(16.0 / 9.0)
+    }
+
     pub fn exclusions_of(&self, clip: i64) -> impl Iterator<Item = &Exclusion> {
         self.exclusions.iter().filter(move |e| e.clip_id == clip)
     }
@@ -59,7 +72,17 @@ pub fn load(cat: &Catalog, model_dirs: &[PathBuf]) -> Result<Snapshot> {
             });
         }
     }
+    let aspects = cat
+        .files()?
+        .iter()
+        .filter_map(|f| {
+            let (w, h) = f.probe.display_size();
+            (w > 0 && h > 0).then(|| (f.id, w as f32 / h as f32))
+        })
+        .collect();
+    dedupe_models(&mut models);
     Ok(Snapshot {
+        aspects,
         catalog: cat.path().display().to_string(),
         status: cat.status(None, None)?,
         actors: cat.actors()?.into_iter().map(|a| a.name).collect(),
@@ -69,6 +92,23 @@ pub fn load(cat: &Catalog, model_dirs: &[PathBuf]) -> Result<Snapshot> {
         evals,
         version: cat.data_version()?,
     })
+}
+
+/// One row per file: the same file reached through two folders (`models`
+/// and its absolute path, a model's own folder given again) is listed once.
+/// Where two files share a name, their rows say which folder each is in.
+pub fn dedupe_models(models: &mut Vec<ModelEntry>) {
+    let mut seen = std::collections::HashSet::new();
+    models.retain(|m| {
+        let key = std::fs::canonicalize(&m.path).unwrap_or_else(|_| PathBuf::from(&m.path));
+        seen.insert(key)
+    });
+    let names: Vec<String> = models.iter().map(|m| m.name.clone()).collect();
+    for m in models.iter_mut() {
+        if names.iter().filter(|n| **n == m.name).count() > 1 {
+            m.name = m.path.clone();
+        }
+    }
 }
 
 /// The ONNX models and dlib predictors in the given folders, without hashing
@@ -122,7 +162,8 @@ fn model_kind(name: &str) -> Option<&'static str> {
     } else if lower.contains("special") {
         "special"
     } else if lower.contains("l2w") {
-        "landmarks-to-weights"
+        // The spelling the model's own metadata uses (`models show`).
+        "l2w"
     } else {
         "onnx"
     })
@@ -196,30 +237,67 @@ pub enum Edit {
     },
     RemoveExclusion {
         id: i64,
+        /// What it covered, to say so.
+        clip: i64,
+        from: u32,
+        to: u32,
     },
 }
 
 impl Edit {
-    /// What the status bar says once it is done.
-    pub fn describe(&self) -> String {
+    /// The clip the edit changes.
+    pub fn clip(&self) -> i64 {
+        match self {
+            Edit::Label { clip, .. }
+            | Edit::Actor { clip, .. }
+            | Edit::Trim { clip, .. }
+            | Edit::Exclude { clip, .. }
+            | Edit::RemoveExclusion { clip, .. } => *clip,
+        }
+    }
+
+    /// What the status bar says once it is done: `undo` when it puts back
+    /// what an earlier edit changed (`clip 2: restored trim 20..300`).
+    pub fn describe(&self, undo: bool) -> String {
+        let again = if undo { "restored " } else { "" };
         match self {
             Edit::Label { clip, label, side } => match side {
-                Some(s) => format!("clip {clip}: label {label} ({s})"),
-                None => format!("clip {clip}: label {label}"),
+                Some(s) => format!("clip {clip}: {again}label {label} ({s})"),
+                None => format!("clip {clip}: {again}label {label}"),
             },
-            Edit::Actor { clip, actor } => format!("clip {clip}: actor {actor}"),
+            Edit::Actor { clip, actor } => format!("clip {clip}: {again}actor {actor}"),
+            Edit::Trim {
+                clip,
+                trim_in: None,
+                trim_out: None,
+            } => format!("clip {clip}: trim cleared"),
             Edit::Trim {
                 clip,
                 trim_in,
                 trim_out,
             } => {
-                let show = |v: &Option<u32>| v.map(|x| x.to_string()).unwrap_or("-".into());
-                format!("clip {clip}: trim {}..{}", show(trim_in), show(trim_out))
+                let show = |v: &Option<u32>| v.map(|x| x.to_string()).unwrap_or_default();
+                format!(
+                    "clip {clip}: {again}trim {}..{}",
+                    show(trim_in),
+                    show(trim_out)
+                )
             }
-            Edit::Exclude { clip, from, to, .. } => {
-                format!("clip {clip}: excluded frames {from}..={to}")
+            Edit::Exclude {
+                clip,
+                from,
+                to,
+                reason,
+            } => {
+                if undo {
+                    format!("clip {clip}: restored exclusion of frames {from}..={to} ({reason})")
+                } else {
+                    format!("clip {clip}: excluded frames {from}..={to}")
+                }
             }
-            Edit::RemoveExclusion { id } => format!("exclusion {id} removed"),
+            Edit::RemoveExclusion { clip, from, to, .. } => {
+                format!("clip {clip}: exclusion of frames {from}..={to} removed")
+            }
         }
     }
 }
@@ -264,9 +342,14 @@ pub fn apply(cat: &Catalog, edit: &Edit, who: &str) -> Result<Edit> {
             reason,
         } => {
             let id = cat.add_exclusion(*clip, *from, *to, reason, who)?;
-            Edit::RemoveExclusion { id }
+            Edit::RemoveExclusion {
+                id,
+                clip: *clip,
+                from: *from,
+                to: *to,
+            }
         }
-        Edit::RemoveExclusion { id } => {
+        Edit::RemoveExclusion { id, .. } => {
             let ex = cat
                 .exclusion(*id)?
                 .ok_or_else(|| anyhow!("no exclusion {id}: it was removed already"))?;

@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 use crate::catalog::{current_user, Catalog};
 use crate::character::Character;
 use state::{App, Picture, RESERVED_KEYS};
-use update::{update, want_picture, Effect, Msg};
+use update::{update, want_picture, Effect, Msg, Why};
 pub use worker::TrackModels;
 use worker::{Pictures, Reply, Request};
 
@@ -82,6 +82,8 @@ pub struct Driver {
     pub changes: u64,
     model_dirs: Vec<PathBuf>,
     track_models: TrackModels,
+    /// The key `PANIC_KEY_ENV` names, if set.
+    pub panic_key: Option<char>,
 }
 
 impl Driver {
@@ -144,6 +146,7 @@ impl Driver {
             changes: 0,
             model_dirs,
             track_models,
+            panic_key: None,
         };
         Ok(d)
     }
@@ -197,11 +200,11 @@ impl Driver {
 
     fn effect(&mut self, e: Effect) -> Option<Msg> {
         match e {
-            Effect::Apply { edit, undo } => {
+            Effect::Apply { edit, why } => {
                 let done = data::apply(&self.cat, &edit, &self.who)
-                    .map(|inverse| (edit.describe(), inverse))
+                    .map(|inverse| (edit.describe(why == Why::Undo), inverse))
                     .map_err(|e| format!("{e:#}"));
-                Some(Msg::Edited { done, undo })
+                Some(Msg::Edited { done, why })
             }
             Effect::Refresh => Some(match data::load(&self.cat, &self.model_dirs) {
                 Ok(mut s) => {
@@ -244,7 +247,12 @@ impl Driver {
                 self.request(Request::Track(clip));
                 None
             }
-            Effect::LoadPicture { clip, idx, cells } => {
+            Effect::LoadPicture {
+                clip,
+                idx,
+                cells,
+                look,
+            } => {
                 let px = if self.halfblocks() {
                     // Two pixels per cell: the worker scales straight to them.
                     (cells.0 as u32, cells.1 as u32 * 2)
@@ -260,6 +268,7 @@ impl Driver {
                     idx,
                     cells,
                     px,
+                    look,
                 });
                 None
             }
@@ -323,12 +332,14 @@ impl Driver {
                 clip,
                 idx,
                 cells,
+                look,
                 image,
             } => match self.protocol(image, cells) {
                 Ok(protocol) => Msg::Picture(Picture {
                     clip,
                     idx,
                     cells,
+                    look,
                     protocol,
                 }),
                 Err(e) => Msg::Failed(format!("cannot draw the frame in this terminal: {e}")),
@@ -363,6 +374,7 @@ fn inline(
                 idx,
                 cells,
                 px,
+                look,
             } => {
                 if pictures.as_ref().map(|p| p.clip) != Some(clip) {
                     let faces = worker::clip_faces(cat, clip)?;
@@ -375,7 +387,8 @@ fn inline(
                     clip,
                     idx,
                     cells,
-                    image: p.render(idx, px)?,
+                    look,
+                    image: p.render_look(idx, px, look)?,
                 }
             }
             Request::HashModels(paths) => Reply::Models(worker::inspect_all(paths)),
@@ -419,7 +432,16 @@ pub fn run(
     // Fail on a bad catalog, character or model before the screen is taken over.
     drop(Catalog::open(db)?);
     let character = player_character(character, models.l2w.as_deref())?;
-    let mut terminal = ratatui::try_init().context("cannot set up the terminal")?;
+    let panic_key = std::env::var(PANIC_KEY_ENV)
+        .ok()
+        .and_then(|v| v.chars().next());
+    let last_panic = catch_panics();
+    let mut terminal =
+        ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(std::io::stdout()))
+            .context("cannot set up the terminal")?;
+    crossterm::terminal::enable_raw_mode().context("cannot set up the terminal")?;
+    crossterm::execute!(std::io::stdout(), crossterm::terminal::EnterAlternateScreen)
+        .context("cannot set up the terminal")?;
     let picker = picker(mode);
     // The folders of the models given are listed too.
     let mut dirs = model_dirs();
@@ -431,12 +453,61 @@ pub fn run(
             dirs.push(d.to_path_buf());
         }
     }
-    let res = Driver::open_with(db, picker, true, dirs, models).and_then(|mut d| {
-        d.app.character = Some(character);
-        event_loop(&mut terminal, &mut d)
-    });
+    let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        Driver::open_with(db, picker, true, dirs, models).and_then(|mut d| {
+            d.app.character = Some(character);
+            d.panic_key = panic_key;
+            event_loop(&mut terminal, &mut d)
+        })
+    }));
     ratatui::restore();
-    res.map(|_| 0)
+    match res {
+        Ok(r) => r.map(|_| 0),
+        Err(_) => {
+            let what = last_panic
+                .lock()
+                .ok()
+                .and_then(|m| m.clone())
+                .unwrap_or_else(|| "an unknown internal error".into());
+            bail!(
+                "the TUI stopped on an internal error ({what}). Every edit made before it is \
+                 saved: each is its own transaction. Run `facereel tui` again to go on, and \
+                 report the error with the output of `facereel status --json`"
+            )
+        }
+    }
+}
+
+/// A test hook: the TUI panics on this key, to show that a crash restores
+/// the terminal and loses no edit.
+pub const PANIC_KEY_ENV: &str = "FACEREEL_TUI_PANIC_KEY";
+
+/// While the TUI owns the terminal a panic must not print over its screen:
+/// the hook only keeps the message, which `run` prints once the terminal is
+/// restored. A panic on the worker thread is reported by the worker itself.
+fn catch_panics() -> std::sync::Arc<std::sync::Mutex<Option<String>>> {
+    let slot = std::sync::Arc::new(std::sync::Mutex::new(None));
+    let keep = slot.clone();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = panic_text(info.payload());
+        let at = info
+            .location()
+            .map(|l| format!(" at {}:{}", l.file(), l.line()))
+            .unwrap_or_default();
+        if let Ok(mut m) = keep.lock() {
+            m.get_or_insert(format!("{msg}{at}"));
+        }
+    }));
+    slot
+}
+
+/// The text a panic was raised with.
+pub fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| payload.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".into())
 }
 
 /// The character the player draws: the one given, else the default; an l2w
@@ -487,7 +558,14 @@ fn event_loop(terminal: &mut ratatui::DefaultTerminal, d: &mut Driver) -> Result
         };
         if event::poll(timeout)? {
             match event::read()? {
-                Event::Key(k) if k.kind != KeyEventKind::Release => d.dispatch(Msg::Key(k)),
+                Event::Key(k) if k.kind != KeyEventKind::Release => {
+                    if let (Some(p), event::KeyCode::Char(c)) = (d.panic_key, k.code) {
+                        if p == c {
+                            panic!("{PANIC_KEY_ENV} key {c:?} pressed");
+                        }
+                    }
+                    d.dispatch(Msg::Key(k))
+                }
                 Event::Resize(..) => {
                     terminal.autoresize()?;
                     drawn = None;

@@ -32,35 +32,62 @@ impl View {
     }
 }
 
-/// Which clips the Clips view lists (`/` edits it as `actor=.. label=..`).
+/// Which clips the Clips view lists (`/` edits it as `actor=an label=op`).
+/// Every value matches as a case-insensitive substring (a prefix included);
+/// a bare word matches any of the clip's id, actor, session, label, take or
+/// status.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Filter {
     pub actor: Option<String>,
     pub session: Option<String>,
     pub label: Option<String>,
     pub status: Option<String>,
+    pub words: Vec<String>,
+}
+
+fn contains_ci(have: &str, want: &str) -> bool {
+    have.to_lowercase().contains(&want.to_lowercase())
 }
 
 impl Filter {
     pub fn matches(&self, c: &Clip) -> bool {
-        let ok = |want: &Option<String>, have: &str| want.as_deref().is_none_or(|w| w == have);
+        let ok = |want: &Option<String>, have: &str| {
+            want.as_deref().is_none_or(|w| contains_ci(have, w))
+        };
+        let label = match c.side {
+            Some(s) => format!("{} {s}", c.label),
+            None => c.label.clone(),
+        };
         ok(&self.actor, &c.actor)
             && ok(&self.session, &c.session)
-            && ok(&self.label, &c.label)
+            && ok(&self.label, &label)
             && ok(&self.status, &c.status)
+            && self.words.iter().all(|w| {
+                [
+                    c.id.to_string().as_str(),
+                    &c.actor,
+                    &c.session,
+                    &label,
+                    &c.take,
+                    &c.status,
+                ]
+                .iter()
+                .any(|h| contains_ci(h, w))
+            })
     }
 
     pub fn is_empty(&self) -> bool {
         *self == Filter::default()
     }
 
-    /// `actor=ann label=open` -> a filter; an empty text clears it.
+    /// `actor=ann label=op ana` -> a filter; an empty text clears it.
     pub fn parse(text: &str) -> Result<Filter, String> {
         let mut f = Filter::default();
         for tok in text.split_whitespace() {
-            let (k, v) = tok
-                .split_once('=')
-                .ok_or_else(|| format!("{tok:?}: write key=value, e.g. label=open"))?;
+            let Some((k, v)) = tok.split_once('=') else {
+                f.words.push(tok.to_string());
+                continue;
+            };
             let v = Some(v.to_string());
             match k {
                 "actor" => f.actor = v,
@@ -85,6 +112,7 @@ impl Filter {
                 parts.push(format!("{k}={v}"));
             }
         }
+        parts.extend(self.words.iter().cloned());
         parts.join(" ")
     }
 }
@@ -94,19 +122,28 @@ impl Filter {
 pub struct Prompt {
     pub kind: PromptKind,
     pub text: String,
+    /// Said beside the prompt (why it asks again).
+    pub note: Option<String>,
+}
+
+impl Prompt {
+    pub fn new(kind: PromptKind) -> Prompt {
+        Prompt {
+            kind,
+            text: String::new(),
+            note: None,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
 pub enum PromptKind {
-    Filter,
+    /// The clip filter, applied as it is typed; Esc goes back to `before`.
+    Filter { before: Filter },
     /// Seek the player: seconds, m:ss, or #frame.
     Seek,
     /// The reason for excluding frames `from..=to` of a clip.
-    ExcludeReason {
-        clip: i64,
-        from: u32,
-        to: u32,
-    },
+    ExcludeReason { clip: i64, from: u32, to: u32 },
 }
 
 /// A small chooser over the main view.
@@ -132,7 +169,26 @@ pub struct Picture {
     pub idx: u32,
     /// Cells the picture was made for; a different area asks for a new one.
     pub cells: (u16, u16),
+    pub look: Look,
     pub protocol: ratatui_image::protocol::Protocol,
+}
+
+/// How the player draws the frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct Look {
+    /// The face's region of the frame (`z`) instead of the whole frame.
+    pub zoom: bool,
+    /// The landmarks, iris centres and face box drawn over it (`d`).
+    pub dots: bool,
+}
+
+impl Default for Look {
+    fn default() -> Look {
+        Look {
+            zoom: false,
+            dots: true,
+        }
+    }
 }
 
 pub struct Player {
@@ -146,7 +202,9 @@ pub struct Player {
     pub track: Option<Arc<Track>>,
     pub picture: Option<Picture>,
     /// The last picture asked of the worker, so it is asked once.
-    pub requested: Option<(i64, u32, (u16, u16))>,
+    pub requested: Option<(i64, u32, (u16, u16), Look)>,
+    /// The first bar row shown, when the bars do not fit (PgUp / PgDn).
+    pub bars_scroll: usize,
 }
 
 impl Player {
@@ -160,6 +218,7 @@ impl Player {
             track: None,
             picture: None,
             requested: None,
+            bars_scroll: 0,
         }
     }
 }
@@ -202,8 +261,14 @@ pub struct App {
     pub player: Option<Player>,
     pub prompt: Option<Prompt>,
     pub popup: Option<Popup>,
-    /// Inverse edits, the last on top.
+    /// Inverse edits, the last on top: what the edit did, and what undoes it.
     pub undo: Vec<(String, Edit)>,
+    /// Edits undone, the last on top, for redo; a new edit empties it.
+    pub redo: Vec<(String, Edit)>,
+    /// A clip edited under a filter stays listed (and selected) until the
+    /// filter changes, so the next key does not land on another clip.
+    pub pinned: Option<i64>,
+    pub look: Look,
     /// One line for the status bar (what just happened, or an error).
     pub message: Option<String>,
     /// Cells available for the player's picture, as last drawn.
@@ -218,9 +283,43 @@ pub struct App {
 
 pub use crate::labels::RESERVED_KEYS;
 
-/// How far a prediction may be from the label's target before the frame is
-/// marked as disagreeing (targets are 0, 0.5 or 1: half the range).
-pub const DISAGREE: f32 = 0.5;
+/// What the disagreement review makes of one frame of the player's clip.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Review {
+    Agrees,
+    /// A prediction is further from its label's target than the tolerance.
+    Disagrees,
+    /// It would disagree, but the frame is excluded or outside the trim:
+    /// no longer the operator's business.
+    SetAside,
+}
+
+/// A label target with the tolerance the review allows it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Aim {
+    pub target: f32,
+    pub tolerance: f32,
+}
+
+impl Aim {
+    pub fn agrees(&self, w: f32) -> bool {
+        (w - self.target).abs() <= self.tolerance + 1e-6
+    }
+}
+
+/// Counts of the review over a clip.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ReviewCounts {
+    pub disagree: usize,
+    pub set_aside: usize,
+}
+
+pub fn review_counts(r: &[Review]) -> ReviewCounts {
+    ReviewCounts {
+        disagree: r.iter().filter(|x| **x == Review::Disagrees).count(),
+        set_aside: r.iter().filter(|x| **x == Review::SetAside).count(),
+    }
+}
 
 /// The weight that stands for a label-set output.
 pub fn output_weight(output: &str, w: &BTreeMap<String, f32>) -> Option<f32> {
@@ -262,6 +361,9 @@ impl App {
             prompt: None,
             popup: None,
             undo: Vec::new(),
+            redo: Vec::new(),
+            pinned: None,
+            look: Look::default(),
             message: None,
             picture_cells: (0, 0),
             blendshapes: crate::retarget::BlendshapeSet::arkit52()
@@ -278,7 +380,7 @@ impl App {
         self.data
             .clips
             .iter()
-            .filter(|c| self.filter.matches(c))
+            .filter(|c| self.filter.matches(c) || self.pinned == Some(c.id))
             .collect()
     }
 
@@ -298,14 +400,21 @@ impl App {
         }
     }
 
-    /// The label targets of a clip (outputs with a target, not "don't care").
-    pub fn targets(&self, c: &Clip) -> BTreeMap<String, f32> {
+    /// The label targets of a clip (outputs with a target, not "don't
+    /// care"), each with its tolerance.
+    pub fn targets(&self, c: &Clip) -> BTreeMap<String, Aim> {
         self.labels
             .targets(&c.label, c.side)
             .map(|t| {
                 t.into_iter()
                     .filter_map(|(k, v)| match v {
-                        Target::Value(x) => Some((k, x as f32)),
+                        Target::Value(x) => Some((
+                            k,
+                            Aim {
+                                target: x as f32,
+                                tolerance: self.labels.tolerance(&c.label, x) as f32,
+                            },
+                        )),
                         Target::DontCare(_) => None,
                     })
                     .collect()
@@ -313,8 +422,19 @@ impl App {
             .unwrap_or_default()
     }
 
-    /// Per frame of the player's clip: does a prediction disagree with its label?
-    pub fn disagreements(&self) -> Vec<bool> {
+    /// Is frame `i` of the clip used: inside its trim and in no exclusion?
+    pub fn usable(&self, c: &Clip, i: u32) -> bool {
+        c.trim_in.is_none_or(|t| i >= t)
+            && c.trim_out.is_none_or(|t| i <= t)
+            && !self
+                .data
+                .exclusions_of(c.id)
+                .any(|e| (e.from..=e.to).contains(&i))
+    }
+
+    /// Per frame of the player's clip: does a prediction disagree with its
+    /// label, and is the frame still in use?
+    pub fn review(&self) -> Vec<Review> {
         let Some(p) = &self.player else {
             return Vec::new();
         };
@@ -325,10 +445,17 @@ impl App {
         track
             .frames
             .iter()
-            .map(|f| {
-                targets.iter().any(|(out, t)| {
-                    output_weight(out, &f.raw).is_some_and(|w| (w - t).abs() > DISAGREE)
-                })
+            .enumerate()
+            .map(|(i, f)| {
+                let off = f.face
+                    && targets.iter().any(|(out, aim)| {
+                        output_weight(out, &f.raw).is_some_and(|w| !aim.agrees(w))
+                    });
+                match (off, self.usable(c, i as u32)) {
+                    (false, _) => Review::Agrees,
+                    (true, true) => Review::Disagrees,
+                    (true, false) => Review::SetAside,
+                }
             })
             .collect()
     }

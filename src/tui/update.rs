@@ -7,7 +7,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use super::data::{Edit, Snapshot};
-use super::state::{App, Filter, Player, Popup, Prompt, PromptKind, Track, View};
+use super::state::{App, Filter, Look, Player, Popup, Prompt, PromptKind, Review, Track, View};
 use crate::labels::Side;
 
 pub enum Msg {
@@ -16,10 +16,10 @@ pub enum Msg {
     Tick(Instant),
     /// A fresh snapshot of the catalog.
     Snapshot(Box<Snapshot>),
-    /// An edit went in; the edit that undoes it, and whether it was an undo.
+    /// An edit went in: what it did and the edit that undoes it.
     Edited {
         done: Result<(String, Edit), String>,
-        undo: bool,
+        why: Why,
     },
     /// The worker computed the weights of a clip.
     Track(Arc<Track>),
@@ -35,7 +35,7 @@ pub enum Msg {
 pub enum Effect {
     Apply {
         edit: Edit,
-        undo: bool,
+        why: Why,
     },
     Refresh,
     /// Compute the weights of every frame of a clip.
@@ -45,9 +45,18 @@ pub enum Effect {
         clip: i64,
         idx: u32,
         cells: (u16, u16),
+        look: Look,
     },
     /// SHA-256 of the model files.
     HashModels,
+}
+
+/// Why an edit is applied: the user's own, or an undo or redo of one.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Why {
+    New,
+    Undo,
+    Redo,
 }
 
 /// Seconds of clip per big step (H / L).
@@ -66,15 +75,25 @@ pub fn update(app: &mut App, msg: Msg) -> Vec<Effect> {
                 .and_then(|id| vis.iter().position(|c| c.id == id))
                 .unwrap_or(app.selected.min(vis.len().saturating_sub(1)));
         }
-        Msg::Edited { done, undo } => match done {
+        Msg::Edited { done, why } => match done {
             Ok((text, inverse)) => {
-                if !undo {
-                    app.undo.push((text.clone(), inverse));
-                }
-                app.message = Some(if undo {
-                    format!("undone: {text}")
-                } else {
-                    text
+                app.message = Some(match why {
+                    Why::New => {
+                        if !app.filter.is_empty() {
+                            app.pinned = Some(inverse.clip());
+                        }
+                        app.redo.clear();
+                        app.undo.push((text.clone(), inverse));
+                        text
+                    }
+                    Why::Undo => {
+                        app.redo.push((text.clone(), inverse));
+                        format!("undone: {text}")
+                    }
+                    Why::Redo => {
+                        app.undo.push((text.clone(), inverse));
+                        format!("redone: {text}")
+                    }
                 });
                 fx.push(Effect::Refresh);
             }
@@ -120,20 +139,25 @@ pub fn want_picture(app: &mut App, fx: &mut Vec<Effect>) {
         return;
     }
     let cells = app.picture_cells;
+    let look = app.look;
     let Some(p) = app.player.as_mut() else {
         return;
     };
     if cells.0 == 0 || cells.1 == 0 {
         return;
     }
-    let want = (p.clip, p.frame, cells);
-    let shown = p.picture.as_ref().map(|pic| (pic.clip, pic.idx, pic.cells));
+    let want = (p.clip, p.frame, cells, look);
+    let shown = p
+        .picture
+        .as_ref()
+        .map(|pic| (pic.clip, pic.idx, pic.cells, pic.look));
     if shown != Some(want) && p.requested != Some(want) {
         p.requested = Some(want);
         fx.push(Effect::LoadPicture {
             clip: p.clip,
             idx: p.frame,
             cells,
+            look,
         });
     }
 }
@@ -197,21 +221,55 @@ fn key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                 v => app.view = v,
             }
         }
-        KeyCode::Char('r') => {
+        KeyCode::Char('r') if !k.modifiers.contains(KeyModifiers::CONTROL) => {
             fx.push(Effect::Refresh);
             app.message = Some("reloaded".into());
         }
         KeyCode::Char('u') => match app.undo.pop() {
-            Some((_, edit)) => fx.push(Effect::Apply { edit, undo: true }),
+            Some((_, edit)) => fx.push(Effect::Apply {
+                edit,
+                why: Why::Undo,
+            }),
             None => app.message = Some("nothing to undo".into()),
         },
+        KeyCode::Char('U') => redo(app, fx),
+        KeyCode::Char('r') if k.modifiers.contains(KeyModifiers::CONTROL) => redo(app, fx),
         _ => match app.view {
-            View::Overview => {}
+            View::Overview => unknown_key(app, k),
             View::Clips => clips_key(app, k, fx),
             View::Player => player_key(app, k, fx),
             View::Models => models_key(app, k),
         },
     }
+}
+
+fn redo(app: &mut App, fx: &mut Vec<Effect>) {
+    match app.redo.pop() {
+        Some((_, edit)) => fx.push(Effect::Apply {
+            edit,
+            why: Why::Redo,
+        }),
+        None => app.message = Some("nothing to redo".into()),
+    }
+}
+
+/// Say that a key does nothing here, so a typo is not mistaken for an edit.
+fn unknown_key(app: &mut App, k: KeyEvent) {
+    let name = match k.code {
+        KeyCode::Char(c) if c.is_control() => return,
+        KeyCode::Char(c) => format!("{c:?}"),
+        KeyCode::Enter => "enter".into(),
+        KeyCode::Esc => "esc".into(),
+        KeyCode::Backspace => "backspace".into(),
+        KeyCode::Delete => "delete".into(),
+        KeyCode::Insert => "insert".into(),
+        KeyCode::F(n) => format!("F{n}"),
+        _ => return,
+    };
+    app.message = Some(format!(
+        "{name} does nothing in {}: ? lists the keys",
+        app.view.title()
+    ));
 }
 
 /// Keys that edit the current clip, in the Clips view and the Player alike.
@@ -232,7 +290,7 @@ fn edit_key(app: &mut App, c: char, fx: &mut Vec<Effect>) -> bool {
                     label: label.name.clone(),
                     side: None,
                 },
-                undo: false,
+                why: Why::New,
             });
         }
         return true;
@@ -248,7 +306,7 @@ fn edit_key(app: &mut App, c: char, fx: &mut Vec<Effect>) -> bool {
                         Side::Right => Side::Left,
                     }),
                 },
-                undo: false,
+                why: Why::New,
             }),
             None => app.message = Some(format!("{} has no side", clip.label)),
         },
@@ -280,20 +338,33 @@ fn clips_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
         KeyCode::End | KeyCode::Char('G') => app.selected = n.saturating_sub(1),
         KeyCode::Enter => open_player(app, fx),
         KeyCode::Char('/') => {
-            app.prompt = Some(Prompt {
-                kind: PromptKind::Filter,
-                text: app.filter.describe(),
-            })
+            // A new filter starts afresh and applies as it is typed; Esc
+            // brings the old one back.
+            app.prompt = Some(Prompt::new(PromptKind::Filter {
+                before: app.filter.clone(),
+            }));
+            set_filter(app, Filter::default());
         }
-        KeyCode::Esc => {
-            app.filter = Filter::default();
-            app.selected = 0;
-        }
+        KeyCode::Esc => set_filter(app, Filter::default()),
         KeyCode::Char(c) => {
-            edit_key(app, c, fx);
+            if !edit_key(app, c, fx) {
+                unknown_key(app, k);
+            }
         }
-        _ => {}
+        _ => unknown_key(app, k),
     }
+}
+
+/// Change the Clips filter, keeping the selected clip selected when it is
+/// still listed.
+fn set_filter(app: &mut App, f: Filter) {
+    let keep = app.selected_clip().map(|c| c.id);
+    app.filter = f;
+    app.pinned = None;
+    let vis = app.visible_clips();
+    app.selected = keep
+        .and_then(|id| vis.iter().position(|c| c.id == id))
+        .unwrap_or(0);
 }
 
 fn models_key(app: &mut App, k: KeyEvent) {
@@ -313,7 +384,7 @@ fn models_key(app: &mut App, k: KeyEvent) {
             app.run_selected = (app.run_selected + 1).min(runs.max(1) - 1)
         }
         KeyCode::Left | KeyCode::Char('h') => app.run_selected = app.run_selected.saturating_sub(1),
-        _ => {}
+        _ => unknown_key(app, k),
     }
 }
 
@@ -341,7 +412,7 @@ fn open_player(app: &mut App, fx: &mut Vec<Effect>) {
 
 fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
     let len = app.player_len();
-    let disagree = app.disagreements();
+    let review = app.review();
     let Some(clip) = app.player.as_ref().map(|p| p.clip) else {
         return;
     };
@@ -362,6 +433,11 @@ fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                 p.frame = 0;
             }
         }
+        KeyCode::Esc => {
+            p.playing = false;
+            p.play_origin = None;
+            app.view = View::Clips;
+        }
         KeyCode::Left if shift => seek(p, p.frame.saturating_sub(BIG_STEP)),
         KeyCode::Right if shift => seek(p, p.frame + BIG_STEP),
         KeyCode::Left | KeyCode::Char('h') => seek(p, p.frame.saturating_sub(1)),
@@ -370,34 +446,56 @@ fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
         KeyCode::Char('L') => seek(p, p.frame + BIG_STEP),
         KeyCode::Home | KeyCode::Char('g') => seek(p, 0),
         KeyCode::End | KeyCode::Char('G') => seek(p, last),
-        KeyCode::Char('n') => {
-            match (p.frame + 1..len).find(|&i| disagree.get(i as usize) == Some(&true)) {
-                Some(i) => seek(p, i),
-                None => app.message = Some("no disagreeing frame after this one".into()),
-            }
-        }
-        KeyCode::Char('N') => match (0..p.frame)
-            .rev()
-            .find(|&i| disagree.get(i as usize) == Some(&true))
-        {
+        KeyCode::PageDown => p.bars_scroll += 1,
+        KeyCode::PageUp => p.bars_scroll = p.bars_scroll.saturating_sub(1),
+        KeyCode::Char('n') => match next_run(&review, p.frame) {
             Some(i) => seek(p, i),
-            None => app.message = Some("no disagreeing frame before this one".into()),
+            None => app.message = Some("no disagreeing run after this one".into()),
         },
+        KeyCode::Char('N') => match prev_run(&review, p.frame) {
+            Some(i) => seek(p, i),
+            None => app.message = Some("no disagreeing run before this one".into()),
+        },
+        KeyCode::Char('z') => {
+            app.look.zoom = !app.look.zoom;
+            app.message = Some(if app.look.zoom {
+                "z: the face (z again: the whole frame)".into()
+            } else {
+                "z: the whole frame".into()
+            });
+        }
+        KeyCode::Char('d') => {
+            app.look.dots = !app.look.dots;
+            app.message = Some(if app.look.dots {
+                "d: landmarks drawn".into()
+            } else {
+                "d: landmarks hidden".into()
+            });
+        }
         KeyCode::Char('j') | KeyCode::Down => switch_clip(app, 1, fx),
         KeyCode::Char('k') | KeyCode::Up => switch_clip(app, -1, fx),
-        KeyCode::Char(':') => {
-            app.prompt = Some(Prompt {
-                kind: PromptKind::Seek,
-                text: String::new(),
-            })
-        }
+        KeyCode::Char(':') => app.prompt = Some(Prompt::new(PromptKind::Seek)),
         KeyCode::Char('[') | KeyCode::Char(']') => {
             let at = p.frame;
             let Some(c) = app.clip(clip) else { return };
             let (trim_in, trim_out) = if k.code == KeyCode::Char('[') {
-                (Some(at), c.trim_out.filter(|&o| o >= at))
+                if let Some(o) = c.trim_out.filter(|&o| o < at) {
+                    app.message = Some(format!(
+                        "frame {at} is after the out point {o}: trim not changed \
+                         (set ] later first, or T clears the trim)"
+                    ));
+                    return;
+                }
+                (Some(at), c.trim_out)
             } else {
-                (c.trim_in.filter(|&i| i <= at), Some(at))
+                if let Some(i) = c.trim_in.filter(|&i| i > at) {
+                    app.message = Some(format!(
+                        "frame {at} is before the in point {i}: trim not changed \
+                         (set [ earlier first, or T clears the trim)"
+                    ));
+                    return;
+                }
+                (c.trim_in, Some(at))
             };
             fx.push(Effect::Apply {
                 edit: Edit::Trim {
@@ -405,7 +503,7 @@ fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                     trim_in,
                     trim_out,
                 },
-                undo: false,
+                why: Why::New,
             });
         }
         KeyCode::Char('T') => fx.push(Effect::Apply {
@@ -414,41 +512,36 @@ fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                 trim_in: None,
                 trim_out: None,
             },
-            undo: false,
+            why: Why::New,
         }),
         KeyCode::Char('m') => {
             p.mark = Some(p.frame);
-            app.message = Some(format!("marked frame {}: x excludes from here", p.frame));
+            app.message = Some(format!(
+                "marked frame {}: move, then x excludes mark..here",
+                p.frame
+            ));
         }
         KeyCode::Char('x') => {
             let (a, b) = match p.mark.take() {
                 Some(m) => (m.min(p.frame), m.max(p.frame)),
                 None => (p.frame, p.frame),
             };
-            app.prompt = Some(Prompt {
-                kind: PromptKind::ExcludeReason {
-                    clip,
-                    from: a,
-                    to: b,
-                },
-                text: String::new(),
-            });
+            app.prompt = Some(Prompt::new(PromptKind::ExcludeReason {
+                clip,
+                from: a,
+                to: b,
+            }));
         }
         KeyCode::Char('X') => {
             let i = p.frame as usize;
-            if disagree.get(i) != Some(&true) {
-                app.message = Some("this frame agrees with its label: nothing to exclude".into());
+            if review.get(i) != Some(&Review::Disagrees) {
+                app.message = Some(
+                    "this frame is not a disagreeing one in use: nothing to exclude (n finds one)"
+                        .into(),
+                );
                 return;
             }
-            // The whole run of disagreeing frames around this one (a blink).
-            let mut a = i;
-            while a > 0 && disagree[a - 1] {
-                a -= 1;
-            }
-            let mut b = i;
-            while b + 1 < disagree.len() && disagree[b + 1] {
-                b += 1;
-            }
+            let (a, b) = run_around(&review, i);
             let label = app.clip(clip).map(|c| c.label.clone()).unwrap_or_default();
             fx.push(Effect::Apply {
                 edit: Edit::Exclude {
@@ -457,14 +550,52 @@ fn player_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                     to: b as u32,
                     reason: format!("prediction disagrees with label {label}"),
                 },
-                undo: false,
+                why: Why::New,
             });
         }
         KeyCode::Char(c) => {
-            edit_key(app, c, fx);
+            if !edit_key(app, c, fx) {
+                unknown_key(app, k);
+            }
         }
-        _ => {}
+        _ => unknown_key(app, k),
     }
+}
+
+/// The run of disagreeing frames around frame `i` (a blink), first and last.
+pub fn run_around(review: &[Review], i: usize) -> (usize, usize) {
+    let dis = |j: usize| review.get(j) == Some(&Review::Disagrees);
+    let mut a = i;
+    while a > 0 && dis(a - 1) {
+        a -= 1;
+    }
+    let mut b = i;
+    while dis(b + 1) {
+        b += 1;
+    }
+    (a, b)
+}
+
+/// The first frame of the next disagreeing run after the one `at` is in.
+pub fn next_run(review: &[Review], at: u32) -> Option<u32> {
+    let dis = |j: usize| review.get(j) == Some(&Review::Disagrees);
+    let mut i = at as usize;
+    while dis(i) {
+        i += 1;
+    }
+    (i..review.len()).find(|&j| dis(j)).map(|j| j as u32)
+}
+
+/// The first frame of the disagreeing run before the one `at` is in.
+pub fn prev_run(review: &[Review], at: u32) -> Option<u32> {
+    let dis = |j: usize| review.get(j) == Some(&Review::Disagrees);
+    let mut i = (at as usize).min(review.len());
+    // Out of the run `at` is in, to its start and one before.
+    while i > 0 && dis(i) && dis(i - 1) {
+        i -= 1;
+    }
+    let j = (0..i).rev().find(|&j| dis(j))?;
+    Some(run_around(review, j).0 as u32)
 }
 
 /// The next (or previous) decoded clip of the filtered list, in the player.
@@ -512,7 +643,7 @@ fn popup_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                         label,
                         side: Some(side),
                     },
-                    undo: false,
+                    why: Why::New,
                 });
             }
         }
@@ -539,7 +670,7 @@ fn popup_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
                                 clip,
                                 actor: actor.clone(),
                             },
-                            undo: false,
+                            why: Why::New,
                         });
                     }
                 }
@@ -555,29 +686,55 @@ fn prompt_key(app: &mut App, k: KeyEvent, fx: &mut Vec<Effect>) {
         return;
     };
     match k.code {
-        KeyCode::Esc => app.prompt = None,
+        KeyCode::Esc => {
+            if let Some(Prompt {
+                kind: PromptKind::Filter { before },
+                ..
+            }) = app.prompt.take()
+            {
+                set_filter(app, before);
+            }
+            app.prompt = None;
+            return;
+        }
         KeyCode::Backspace => {
             prompt.text.pop();
         }
-        KeyCode::Char(c) => prompt.text.push(c),
+        KeyCode::Char(c) if !c.is_control() => prompt.text.push(c),
         KeyCode::Enter => {
-            let Some(Prompt { kind, text }) = app.prompt.take() else {
+            let Some(Prompt { kind, text, .. }) = app.prompt.take() else {
                 return;
             };
-            submit(app, kind, text.trim(), fx);
+            return submit(app, kind, text.trim(), fx);
         }
-        _ => {}
+        _ => return,
+    }
+    // The filter follows the typing; a half-typed key (`colo`) is left
+    // as it was until it parses.
+    if let Some(Prompt {
+        kind: PromptKind::Filter { .. },
+        text,
+        note,
+    }) = app.prompt.as_mut()
+    {
+        match Filter::parse(text) {
+            Ok(f) => {
+                *note = None;
+                set_filter(app, f);
+            }
+            Err(e) => *note = Some(e),
+        }
     }
 }
 
 fn submit(app: &mut App, kind: PromptKind, text: &str, fx: &mut Vec<Effect>) {
     match kind {
-        PromptKind::Filter => match Filter::parse(text) {
-            Ok(f) => {
-                app.filter = f;
-                app.selected = 0;
+        PromptKind::Filter { before } => match Filter::parse(text) {
+            Ok(f) => set_filter(app, f),
+            Err(e) => {
+                set_filter(app, before);
+                app.message = Some(format!("error: {e}"));
             }
-            Err(e) => app.message = Some(format!("error: {e}")),
         },
         PromptKind::Seek => match parse_seek(text) {
             Ok(to) => {
@@ -590,19 +747,24 @@ fn submit(app: &mut App, kind: PromptKind, text: &str, fx: &mut Vec<Effect>) {
             Err(e) => app.message = Some(format!("error: {e}")),
         },
         PromptKind::ExcludeReason { clip, from, to } => {
-            let reason = if text.is_empty() {
-                "excluded in the player"
-            } else {
-                text
-            };
+            if text.is_empty() {
+                // The reason is what a reader of the data set has later:
+                // none is not stored in its place.
+                app.prompt = Some(Prompt {
+                    kind: PromptKind::ExcludeReason { clip, from, to },
+                    text: String::new(),
+                    note: Some("a reason is needed (esc cancels)".into()),
+                });
+                return;
+            }
             fx.push(Effect::Apply {
                 edit: Edit::Exclude {
                     clip,
                     from,
                     to,
-                    reason: reason.to_string(),
+                    reason: text.to_string(),
                 },
-                undo: false,
+                why: Why::New,
             });
         }
     }

@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 use std::sync::mpsc::{Receiver, Sender, TryRecvError};
 use std::sync::Arc;
 
-use super::state::Track;
+use super::state::{Look, Track};
 use crate::catalog::Catalog;
 use crate::face::draw;
 use crate::face::record::FaceRecord;
@@ -28,6 +28,7 @@ pub enum Request {
         idx: u32,
         cells: (u16, u16),
         px: (u32, u32),
+        look: Look,
     },
     HashModels(Vec<String>),
 }
@@ -38,6 +39,7 @@ pub enum Reply {
         clip: i64,
         idx: u32,
         cells: (u16, u16),
+        look: Look,
         image: RgbImage,
     },
     Models(Vec<super::state::ModelFacts>),
@@ -159,6 +161,12 @@ pub struct Pictures {
     by_pts: HashMap<i64, Vec<u32>>,
     faces: Vec<Option<FaceRecord>>,
     converter: RgbConverter,
+    /// The picture's size as displayed (after rotation), in source pixels.
+    size: (u32, u32),
+    /// The region `z` zooms to: the clip's median face box, widened, in
+    /// source pixels. One region for the whole clip, so the zoomed picture
+    /// does not shake with the detector.
+    face_region: Option<[f32; 4]>,
     /// Fitted pictures (without marks) and their scale, by frame and size.
     cache: HashMap<(u32, (u32, u32)), (RgbImage, f32)>,
 }
@@ -182,6 +190,7 @@ impl Pictures {
                 file.path
             )
         })?;
+        let face_region = face_region(&faces);
         Ok(Pictures {
             clip,
             reader,
@@ -189,8 +198,61 @@ impl Pictures {
             by_pts,
             faces,
             converter: RgbConverter::new(),
+            size: file.probe.display_size(),
+            face_region,
             cache: HashMap::new(),
         })
+    }
+
+    /// The frame as the player shows it: whole or zoomed to the face, with
+    /// or without the face drawn on it, fitted into `px`.
+    pub fn render_look(&mut self, idx: u32, px: (u32, u32), look: Look) -> Result<RgbImage> {
+        let region = self
+            .face_region
+            .filter(|_| look.zoom)
+            .map(|r| fit_region(r, self.size, px));
+        let Some([x0, y0, x1, y1]) = region else {
+            if look.dots {
+                return self.render(idx, px);
+            }
+            return Ok(self.fitted(idx, px)?.0);
+        };
+        // Decode the whole frame at the size that gives the region `px`,
+        // then cut the region out.
+        let s = (px.0 as f32 / (x1 - x0)).min(px.1 as f32 / (y1 - y0));
+        let big = (
+            ((self.size.0 as f32 * s).ceil() as u32).max(1),
+            ((self.size.1 as f32 * s).ceil() as u32).max(1),
+        );
+        let (frame, scale) = self.fitted(idx, big)?;
+        let frame = match (
+            look.dots,
+            self.faces.get(idx as usize).and_then(|f| f.as_ref()),
+        ) {
+            (true, Some(face)) => draw::overlay_scaled(&frame, face, scale),
+            _ => frame,
+        };
+        let cx = ((x0 * scale).floor().max(0.0) as u32).min(frame.width().saturating_sub(1));
+        let cy = ((y0 * scale).floor().max(0.0) as u32).min(frame.height().saturating_sub(1));
+        let cw = (((x1 - x0) * scale).round() as u32).clamp(1, frame.width() - cx);
+        let ch = (((y1 - y0) * scale).round() as u32).clamp(1, frame.height() - cy);
+        let cut = image::imageops::crop_imm(&frame, cx, cy, cw, ch).to_image();
+        // The decoder does not enlarge; a small face is enlarged here so the
+        // zoom fills the panel.
+        let up = (px.0 as f32 / cw as f32).min(px.1 as f32 / ch as f32);
+        if up > 1.01 {
+            let (w, h) = (
+                ((cw as f32 * up) as u32).clamp(1, px.0.max(1)),
+                ((ch as f32 * up) as u32).clamp(1, px.1.max(1)),
+            );
+            return Ok(image::imageops::resize(
+                &cut,
+                w,
+                h,
+                image::imageops::FilterType::Triangle,
+            ));
+        }
+        Ok(cut)
     }
 
     /// The frame fitted into `px` (keeping its shape), with its face drawn on it.
@@ -253,6 +315,48 @@ impl Pictures {
     }
 }
 
+/// The clip's median face box, widened by half on each axis (forehead and
+/// chin stay in), in source pixels; `None` when no frame has a face.
+pub fn face_region(faces: &[Option<FaceRecord>]) -> Option<[f32; 4]> {
+    let boxes: Vec<_> = faces.iter().flatten().map(|f| f.bbox).collect();
+    if boxes.is_empty() {
+        return None;
+    }
+    let median = |mut v: Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    let x0 = median(boxes.iter().map(|b| b.x0).collect());
+    let y0 = median(boxes.iter().map(|b| b.y0).collect());
+    let x1 = median(boxes.iter().map(|b| b.x1).collect());
+    let y1 = median(boxes.iter().map(|b| b.y1).collect());
+    let (w, h) = (x1 - x0, y1 - y0);
+    if !(w.is_finite() && h.is_finite() && w > 0.0 && h > 0.0) {
+        return None;
+    }
+    Some([x0 - w / 4.0, y0 - h / 4.0, x1 + w / 4.0, y1 + h / 4.0])
+}
+
+/// The region grown to the shape of `px` (so the zoom fills the panel) and
+/// moved inside the picture; never larger than the picture.
+pub fn fit_region(r: [f32; 4], size: (u32, u32), px: (u32, u32)) -> [f32; 4] {
+    let (fw, fh) = (size.0.max(1) as f32, size.1.max(1) as f32);
+    let aspect = px.0.max(1) as f32 / px.1.max(1) as f32;
+    let (mut w, mut h) = ((r[2] - r[0]).max(1.0), (r[3] - r[1]).max(1.0));
+    if w / h < aspect {
+        w = h * aspect;
+    } else {
+        h = w / aspect;
+    }
+    // Keep the shape when the picture is too small for it.
+    let shrink = (fw / w).min(fh / h).min(1.0);
+    let (w, h) = (w * shrink, h * shrink);
+    let (cx, cy) = ((r[0] + r[2]) / 2.0, (r[1] + r[3]) / 2.0);
+    let x0 = (cx - w / 2.0).clamp(0.0, fw - w);
+    let y0 = (cy - h / 2.0).clamp(0.0, fh - h);
+    [x0, y0, x0 + w, y0 + h]
+}
+
 /// Start the worker thread on its own connection to the catalog.
 pub fn spawn(db: PathBuf, models: TrackModels) -> (Sender<Request>, Receiver<Reply>) {
     let (req_tx, req_rx) = std::sync::mpsc::channel::<Request>();
@@ -265,7 +369,18 @@ pub fn spawn(db: PathBuf, models: TrackModels) -> (Sender<Request>, Receiver<Rep
                 return;
             }
         };
-        serve(&cat, &req_rx, &rep_tx, &models);
+        // A panic here must not take the UI down with it: the UI says
+        // that the pictures and weights stopped, and edits go on.
+        let served = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            serve(&cat, &req_rx, &rep_tx, &models)
+        }));
+        if let Err(p) = served {
+            let _ = rep_tx.send(Reply::Failed(format!(
+                "the picture and weights worker stopped on an internal error ({}): \
+                 edits still work; restart the TUI for pictures",
+                super::panic_text(p.as_ref())
+            )));
+        }
     });
     (req_tx, rep_rx)
 }
@@ -300,6 +415,7 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                     idx,
                     cells,
                     px,
+                    look,
                 } => {
                     if Some(i) != last_picture {
                         continue;
@@ -314,13 +430,14 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                             faces = Some((clip, f));
                         }
                         let image = match pictures.as_mut() {
-                            Some(p) => p.render(idx, px)?,
+                            Some(p) => p.render_look(idx, px, look)?,
                             None => anyhow::bail!("internal: no pictures open"),
                         };
                         Ok(Reply::Picture {
                             clip,
                             idx,
                             cells,
+                            look,
                             image,
                         })
                     })()

@@ -10,7 +10,7 @@ use ratatui::widgets::Widget;
 use std::collections::BTreeMap;
 
 use crate::retarget::runtime::FrameWeights;
-use crate::tui::state::{output_for_weight, DISAGREE};
+use crate::tui::state::{output_for_weight, Aim};
 
 /// Face regions and the name prefixes of their ARKit blendshapes.
 pub const GROUPS: [(&str, &[&str]); 5] = [
@@ -29,10 +29,12 @@ pub fn group_of(name: &str) -> Option<usize> {
 
 pub struct WeightBars<'a> {
     pub weights: &'a FrameWeights,
-    /// Label-set output -> target value.
-    pub targets: &'a BTreeMap<String, f32>,
+    /// Label-set output -> its target and tolerance.
+    pub targets: &'a BTreeMap<String, Aim>,
     /// Blendshape names in display order.
     pub order: &'a [String],
+    /// Which screenful of bars, when they do not all fit (PgUp / PgDn).
+    pub page: usize,
 }
 
 const NAME_W: u16 = 17;
@@ -48,7 +50,18 @@ enum Entry<'a> {
 impl Widget for WeightBars<'_> {
     fn render(self, area: Rect, buf: &mut Buffer) {
         let min_w = NAME_W + VALUE_W + 4;
-        if area.width < min_w || area.height == 0 {
+        if area.height == 0 {
+            return;
+        }
+        if area.width < min_w {
+            let t = format!("the bars need {min_w} columns");
+            buf.set_stringn(
+                area.x,
+                area.y,
+                t,
+                area.width as usize,
+                Style::new().fg(Color::Yellow),
+            );
             return;
         }
         let mut entries = Vec::new();
@@ -69,13 +82,44 @@ impl Widget for WeightBars<'_> {
         if !absent.is_empty() {
             entries.push(Entry::Note(format!("no model for: {}", absent.join(", "))));
         }
+        let mut markers: Option<(usize, usize)> = None;
         // As many columns as the rows need and the width allows (52 targets
         // do not fit one column of a 48-row terminal).
         let h = area.height as usize;
         let want = entries.len().div_ceil(h).max(1);
         let cols = want.min((area.width / min_w).max(1) as usize);
         let col_w = area.width / cols as u16;
-        for (i, e) in entries.iter().enumerate() {
+        let slots = cols * h;
+        // What does not fit is paged, never dropped: the first slot says
+        // what is above, the last what is below.
+        let shown: Vec<Option<&Entry>> = if entries.len() <= slots {
+            entries.iter().map(Some).collect()
+        } else {
+            // Page 0 holds slots-1 entries and a marker below; later pages
+            // a marker above too when there is room for one (3 slots and up).
+            let top = |page: usize| usize::from(page > 0 && slots >= 3);
+            let per = |page: usize| slots.saturating_sub(1 + top(page)).max(1);
+            let (mut from, mut page) = (0, 0);
+            while page < self.page && from + per(page) < entries.len() {
+                from += per(page);
+                page += 1;
+            }
+            let to = (from + per(page)).min(entries.len());
+            let mut v: Vec<Option<&Entry>> = Vec::with_capacity(slots);
+            if top(page) == 1 {
+                v.push(None);
+            }
+            if slots > 1 || to == entries.len() {
+                v.extend(entries[from..to].iter().map(Some));
+            }
+            if to < entries.len() {
+                v.push(None);
+            }
+            markers = Some((from, entries.len() - if slots > 1 { to } else { from }));
+            v
+        };
+        let last = shown.len().saturating_sub(1);
+        for (i, e) in shown.iter().enumerate() {
             let (c, r) = (i / h, i % h);
             if c >= cols {
                 break;
@@ -83,12 +127,23 @@ impl Widget for WeightBars<'_> {
             let x = area.x + c as u16 * col_w;
             let y = area.y + r as u16;
             match e {
-                Entry::Header(t) => {
+                Some(Entry::Header(t)) => {
                     buf.set_string(x, y, t, Style::new().fg(Color::Cyan));
                 }
-                Entry::Bar(n) => self.bar(buf, x, y, col_w - NAME_W - VALUE_W - 1, n),
-                Entry::Note(t) => {
+                Some(Entry::Bar(n)) => self.bar(buf, x, y, col_w - NAME_W - VALUE_W - 1, n),
+                Some(Entry::Note(t)) => {
                     buf.set_stringn(x, y, t, col_w as usize, Style::new().fg(Color::DarkGray));
+                }
+                None => {
+                    let (above, below) = markers.unwrap_or_default();
+                    let text = if i == 0 && above > 0 && i != last {
+                        format!("{above} more above (PgUp)")
+                    } else if i == last && below > 0 {
+                        format!("+{below} more (PgDn)")
+                    } else {
+                        String::new()
+                    };
+                    buf.set_stringn(x, y, text, col_w as usize, Style::new().fg(Color::Yellow));
                 }
             }
         }
@@ -130,10 +185,18 @@ impl WeightBars<'_> {
                 Style::new().fg(Color::White).bg(Color::Black),
             );
         }
-        if let Some(t) = output_for_weight(name).and_then(|o| self.targets.get(o)) {
-            let ok = (raw - t).abs() <= DISAGREE;
-            let color = if ok { Color::Green } else { Color::Red };
-            buf.set_string(at(*t), y, "◆", Style::new().fg(color).bg(Color::Black));
+        if let Some(aim) = output_for_weight(name).and_then(|o| self.targets.get(o)) {
+            let color = if aim.agrees(raw) {
+                Color::Green
+            } else {
+                Color::Red
+            };
+            buf.set_string(
+                at(aim.target),
+                y,
+                "◆",
+                Style::new().fg(color).bg(Color::Black),
+            );
         }
         buf.set_string(
             bx + bar_w + 1,
@@ -141,5 +204,75 @@ impl WeightBars<'_> {
             format!("{v:.2}"),
             Style::new().fg(Color::White),
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn weights(names: &[String]) -> FrameWeights {
+        let w: BTreeMap<String, f32> = names.iter().map(|n| (n.clone(), 0.5)).collect();
+        FrameWeights {
+            face: true,
+            blink_source: None,
+            weights: w.clone(),
+            raw: w,
+            yaw: None,
+            pitch: None,
+            roll: None,
+        }
+    }
+
+    fn draw(w: &FrameWeights, order: &[String], page: usize, area: Rect) -> String {
+        let mut buf = Buffer::empty(area);
+        let targets = BTreeMap::new();
+        WeightBars {
+            weights: w,
+            targets: &targets,
+            order,
+            page,
+        }
+        .render(area, &mut buf);
+        let mut s = String::new();
+        for y in 0..area.height {
+            for x in 0..area.width {
+                s.push_str(buf[(x, y)].symbol());
+            }
+            s.push('\n');
+        }
+        s
+    }
+
+    #[test]
+    fn synthetic_bars_that_do_not_fit_are_paged_and_every_one_is_reachable() {
+        let order = crate::retarget::BlendshapeSet::arkit52()
+            .unwrap()
+            .blendshapes;
+        let w = weights(&order);
+        let area = Rect::new(0, 0, 40, 10);
+        let first = draw(&w, &order, 0, area);
+        assert!(first.contains("more (PgDn)"), "{first}");
+        let mut seen = std::collections::BTreeSet::new();
+        for page in 0..20 {
+            let s = draw(&w, &order, page, area);
+            for n in &order {
+                let cut: String = n.chars().take((NAME_W - 1) as usize).collect();
+                if s.contains(&cut) {
+                    seen.insert(n.clone());
+                }
+            }
+        }
+        let missing: Vec<_> = order.iter().filter(|n| !seen.contains(*n)).collect();
+        assert!(missing.is_empty(), "never shown: {missing:?}");
+        // The last page says what is above, and has nothing below.
+        let last = draw(&w, &order, 99, area);
+        assert!(
+            last.contains("more above (PgUp)") && !last.contains("PgDn"),
+            "{last}"
+        );
+        // Everything fits a large area: no markers.
+        let all = draw(&w, &order, 0, Rect::new(0, 0, 120, 40));
+        assert!(!all.contains("PgDn") && !all.contains("PgUp"), "{all}");
     }
 }

@@ -9,11 +9,37 @@ use crate::tui::state::App;
 
 pub fn draw(f: &mut Frame, app: &App, area: Rect) {
     let clips = app.visible_clips();
+    // Columns by importance: a narrow terminal drops the least important
+    // ones (and the title says so) instead of squeezing every one to nothing.
+    const COLS: [(&str, u16, u8); 9] = [
+        ("id", 4, 0),
+        ("actor", 8, 2),
+        ("session", 7, 6),
+        ("label", 8, 1),
+        ("take", 5, 5),
+        ("status", 8, 3),
+        ("frames", 9, 4),
+        ("faces", 5, 7),
+        ("trim", 9, 8),
+    ];
+    let inner = area.width.saturating_sub(2);
+    let mut by_rank: Vec<usize> = (0..COLS.len()).collect();
+    by_rank.sort_by_key(|&i| COLS[i].2);
+    let mut keep = vec![false; COLS.len()];
+    let mut used = 0u16;
+    for i in by_rank {
+        let w = COLS[i].1 + 1;
+        if used + w <= inner || used == 0 {
+            used += w;
+            keep[i] = true;
+        }
+    }
+    let hidden = keep.iter().filter(|k| !**k).count();
     let header = Row::new(
-        [
-            "id", "actor", "session", "label", "take", "status", "frames", "faces", "trim",
-        ]
-        .map(Cell::from),
+        COLS.iter()
+            .zip(&keep)
+            .filter(|(_, k)| **k)
+            .map(|((n, _, _), _)| Cell::from(*n)),
     )
     .style(Style::new().bold());
     let rows = clips.iter().map(|c| {
@@ -38,7 +64,7 @@ pub fn draw(f: &mut Frame, app: &App, area: Rect) {
                 b.map(|v| v.to_string()).unwrap_or_default()
             ),
         };
-        Row::new(vec![
+        let cells = [
             Cell::from(c.id.to_string()),
             Cell::from(c.actor.clone()),
             Cell::from(c.session.clone()),
@@ -48,26 +74,46 @@ pub fn draw(f: &mut Frame, app: &App, area: Rect) {
             Cell::from(format!("{}/{}", c.usable_frames, c.frame_count)),
             Cell::from(faces),
             Cell::from(trim),
-        ])
+        ];
+        Row::new(
+            cells
+                .into_iter()
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(c, _)| c),
+        )
     });
-    let widths = [
-        Constraint::Length(4),
-        Constraint::Min(8),
-        Constraint::Min(7),
-        Constraint::Min(8),
-        Constraint::Length(5),
-        Constraint::Length(8),
-        Constraint::Length(9),
-        Constraint::Length(5),
-        Constraint::Length(9),
-    ];
+    let widths: Vec<Constraint> = COLS
+        .iter()
+        .zip(&keep)
+        .filter(|(_, k)| **k)
+        .map(|((_, w, rank), _)| {
+            // Names take the room left; figures keep their width.
+            if matches!(rank, 1 | 2 | 6) {
+                Constraint::Min(*w)
+            } else {
+                Constraint::Length(*w)
+            }
+        })
+        .collect();
     let filter = if app.filter.is_empty() {
         "all".to_string()
     } else {
         app.filter.describe()
     };
+    let kept = app
+        .pinned
+        .and_then(|id| app.clip(id))
+        .filter(|c| !app.filter.matches(c))
+        .map(|c| format!(" · clip {} kept: edited, no longer matches", c.id))
+        .unwrap_or_default();
+    let narrow = if hidden > 0 {
+        format!(" · {hidden} columns need a wider terminal")
+    } else {
+        String::new()
+    };
     let title = format!(
-        " clips: {} of {} ({filter}) ",
+        " clips: {} of {} ({filter}){kept}{narrow} ",
         clips.len(),
         app.data.clips.len()
     );

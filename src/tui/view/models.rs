@@ -30,7 +30,7 @@ pub fn draw(f: &mut Frame, app: &App, area: Rect) {
             Cell::from(
                 m.sha256
                     .as_deref()
-                    .map(|h| h[..12.min(h.len())].to_string())
+                    .map(|h| super::short(h, 12))
                     .unwrap_or_else(|| "hashing…".into()),
             ),
             Cell::from(
