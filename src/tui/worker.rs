@@ -234,16 +234,20 @@ impl Pictures {
         };
         let cx = ((x0 * scale).floor().max(0.0) as u32).min(frame.width().saturating_sub(1));
         let cy = ((y0 * scale).floor().max(0.0) as u32).min(frame.height().saturating_sub(1));
-        let cw = (((x1 - x0) * scale).round() as u32).clamp(1, frame.width() - cx);
-        let ch = (((y1 - y0) * scale).round() as u32).clamp(1, frame.height() - cy);
+        let cw = (((x1 - x0) * scale).round() as u32)
+            .min(frame.width() - cx)
+            .max(1);
+        let ch = (((y1 - y0) * scale).round() as u32)
+            .min(frame.height() - cy)
+            .max(1);
         let cut = image::imageops::crop_imm(&frame, cx, cy, cw, ch).to_image();
         // The decoder does not enlarge; a small face is enlarged here so the
         // zoom fills the panel.
         let up = (px.0 as f32 / cw as f32).min(px.1 as f32 / ch as f32);
         if up > 1.01 {
             let (w, h) = (
-                ((cw as f32 * up) as u32).clamp(1, px.0.max(1)),
-                ((ch as f32 * up) as u32).clamp(1, px.1.max(1)),
+                ((cw as f32 * up) as u32).min(px.0).max(1),
+                ((ch as f32 * up) as u32).min(px.1).max(1),
             );
             return Ok(image::imageops::resize(
                 &cut,
@@ -352,9 +356,11 @@ pub fn fit_region(r: [f32; 4], size: (u32, u32), px: (u32, u32)) -> [f32; 4] {
     let shrink = (fw / w).min(fh / h).min(1.0);
     let (w, h) = (w * shrink, h * shrink);
     let (cx, cy) = ((r[0] + r[2]) / 2.0, (r[1] + r[3]) / 2.0);
-    let x0 = (cx - w / 2.0).clamp(0.0, fw - w);
-    let y0 = (cy - h / 2.0).clamp(0.0, fh - h);
-    [x0, y0, x0 + w, y0 + h]
+    // `min` then `max`, not `clamp`: rounding can leave `fw - w` a hair
+    // below zero, which `clamp` refuses.
+    let x0 = (cx - w / 2.0).min(fw - w).max(0.0);
+    let y0 = (cy - h / 2.0).min(fh - h).max(0.0);
+    [x0, y0, (x0 + w).min(fw), (y0 + h).min(fh)]
 }
 
 /// Start the worker thread on its own connection to the catalog.
@@ -465,4 +471,35 @@ pub fn inspect_all(paths: Vec<String>) -> Vec<super::state::ModelFacts> {
         .iter()
         .filter_map(|p| super::data::model_facts(p))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn property_the_zoom_region_stays_inside_the_picture_with_the_panels_shape() {
+        let mut seed = 0x1234_5678_9abc_def1u64;
+        let mut next = |n: u32| {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed % n.max(1) as u64) as u32
+        };
+        for _ in 0..20_000 {
+            let size = (1 + next(2000), 1 + next(2000));
+            let px = (next(400), next(400));
+            let (x, y) = (next(3000) as f32 - 500.0, next(3000) as f32 - 500.0);
+            let r = [x, y, x + next(2500) as f32, y + next(2500) as f32];
+            let [x0, y0, x1, y1] = fit_region(r, size, px);
+            let (fw, fh) = (size.0 as f32, size.1 as f32);
+            assert!(0.0 <= x0 && x0 <= x1 && x1 <= fw, "{r:?} {size:?} {px:?}");
+            assert!(0.0 <= y0 && y0 <= y1 && y1 <= fh, "{r:?} {size:?} {px:?}");
+            if px.0 > 0 && px.1 > 0 && x1 - x0 > 1.0 && y1 - y0 > 1.0 {
+                let shape = (x1 - x0) / (y1 - y0);
+                let want = px.0 as f32 / px.1 as f32;
+                assert!((shape / want - 1.0).abs() < 0.02, "{r:?} {size:?} {px:?}");
+            }
+        }
+    }
 }
