@@ -14,6 +14,7 @@
 //! - [`similarity`]: the landmark-similarity metric (§4.3.3).
 
 pub mod default_rig;
+pub mod fit;
 pub mod gltf;
 pub mod similarity;
 
