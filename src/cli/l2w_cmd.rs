@@ -13,6 +13,7 @@ use super::progress::Progress;
 use super::table::Table;
 use crate::catalog::{Catalog, NewEvalRun, StoredPrediction};
 use crate::character::Character;
+use crate::l2w::compare::{self, Comparison, Neutral};
 use crate::l2w::eval::{self, Summary};
 use crate::l2w::infer::Landmarks2Weights;
 
@@ -30,6 +31,10 @@ pub struct EvalRetargetArgs {
     /// The character the model drives (default: models/character-default.json).
     #[arg(long)]
     pub character: Option<PathBuf>,
+    /// What the weights are relative to: each actor's neutral (estimated
+    /// from their frames) or none.
+    #[arg(long, default_value = "actor", value_parser = ["actor", "off"])]
+    pub neutral: String,
     /// Do not store the run in the catalog.
     #[arg(long)]
     pub no_store: bool,
@@ -103,11 +108,87 @@ struct EvalReport {
     sha256: String,
     scope: String,
     summary: Summary,
+    comparison: Comparison,
+}
+
+/// Network, fit and zero weights on `faces`, with a progress bar.
+fn compare_model(
+    path: &Path,
+    character: &Character,
+    faces: &[eval::Face],
+    neutral: Neutral,
+) -> Result<Vec<compare::FrameComparison>> {
+    let mut net = Landmarks2Weights::load(path)?;
+    if let Some(h) = net.character_hash() {
+        if h != character.hash() {
+            bail!(
+                "{} was trained for another character (hash {}), not {} ({}): pass the character it was trained for with --character",
+                path.display(),
+                &h[..h.len().min(12)],
+                character.name,
+                &character.hash()[..12]
+            );
+        }
+    }
+    let bar = Progress::new(faces.len() as u64, "faces");
+    bar.set_message("network, fit and zero weights".into());
+    let mut last = 0;
+    let out = compare::compare(Some(&mut net), character, faces, neutral, &mut |n| {
+        bar.inc(n - last);
+        last = n;
+    });
+    bar.finish();
+    out
+}
+
+/// The comparison as a table: one row overall, then per clip and label.
+pub fn comparison_table(c: &Comparison) -> String {
+    let f3 = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.3}"));
+    let pct = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{:.0}%", 100.0 * x));
+    let mut t = Table::new(&[
+        "scope",
+        "frames",
+        "sim net",
+        "fit",
+        "zero",
+        "net share",
+        "expr net",
+        "fit",
+        "zero",
+        "net share",
+        "neutral w net (max)",
+        "fit (max)",
+        "jitter net",
+        "fit",
+    ]);
+    let rows = std::iter::once(("", &c.overall))
+        .chain(c.per_clip.iter().map(|f| ("clip ", f)))
+        .chain(c.per_label.iter().map(|f| ("label ", f)));
+    for (kind, f) in rows {
+        t.row(vec![
+            format!("{kind}{}", f.key),
+            f.frames.to_string(),
+            f3(f.similarity_net),
+            f3(Some(f.similarity_fit)),
+            f3(Some(f.similarity_zero)),
+            pct(f.share_similarity),
+            f3(f.expression_net),
+            f3(Some(f.expression_fit)),
+            f3(Some(f.expression_zero)),
+            pct(f.share_expression),
+            format!("{} ({})", f3(f.neutral_mean_net), f3(f.neutral_max_net)),
+            format!("{} ({})", f3(f.neutral_mean_fit), f3(f.neutral_max_fit)),
+            f3(f.jitter_net),
+            f3(f.jitter_fit),
+        ]);
+    }
+    t.render()
 }
 
 pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     // The model first: a wrong file is refused before any footage is read.
     Landmarks2Weights::load(&a.l2w_model)?;
+    let neutral = Neutral::parse(&a.neutral)?;
     let cat = Catalog::open(db)?;
     let character = load_character(&a.character)?;
     let clips = if a.all { Vec::new() } else { a.clips.clone() };
@@ -115,8 +196,29 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     if faces.is_empty() {
         bail!("no usable face records in {}: decode clips with the face stage first (`facereel decode`)", if clips.is_empty() { "the catalog".to_string() } else { format!("clips {clips:?}") });
     }
-    let scores = score_model(&a.l2w_model, &character, &faces)?;
+    let frames = compare_model(&a.l2w_model, &character, &faces, neutral)?;
+    let scores: Vec<eval::FrameScore> = frames
+        .iter()
+        .map(|f| eval::FrameScore {
+            clip: f.clip,
+            frame: f.frame,
+            actor: f.actor.clone(),
+            label: f.label.clone(),
+            similarity: f.net.map_or(f64::NAN, |s| s.similarity),
+        })
+        .collect();
+    if let Some(s) = scores.iter().find(|s| !s.similarity.is_finite()) {
+        bail!(
+            "{}: clip {} frame {} scored {} (the model gives numbers that are not finite): \
+             check the model with `facereel models show`",
+            a.l2w_model.display(),
+            s.clip,
+            s.frame,
+            s.similarity
+        );
+    }
     let summary = eval::summarise(&scores);
+    let comparison = compare::summarise(neutral, &frames);
     let sha = crate::eval::file_sha256(&a.l2w_model)?;
     let scope = if a.all {
         "all".to_string()
@@ -144,6 +246,7 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
                 "mean": summary.mean,
                 "per_clip": summary.per_clip,
                 "per_label": summary.per_label,
+                "comparison": comparison,
             }),
         };
         let preds: Vec<StoredPrediction> = scores
@@ -167,26 +270,29 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
             sha256: sha,
             scope,
             summary,
+            comparison,
         };
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(0);
     }
-    for (title, rows) in [("clip", &summary.per_clip), ("label", &summary.per_label)] {
-        let mut t = Table::new(&[title, "frames", "mean", "median"]);
-        for g in rows.iter() {
-            t.row(vec![
-                g.key.clone(),
-                g.frames.to_string(),
-                format!("{:.3}", g.mean),
-                format!("{:.3}", g.median),
-            ]);
-        }
-        print!("{}", t.render());
-    }
+    print!("{}", comparison_table(&comparison));
     println!(
-        "landmark similarity over {} frames: {:.3} (template px^2, lower is better){}",
+        "landmark similarity over {} frames: network {:.3}, per-frame fit {:.3}, zero weights {:.3} \
+         (template px^2, lower is better); the network recovers {} of the fit's gain, {} on \
+         expression alone (neutral: {}){}",
         summary.frames,
         summary.mean,
+        comparison.overall.similarity_fit,
+        comparison.overall.similarity_zero,
+        comparison
+            .overall
+            .share_similarity
+            .map_or("-".into(), |x| format!("{:.0}%", 100.0 * x)),
+        comparison
+            .overall
+            .share_expression
+            .map_or("-".into(), |x| format!("{:.0}%", 100.0 * x)),
+        a.neutral,
         run_id.map_or(String::new(), |id| format!(
             "; stored as evaluation run {id}"
         ))

@@ -16,6 +16,7 @@
 //! network normalises them itself ([`NORMALISATION`]), so callers feed
 //! them as they are.
 
+pub mod compare;
 pub mod data;
 pub mod eval;
 pub mod grouping;
