@@ -210,23 +210,6 @@ impl Fitter {
     }
 }
 
-/// An actor's neutral from many of their frames' aligned landmarks: the
-/// per-point median, then the median again over the half of the frames
-/// nearest to it (the least expressive ones), so a take full of smiles does
-/// not pull the neutral toward a smile. `None` for no frames.
-pub fn neutral_of(frames: &[Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
-    let first = median_shape(frames.iter().collect::<Vec<_>>().as_slice())?;
-    let mut by_distance: Vec<(f64, &Vec<TemplatePoint>)> =
-        frames.iter().map(|f| (mean_sq(f, &first), f)).collect();
-    by_distance.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let keep: Vec<&Vec<TemplatePoint>> = by_distance
-        .iter()
-        .take(frames.len().div_ceil(2))
-        .map(|(_, f)| *f)
-        .collect();
-    median_shape(&keep)
-}
-
 /// Mean squared distance between two point sets, per point.
 pub fn mean_sq(a: &[TemplatePoint], b: &[TemplatePoint]) -> f64 {
     let n = a.len().min(b.len()).max(1);
@@ -259,6 +242,42 @@ fn median_shape(frames: &[&Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
             })
             .collect(),
     )
+}
+
+/// The share of an actor's frames the neutral is the median of: those the
+/// fit explains with the least expression.
+pub const NEUTRAL_SHARE: f64 = 0.25;
+
+impl Fitter {
+    /// An actor's neutral from their frames' aligned landmarks: the per-point
+    /// median of the quarter of the frames that need the least expression
+    /// (the smallest sum of fitted weights, measured from the character's
+    /// neutral). The actor's own face shape adds about the same weights to
+    /// every frame, so it does not change which frames those are; a take
+    /// that smiles more often than not still yields the resting face, which
+    /// a plain median of all frames would not. `None` for no frames.
+    pub fn neutral_of(&self, frames: &[Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
+        let template = self.neutral.clone();
+        let mut scored: Vec<(f64, &Vec<TemplatePoint>)> = frames
+            .iter()
+            .filter_map(|f| {
+                let pts: Vec<Point> = f.iter().map(|p| p.0).collect();
+                let s = Similarity::fit(&pts, &template).ok()?;
+                let a: Vec<TemplatePoint> = pts.iter().map(|p| s.apply(*p)).collect();
+                let r: Vec<[f32; 2]> = a
+                    .iter()
+                    .zip(&self.neutral)
+                    .map(|(p, q)| [p.0[0] - q.0[0], p.0[1] - q.0[1]])
+                    .collect();
+                let w = self.solve(&r).ok()?;
+                Some((w.iter().map(|x| *x as f64).sum(), f))
+            })
+            .collect();
+        scored.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let k = ((scored.len() as f64 * NEUTRAL_SHARE).ceil() as usize).max(1);
+        let keep: Vec<&Vec<TemplatePoint>> = scored.iter().take(k).map(|(_, f)| *f).collect();
+        median_shape(&keep)
+    }
 }
 
 /// Rounds of aligning the frame to the fitted face and solving again.
@@ -328,23 +347,24 @@ mod tests {
         let f = Fitter::new(&c, &tpl).unwrap();
         let n = c.blendshapes.len();
         let jaw = c.index("jawOpen").unwrap();
-        // 10 resting frames among 9 open-mouthed ones of varying strength.
-        let frames: Vec<Vec<TemplatePoint>> = (0..19)
+        // 7 resting frames among 14 open-mouthed ones of varying strength:
+        // resting is the exception, not the rule.
+        let frames: Vec<Vec<TemplatePoint>> = (0..21)
             .map(|k| {
                 let mut w = vec![0.0; n];
-                if k % 2 == 1 {
-                    w[jaw] = 0.3 + 0.05 * k as f32;
+                if k % 3 != 0 {
+                    w[jaw] = 0.3 + 0.03 * k as f32;
                 }
                 aligned(&character_landmarks(&c, &w).unwrap(), &tpl).unwrap()
             })
             .collect();
-        let neutral = neutral_of(&frames).unwrap();
+        let neutral = f.neutral_of(&frames).unwrap();
         assert!(
             mean_sq(&neutral, &f.neutral) < 1e-6,
             "{}",
             mean_sq(&neutral, &f.neutral)
         );
-        assert!(neutral_of(&[]).is_none());
+        assert!(f.neutral_of(&[]).is_none());
     }
 
     #[test]

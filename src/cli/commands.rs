@@ -182,6 +182,8 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             blink_model,
             special_model,
             l2w_model,
+            solver,
+            neutral,
         } => {
             use super::retarget_cmd::{CalibrationScope, Format, Options};
             let opts = stage_options(&stage);
@@ -198,6 +200,8 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                     blink_model,
                     special_model,
                     l2w_model,
+                    solver: crate::l2w::solver::Solver::parse(&solver)?,
+                    neutral: crate::l2w::solver::Neutral::parse(&neutral)?,
                 },
             );
         }

@@ -144,6 +144,15 @@ pub enum Command {
         /// Every other target from this landmarks-to-weights model (`facereel train l2w`).
         #[arg(long)]
         l2w_model: Option<PathBuf>,
+        /// network (the --l2w-model) or fit: the per-frame least-squares fit
+        /// of the character's targets, which needs no model.
+        #[arg(long, default_value = "network", value_parser = ["network", "fit"])]
+        solver: String,
+        /// What the expression is relative to: the actor's neutral (from the
+        /// catalog; a video file learns one online), online (from the clip's
+        /// first seconds) or off.
+        #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
+        neutral: String,
     },
     /// Show a frame in the terminal with its face drawn on it, and its aligned crops.
     Show {

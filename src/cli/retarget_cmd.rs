@@ -10,7 +10,8 @@ use super::progress::Progress;
 use crate::catalog::Catalog;
 use crate::face::record::FaceRecord;
 use crate::face::Analyzer;
-use crate::l2w::{aligned_landmarks, infer::Landmarks2Weights};
+use crate::l2w::infer::Landmarks2Weights;
+use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
 use crate::retarget::{BlendshapeSet, ReasonableArray};
@@ -69,6 +70,8 @@ pub struct Options {
     pub blink_model: Option<PathBuf>,
     pub special_model: Option<PathBuf>,
     pub l2w_model: Option<PathBuf>,
+    pub solver: Solver,
+    pub neutral: Neutral,
 }
 
 pub type AnalyzerFactory = Box<dyn FnMut() -> Result<Vec<Box<dyn Analyzer>>>>;
@@ -155,10 +158,28 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     };
     let mut rt = Retargeter::new(cfg, ra);
     let mut models = Classifiers::load(opts.blink_model.as_deref(), opts.special_model.as_deref())?;
-    let mut l2w = opts
+    let net = opts
         .l2w_model
         .as_deref()
         .map(|p| Landmarks2Weights::load(p).with_context(|| format!("--l2w-model {}", p.display())))
+        .transpose()?;
+    // The expression weights: the network's when there is one, the fit's
+    // when asked for; none otherwise (the eyes and classifiers still run).
+    let mut l2w = if net.is_some() || opts.solver == Solver::Fit {
+        let character = crate::character::Character::default_character()?;
+        Some(ExpressionSolver::new(
+            net,
+            &character,
+            opts.solver,
+            opts.neutral,
+        )?)
+    } else {
+        None
+    };
+    let cat_for_neutrals = sources
+        .iter()
+        .any(|s| matches!(s, Source::Clip { .. }))
+        .then(|| Catalog::open(db))
         .transpose()?;
     // Of the character's targets, those the output names (ARKit's): visemes stay out.
     let keep: std::collections::BTreeSet<String> = set.blendshapes.iter().cloned().collect();
@@ -204,11 +225,22 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         if let Some(p) = &progress {
             p.set_message(format!("retarget {}", src.name()));
         }
+        if let Some(solver) = l2w.as_mut() {
+            // A clip is measured from its actor's neutral; a video file has
+            // none and learns one online.
+            let actor = match (src, solver.mode(), &cat_for_neutrals) {
+                (Source::Clip { actor, .. }, Neutral::Actor, Some(cat)) => {
+                    catalog_neutral(cat, actor, solver.fitter())?
+                }
+                _ => None,
+            };
+            solver.start(actor);
+        }
         let name = src.name();
         let mut emit = |idx: u32, face: Option<&FaceRecord>, m: ModelOutputs| -> Result<()> {
             let others = match (l2w.as_mut(), face) {
-                (Some(net), Some(rec)) => {
-                    let mut w = net.predict(&aligned_landmarks(rec)?)?;
+                (Some(solver), Some(rec)) => {
+                    let mut w = solver.weights(rec)?;
                     w.retain(|k, _| keep.contains(k));
                     Some(w)
                 }

@@ -16,7 +16,7 @@
 //! - **jitter**: the mean absolute change of a weight from one frame to the
 //!   next of a clip.
 //!
-//! An actor's neutral is `character::fit::neutral_of` over their frames in
+//! An actor's neutral is `Fitter::neutral_of` over their frames in
 //! the evaluated set. With `Neutral::Actor` both the network and the fit see
 //! the actor's expression carried onto the character's neutral (aligned
 //! landmarks minus the actor's neutral plus the character's); with
@@ -29,7 +29,7 @@ use std::collections::BTreeMap;
 use super::eval::{character_order, Face};
 use super::infer::Landmarks2Weights;
 use super::Aligned;
-use crate::character::fit::{mean_sq, neutral_of, Fitter};
+use crate::character::fit::{mean_sq, Fitter};
 use crate::character::similarity::{aligned, character_landmarks};
 use crate::character::Character;
 use crate::face::align::Template;
@@ -162,11 +162,11 @@ pub fn compare(
     }
     let neutrals: BTreeMap<&str, Vec<TemplatePoint>> = actor_frames
         .iter()
-        .filter_map(|(k, v)| neutral_of(v).map(|n| (*k, n)))
+        .filter_map(|(k, v)| fitter.neutral_of(v).map(|n| (*k, n)))
         .collect();
     let net_neutrals: BTreeMap<&str, Vec<TemplatePoint>> = actor_net_frames
         .iter()
-        .filter_map(|(k, v)| neutral_of(v).map(|n| (*k, n)))
+        .filter_map(|(k, v)| fitter.neutral_of(v).map(|n| (*k, n)))
         .collect();
     // Each actor's frames nearest their neutral.
     let mut near: BTreeMap<&str, f64> = BTreeMap::new();
@@ -269,25 +269,27 @@ fn share(zero: f64, got: f64, floor: f64) -> Option<f64> {
 /// The figures of a group of frames (in clip and frame order for jitter).
 pub fn figures(key: String, frames: &[&FrameComparison]) -> Figures {
     let net = frames.iter().all(|f| f.net.is_some()) && !frames.is_empty();
-    let m = |g: &dyn Fn(&FrameComparison) -> f64| mean(frames.iter().map(|f| g(f))).unwrap_or(f64::NAN);
+    let m =
+        |g: &dyn Fn(&FrameComparison) -> f64| mean(frames.iter().map(|f| g(f))).unwrap_or(f64::NAN);
     let sim_net = net.then(|| m(&|f| f.net.map_or(0.0, |s| s.similarity)));
     let exp_net = net.then(|| m(&|f| f.net.map_or(0.0, |s| s.expression)));
     let (sim_fit, sim_zero) = (m(&|f| f.fit.similarity), m(&|f| f.zero.similarity));
     let (exp_fit, exp_zero) = (m(&|f| f.fit.expression), m(&|f| f.zero.expression));
     let neutral: Vec<&&FrameComparison> = frames.iter().filter(|f| f.neutral_frame).collect();
-    let on_neutral = |w: &dyn Fn(&FrameComparison) -> Option<&Vec<f32>>| -> (Option<f64>, Option<f64>) {
-        let rows: Vec<&Vec<f32>> = neutral.iter().filter_map(|f| w(f)).collect();
-        let Some(t) = rows.first().map(|r| r.len()) else {
-            return (None, None);
+    let on_neutral =
+        |w: &dyn Fn(&FrameComparison) -> Option<&Vec<f32>>| -> (Option<f64>, Option<f64>) {
+            let rows: Vec<&Vec<f32>> = neutral.iter().filter_map(|f| w(f)).collect();
+            let Some(t) = rows.first().map(|r| r.len()) else {
+                return (None, None);
+            };
+            let per_target: Vec<f64> = (0..t)
+                .map(|k| rows.iter().map(|r| r[k] as f64).sum::<f64>() / rows.len() as f64)
+                .collect();
+            (
+                mean(per_target.iter().copied()),
+                per_target.iter().copied().reduce(f64::max),
+            )
         };
-        let per_target: Vec<f64> = (0..t)
-            .map(|k| rows.iter().map(|r| r[k] as f64).sum::<f64>() / rows.len() as f64)
-            .collect();
-        (
-            mean(per_target.iter().copied()),
-            per_target.iter().copied().reduce(f64::max),
-        )
-    };
     let (nm_net, nx_net) = on_neutral(&|f| f.net_weights.as_ref());
     let (nm_fit, nx_fit) = on_neutral(&|f| Some(&f.fit_weights));
     let jitter = |w: &dyn Fn(&FrameComparison) -> Option<&Vec<f32>>| -> Option<f64> {

@@ -21,6 +21,7 @@ pub mod data;
 pub mod eval;
 pub mod grouping;
 pub mod infer;
+pub mod solver;
 
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
