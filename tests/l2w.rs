@@ -644,3 +644,136 @@ fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
     assert_eq!(&again, &Value::Array(rows.clone()));
     assert_eq!(["none", "conv", "full"].map(stamp).to_vec(), before);
 }
+
+/// Mean of the non-eye weights of frames `from..to` of jsonl retarget rows.
+fn mean_weight(rows: &[Value], from: u64, to: u64, only: Option<&str>) -> f64 {
+    let mut v = Vec::new();
+    for r in rows {
+        let f = r["frame"].as_u64().unwrap();
+        if !(from..to).contains(&f) || r["face"] != true {
+            continue;
+        }
+        for (k, w) in r["weights"].as_object().unwrap() {
+            if k.starts_with("eye") || only.is_some_and(|o| !k.starts_with(o)) {
+                continue;
+            }
+            v.push(w.as_f64().unwrap());
+        }
+    }
+    assert!(!v.is_empty(), "no weights in frames {from}..{to}");
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn real_footage_the_neutral_correction_and_the_fit_read_a_resting_face_as_rest() {
+    // single_face.mp4: a man at rest for about half a second, then a broad
+    // smile to the end (looked at frame by frame).
+    let t = trained();
+    let env = Env::new();
+    let s = real("single_face.mp4");
+    env.ok(&[
+        "import",
+        s.to_str().unwrap(),
+        "--actor",
+        "bo",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    env.ok(&["decode", "--workers", "2"]);
+    let rows = |extra: &[&str]| -> Vec<Value> {
+        let mut args = vec!["retarget", "1", "--ema", "1"];
+        args.extend_from_slice(extra);
+        env.ok(&args)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect()
+    };
+    let model = t.model.to_str().unwrap();
+    let off = rows(&["--l2w-model", model, "--neutral", "off"]);
+    let actor = rows(&["--l2w-model", model]);
+    let (rest_off, rest_actor) = (
+        mean_weight(&off, 0, 15, None),
+        mean_weight(&actor, 0, 15, None),
+    );
+    eprintln!("network at rest: neutral off {rest_off:.3}, actor {rest_actor:.3}");
+    assert!(rest_actor < rest_off, "{rest_actor} vs {rest_off}");
+    // The fit needs no model; measured from the actor's neutral, the smile
+    // is what moves.
+    let fit = rows(&["--solver", "fit"]);
+    let (smile_rest, smile) = (
+        mean_weight(&fit, 0, 15, Some("mouthSmile")),
+        mean_weight(&fit, 40, 72, Some("mouthSmile")),
+    );
+    eprintln!("fit mouthSmile: rest {smile_rest:.3}, smile {smile:.3}");
+    assert!(smile > smile_rest + 0.3, "{smile} vs {smile_rest}");
+    assert!(fit
+        .iter()
+        .filter(|r| r["face"] == true)
+        .all(|r| r["weights"]["jawOpen"].as_f64().is_some()));
+    // A video file has no actor: its neutral is learnt over its first faces.
+    let video: Vec<Value> = env
+        .ok(&[
+            "retarget",
+            s.to_str().unwrap(),
+            "--ema",
+            "1",
+            "--solver",
+            "fit",
+            "--neutral",
+            "online",
+        ])
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let raw: Vec<Value> = env
+        .ok(&[
+            "retarget",
+            s.to_str().unwrap(),
+            "--ema",
+            "1",
+            "--solver",
+            "fit",
+            "--neutral",
+            "off",
+        ])
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let (online, none) = (
+        mean_weight(&video, 10, 16, None),
+        mean_weight(&raw, 10, 16, None),
+    );
+    eprintln!("fit at rest on the video: online {online:.3}, off {none:.3}");
+    assert!(online < 0.5 * none, "{online} vs {none}");
+    let bad = env.run(&["retarget", "1", "--solver", "network"]);
+    assert!(
+        bad.status.success(),
+        "no model and the network solver: the eyes alone"
+    );
+
+    // eval-retarget: the network beside the fit and zero weights.
+    let r = env.json(&["eval-retarget", "--all", "--l2w-model", model, "--no-store"]);
+    let o = &r["comparison"]["overall"];
+    let f = |k: &str| o[k].as_f64().unwrap_or_else(|| panic!("{k}: {o}"));
+    assert!(f("similarity_fit") < f("similarity_zero"), "{o}");
+    assert!(f("expression_fit") < f("expression_zero"), "{o}");
+    assert!(o["share_expression"].as_f64().is_some(), "{o}");
+    assert!(o["neutral_frames"].as_u64().unwrap() >= 7, "{o}");
+    for k in [
+        "neutral_mean_net",
+        "neutral_mean_fit",
+        "jitter_net",
+        "jitter_fit",
+    ] {
+        let v = f(k);
+        assert!((0.0..=1.0).contains(&v), "{k} {v}");
+    }
+    assert_eq!(r["comparison"]["neutral"], "actor");
+    let table = env.ok(&["eval-retarget", "--all", "--l2w-model", model, "--no-store"]);
+    assert!(
+        table.contains("per-frame fit") && table.contains("net share"),
+        "{table}"
+    );
+}

@@ -115,6 +115,8 @@ impl OnlineNeutral {
 pub struct ActorNeutral {
     pub points: Vec<TemplatePoint>,
     pub source: String,
+    /// Faces it was estimated from.
+    pub faces: usize,
 }
 
 /// The neutral of `actor` over every usable face (inside the trim, not
@@ -154,6 +156,7 @@ pub fn catalog_neutral(
     }
     Ok(fitter.neutral_of(&frames).map(|points| ActorNeutral {
         points,
+        faces: frames.len(),
         source: format!(
             "median of the least expressive quarter of {} faces in {used} clip(s) of {actor}",
             frames.len()

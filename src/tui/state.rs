@@ -161,6 +161,9 @@ pub enum Popup {
 pub struct Track {
     pub clip: i64,
     pub frames: Vec<FrameWeights>,
+    /// Whose neutral the expression weights are measured from (with an
+    /// l2w model), in words.
+    pub neutral: Option<String>,
 }
 
 /// The picture on screen: which frame it is, ready for the terminal.

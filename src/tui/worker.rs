@@ -14,7 +14,8 @@ use super::state::{Look, Track};
 use crate::catalog::Catalog;
 use crate::face::draw;
 use crate::face::record::FaceRecord;
-use crate::l2w::{aligned_landmarks, infer::Landmarks2Weights};
+use crate::l2w::infer::Landmarks2Weights;
+use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::media::{PtsReader, RgbConverter};
 use crate::retarget::classifiers::Classifiers;
 use crate::retarget::runtime::{RetargetConfig, Retargeter};
@@ -69,7 +70,9 @@ pub struct TrackModels {
 /// The player's models, loaded once and kept for every clip opened.
 pub struct LoadedModels {
     classifiers: Option<Classifiers>,
-    l2w: Option<Landmarks2Weights>,
+    /// The network, measured from each clip's actor's neutral, as
+    /// `facereel retarget` does by default.
+    l2w: Option<ExpressionSolver>,
     /// ARKit's names: the l2w targets the player shows.
     keep: std::collections::BTreeSet<String>,
 }
@@ -88,7 +91,14 @@ impl LoadedModels {
             .l2w
             .as_deref()
             .map(|p| {
-                Landmarks2Weights::load(p).with_context(|| format!("--l2w-model {}", p.display()))
+                let net = Landmarks2Weights::load(p)
+                    .with_context(|| format!("--l2w-model {}", p.display()))?;
+                ExpressionSolver::new(
+                    Some(net),
+                    &crate::character::Character::default_character()?,
+                    Solver::Network,
+                    Neutral::Actor,
+                )
             })
             .transpose()?;
         let keep = crate::retarget::BlendshapeSet::arkit52()?
@@ -116,11 +126,21 @@ pub fn track(
         Some(c) => c.clip_outputs(cat, clip)?,
         None => Default::default(),
     };
+    let mut neutral = None;
+    if let Some(solver) = models.l2w.as_mut() {
+        let actor = cat.clip(clip)?.actor;
+        let n = catalog_neutral(cat, &actor, solver.fitter())?;
+        neutral = Some(match &n {
+            Some(a) => format!("{} ({} faces)", actor, a.faces),
+            None => "online (no catalogued face of the actor)".to_string(),
+        });
+        solver.start(n);
+    }
     let mut frames = Vec::with_capacity(faces.len());
     for (i, f) in faces.iter().enumerate() {
         let others = match (models.l2w.as_mut(), f) {
-            (Some(net), Some(rec)) => {
-                let mut w = net.predict(&aligned_landmarks(rec)?)?;
+            (Some(solver), Some(rec)) => {
+                let mut w = solver.weights(rec)?;
                 w.retain(|k, _| models.keep.contains(k));
                 Some(w)
             }
@@ -129,7 +149,11 @@ pub fn track(
         let m = outputs.get(&(i as u32)).copied().unwrap_or_default();
         frames.push(rt.frame_with(f.as_ref(), m, others.as_ref()));
     }
-    Ok(Track { clip, frames })
+    Ok(Track {
+        clip,
+        frames,
+        neutral,
+    })
 }
 
 /// The models, loaded on first use; a load that failed is tried again on

@@ -88,7 +88,14 @@ pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
     }
 
     let targets = app.targets(&clip);
-    let bars_block = Block::bordered().title(" weights  █ smoothed │ raw ◆ label ");
+    let neutral = p
+        .track
+        .as_ref()
+        .and_then(|t| t.neutral.as_deref())
+        .map(|n| format!("· neutral: {n} "))
+        .unwrap_or_default();
+    let bars_block =
+        Block::bordered().title(format!(" weights  █ smoothed │ raw ◆ label {neutral}"));
     let bars_inner = bars_block.inner(layout.bars);
     f.render_widget(bars_block, layout.bars);
     match frame_w {
