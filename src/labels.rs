@@ -181,6 +181,33 @@ impl LabelSet {
         Ok(())
     }
 
+    /// The rule a catalog's label set must meet for the TUI: every key one
+    /// character, none of [`RESERVED_KEYS`]. Checked when a catalog is made
+    /// or its set replaced; a stored set is not re-checked on open, so an
+    /// older catalog can still be read.
+    pub fn check_keys(&self) -> Result<()> {
+        for l in &self.labels {
+            let mut chars = l.key.chars();
+            let (Some(c), None) = (chars.next(), chars.next()) else {
+                bail!(
+                    "label {:?} has key {:?}: a key is one character",
+                    l.name,
+                    l.key
+                );
+            };
+            if RESERVED_KEYS.contains(&c) {
+                bail!(
+                    "label {:?} has key {:?}, which the TUI uses for itself; give it another key \
+                     (reserved: {})",
+                    l.name,
+                    l.key,
+                    RESERVED_KEYS.iter().collect::<String>()
+                );
+            }
+        }
+        Ok(())
+    }
+
     fn resolve(&self, l: &Label, side: Option<Side>) -> BTreeMap<String, Target> {
         let mut t = l.targets.clone();
         if let (Some(sides), Some(side)) = (&l.sides, side) {
@@ -289,6 +316,21 @@ mod tests {
         assert_eq!(a.hash(), b.hash());
         let changed = DEFAULT_TOML.replace("blink_left = 0.5", "blink_left = 0.4");
         assert_ne!(a.hash(), LabelSet::from_toml(&changed).unwrap().hash());
+    }
+
+    #[test]
+    fn the_default_keys_pass_and_every_reserved_key_is_refused() {
+        let set = LabelSet::default_set().unwrap();
+        set.check_keys().unwrap();
+        for &k in RESERVED_KEYS {
+            let mut s = set.clone();
+            s.labels[0].key = k.to_string();
+            let e = s.check_keys().unwrap_err().to_string();
+            assert!(e.contains("TUI"), "{k:?}: {e}");
+        }
+        let mut s = set.clone();
+        s.labels[0].key = "cc".into();
+        assert!(s.check_keys().is_err());
     }
 
     #[test]

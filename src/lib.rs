@@ -5,12 +5,14 @@ pub mod eval;
 pub mod export;
 pub mod face;
 pub mod ingest;
+pub mod interrupt;
 pub mod l2w;
 pub mod labels;
 pub mod media;
 pub mod models;
 pub mod retarget;
 pub mod synth;
+pub mod text;
 #[cfg(feature = "train")]
 pub mod train;
 pub mod tui;

@@ -17,6 +17,9 @@ pub struct MediaFile {
     pub path: String,
     pub size: i64,
     pub probe: Probe,
+    /// Modification time (ns since the epoch) when the content last matched
+    /// `sha256`; `None` until the file was checked once.
+    pub mtime_ns: Option<i64>,
 }
 
 /// A clip to register: a file (or a segment of it) with its actor, session and label.
@@ -33,6 +36,8 @@ pub struct NewClip {
     pub take: String,
     pub seg_from: f64,
     pub seg_to: Option<f64>,
+    /// The file's modification time when it was hashed (see [`MediaFile::mtime_ns`]).
+    pub mtime_ns: Option<i64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -181,8 +186,8 @@ impl Catalog {
                 Some(id) => id,
                 None => {
                     tx.execute(
-                        "INSERT INTO media_files(sha256, path, size, probe) VALUES (?1, ?2, ?3, ?4)",
-                        params![c.sha256, c.path, c.size as i64, serde_json::to_string(&c.probe)?],
+                        "INSERT INTO media_files(sha256, path, size, probe, mtime_ns) VALUES (?1, ?2, ?3, ?4, ?5)",
+                        params![c.sha256, c.path, c.size as i64, serde_json::to_string(&c.probe)?, c.mtime_ns],
                     )?;
                     tx.last_insert_rowid()
                 }
@@ -263,17 +268,22 @@ impl Catalog {
     }
 
     pub fn file(&self, id: i64) -> Result<MediaFile> {
-        let (sha256, path, size, probe): (String, String, i64, String) = self.conn.query_row(
-            "SELECT sha256, path, size, probe FROM media_files WHERE id = ?1",
-            [id],
-            |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)),
-        )?;
+        let (sha256, path, size, probe, mtime_ns): (String, String, i64, String, Option<i64>) =
+            self.conn
+                .query_row(
+                    "SELECT sha256, path, size, probe, mtime_ns FROM media_files WHERE id = ?1",
+                    [id],
+                    |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?, r.get(4)?)),
+                )
+                .optional()?
+                .ok_or_else(|| anyhow!("no media file {id} in the catalog"))?;
         Ok(MediaFile {
             id,
             sha256,
             path,
             size,
             probe: serde_json::from_str(&probe)?,
+            mtime_ns,
         })
     }
 
@@ -284,6 +294,22 @@ impl Catalog {
             .query_map([], |r| r.get(0))?
             .collect::<rusqlite::Result<_>>()?;
         ids.into_iter().map(|id| self.file(id)).collect()
+    }
+
+    /// Remember that file `id` had its imported content at modification
+    /// time `mtime_ns`, so the next check need not hash it. A cache, not an
+    /// edit: no audit row, and nothing is done on a read-only catalog.
+    pub fn set_file_mtime(&self, id: i64, mtime_ns: i64) -> Result<()> {
+        if self.read_only {
+            return Ok(());
+        }
+        self.write(|tx| {
+            tx.execute(
+                "UPDATE media_files SET mtime_ns = ?1 WHERE id = ?2",
+                params![mtime_ns, id],
+            )?;
+            Ok(())
+        })
     }
 
     /// Point a file at a new path (after `relink` found it by hash).
@@ -544,18 +570,95 @@ impl Catalog {
         })
     }
 
+    /// Claim `clip` for this process's decode, in one transaction: `false`
+    /// when its status is no longer `status` (another decode finished it) or
+    /// when another live decode holds it. A claim of a process that is gone
+    /// (killed) is taken over.
+    pub fn claim(&self, clip: i64, status: &str) -> Result<bool> {
+        let me = claimant();
+        self.write(|tx| {
+            let row: Option<(String, Option<String>)> = tx
+                .query_row(
+                    "SELECT status, claimed_by FROM clips WHERE id = ?1",
+                    [clip],
+                    |r| Ok((r.get(0)?, r.get(1)?)),
+                )
+                .optional()?;
+            let Some((now, holder)) = row else {
+                return Ok(false);
+            };
+            if now != status {
+                return Ok(false);
+            }
+            if let Some(h) = holder.filter(|h| *h != me) {
+                if claimant_alive(&h) {
+                    return Ok(false);
+                }
+            }
+            tx.execute(
+                "UPDATE clips SET claimed_by = ?1 WHERE id = ?2",
+                params![me, clip],
+            )?;
+            Ok(true)
+        })
+    }
+
+    /// Drop this process's claim on `clip` (after a decode that kept nothing).
+    pub fn release_claim(&self, clip: i64) -> Result<()> {
+        self.write(|tx| {
+            tx.execute(
+                "UPDATE clips SET claimed_by = NULL WHERE id = ?1 AND claimed_by = ?2",
+                params![clip, claimant()],
+            )?;
+            Ok(())
+        })
+    }
+
     /// Record that decoding a clip failed; it keeps no frames.
     pub fn mark_failed(&self, clip: i64, error: &str) -> Result<()> {
         let who = super::current_user();
         self.write(|tx| {
             tx.execute("DELETE FROM frames WHERE clip_id = ?1", [clip])?;
             tx.execute(
-                "UPDATE clips SET status = 'failed', error = ?1, frame_count = 0 WHERE id = ?2",
+                "UPDATE clips SET status = 'failed', error = ?1, frame_count = 0, claimed_by = NULL WHERE id = ?2",
                 params![error, clip],
             )?;
             audit(tx, &who, Some(clip), "status", None, Some("failed"))
         })
     }
+}
+
+/// This process, as a decode claim names it: host and process id.
+fn claimant() -> String {
+    format!("{} {}", host_name(), std::process::id())
+}
+
+fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: gethostname writes at most `buf.len()` bytes into `buf`.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    if rc != 0 {
+        return "localhost".into();
+    }
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    String::from_utf8_lossy(&buf[..end]).into_owned()
+}
+
+/// Whether the process a claim names still runs. A claim from another host
+/// cannot be checked and counts as live.
+fn claimant_alive(claim: &str) -> bool {
+    let Some((host, pid)) = claim.rsplit_once(' ') else {
+        return false;
+    };
+    if host != host_name() {
+        return true;
+    }
+    let Ok(pid) = pid.parse::<libc::pid_t>() else {
+        return false;
+    };
+    // SAFETY: signal 0 only checks that the process exists.
+    let rc = unsafe { libc::kill(pid, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 fn self_clip_exists(tx: &rusqlite::Transaction<'_>, clip: i64) -> Result<()> {

@@ -1,9 +1,9 @@
 //! Frame rows. A decode stages its rows in a connection-private TEMP table,
 //! in batched transactions (bounded memory, and no lock held on the catalog
-//! while it decodes), then moves them into `frames` and marks the clip
-//! decoded in one short transaction. A decode killed at any point therefore
-//! leaves its clip `pending` with no frame rows: the staging table dies with
-//! the connection.
+//! while it decodes), then replaces the clip's frames and faces with them and
+//! marks the clip decoded in one short transaction. A decode killed at any
+//! point therefore leaves its clip as it was (pending with no frame rows, or
+//! decoded with its earlier rows): the staging table dies with the connection.
 
 use anyhow::{bail, Result};
 use rusqlite::{params, OptionalExtension};
@@ -307,7 +307,7 @@ impl FrameWriter<'_> {
                 clips::propagate_trim(tx, clip)?;
                 clips::propagate_exclusions(tx, clip)?;
                 tx.execute(
-                    "UPDATE clips SET status = 'decoded', error = NULL, frame_count = ?1 WHERE id = ?2",
+                    "UPDATE clips SET status = 'decoded', error = NULL, frame_count = ?1, claimed_by = NULL WHERE id = ?2",
                     params![n as i64, clip],
                 )?;
                 let old = status.as_deref();

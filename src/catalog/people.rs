@@ -38,6 +38,23 @@ pub fn check_name(kind: &str, name: &str) -> Result<()> {
     Ok(())
 }
 
+/// The error for a name that is not registered: the command that registers
+/// it, quoted for a shell, when `add` would take the name; else why not.
+fn unknown_hint(kind: &str, how: &str, name: &str) -> anyhow::Error {
+    let shown = crate::text::terminal_safe(name);
+    match check_name(kind, name) {
+        Ok(()) => anyhow!(
+            "unknown {kind} {shown:?}: {how} {}`",
+            crate::text::shell_quote(name)
+        ),
+        Err(_) => anyhow!(
+            "unknown {kind} {shown:?}, and it cannot be registered under that name: {kind} \
+             names are 1-64 letters, digits, '-', '_' or '.', not starting with '.'; rename \
+             the file or give --{kind}"
+        ),
+    }
+}
+
 impl Catalog {
     pub fn add_actor(&self, name: &str, notes: &str) -> Result<i64> {
         check_name("actor", name)?;
@@ -84,9 +101,7 @@ impl Catalog {
                 r.get(0)
             })
             .optional()?
-            .ok_or_else(|| {
-                anyhow!("unknown actor {name:?}: register it with `facereel actor add {name}`")
-            })
+            .ok_or_else(|| unknown_hint("actor", "register it with `facereel actor add", name))
     }
 
     pub fn add_session(
@@ -142,8 +157,6 @@ impl Catalog {
                 r.get(0)
             })
             .optional()?
-            .ok_or_else(|| {
-                anyhow!("unknown session {name:?}: create it with `facereel session add {name}`")
-            })
+            .ok_or_else(|| unknown_hint("session", "create it with `facereel session add", name))
     }
 }

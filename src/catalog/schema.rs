@@ -130,6 +130,14 @@ pub const MIGRATIONS: &[&str] = &[
         PRIMARY KEY (run_id, clip_id, frame, output)
     ) WITHOUT ROWID;
     "#,
+    // 5: the catalog's own application id; each file's modification time, so
+    // that a file whose size and time are unchanged is not hashed again; and
+    // which decode has claimed a pending clip.
+    r#"
+    PRAGMA application_id = 1179796812;
+    ALTER TABLE media_files ADD COLUMN mtime_ns INTEGER;
+    ALTER TABLE clips ADD COLUMN claimed_by TEXT;
+    "#,
 ];
 
 pub const CURRENT: u32 = MIGRATIONS.len() as u32;

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
 use super::table::Table;
-use super::{ActorCmd, Cli, Command, ImportArgs, SessionCmd};
+use super::{ActorCmd, Cli, Command, ImportArgs, LabelsCmd, SessionCmd};
 use crate::catalog::{current_user, Catalog, ClipFilter, Status};
 use crate::face::pipeline::{FaceStage, Pick, StageOptions};
 use crate::face::Analyzer;
@@ -49,6 +49,8 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                 Some(p) => LabelSet::load(&p)?,
                 None => LabelSet::default_set()?,
             };
+            set.check_keys()
+                .with_context(|| "the label set cannot be used by `facereel tui`".to_string())?;
             let cat = Catalog::create(&db, &set)?;
             cat.set_min_takes(min_takes, &current_user())?;
             println!(
@@ -59,8 +61,84 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                 cat.schema_version()?
             );
         }
-        Command::Actor { cmd } => {
+        Command::Migrate => {
+            let before = Catalog::open_read(&db).err();
             let cat = Catalog::open(&db)?;
+            match before {
+                None => println!(
+                    "catalog {} is at schema v{}: nothing to do",
+                    db.display(),
+                    cat.schema_version()?
+                ),
+                Some(_) => println!(
+                    "catalog {} is now at schema v{}",
+                    db.display(),
+                    cat.schema_version()?
+                ),
+            }
+        }
+        Command::Backup { file } => {
+            let cat = Catalog::open_read(&db)?;
+            cat.backup(&file)?;
+            let problems = Catalog::open_read(&file)
+                .and_then(|c| c.integrity_check())
+                .with_context(|| format!("checking the backup {}", file.display()))?;
+            if !problems.is_empty() {
+                bail!(
+                    "the backup {} fails SQLite's integrity check: {}",
+                    file.display(),
+                    problems.join("; ")
+                );
+            }
+            println!(
+                "backed up {} to {} ({} bytes, integrity ok)",
+                db.display(),
+                file.display(),
+                std::fs::metadata(&file).map(|m| m.len()).unwrap_or(0)
+            );
+        }
+        Command::Labels { cmd } => match cmd {
+            LabelsCmd::Show { json } => {
+                let cat = Catalog::open_read(&db)?;
+                let set = cat.labels();
+                if json {
+                    print_json(set)?;
+                } else {
+                    println!("label set {} ({})", set.name, &set.hash()[..12]);
+                    let mut t = Table::new(&["label", "key", "sided", "description"]);
+                    for l in &set.labels {
+                        t.row(vec![
+                            l.name.clone(),
+                            l.key.clone(),
+                            if l.sided { "yes" } else { "no" }.into(),
+                            l.description.clone(),
+                        ]);
+                    }
+                    print!("{}", t.render());
+                }
+            }
+            LabelsCmd::Set { file } => {
+                let set = LabelSet::load(&file)?;
+                let mut cat = Catalog::open(&db)?;
+                let old = cat.labels().hash();
+                if old == set.hash() {
+                    println!("the catalog already has this label set ({})", &old[..12]);
+                } else {
+                    cat.set_label_set(&set, &current_user())?;
+                    println!(
+                        "label set {} ({}) replaces {}",
+                        set.name,
+                        &set.hash()[..12],
+                        &old[..12]
+                    );
+                }
+            }
+        },
+        Command::Actor { cmd } => {
+            let cat = match cmd {
+                ActorCmd::Add { .. } => Catalog::open(&db)?,
+                ActorCmd::List { .. } => Catalog::open_read(&db)?,
+            };
             match cmd {
                 ActorCmd::Add { name, notes } => {
                     let id = cat.add_actor(&name, &notes)?;
@@ -81,7 +159,10 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             }
         }
         Command::Session { cmd } => {
-            let cat = Catalog::open(&db)?;
+            let cat = match cmd {
+                SessionCmd::Add { .. } => Catalog::open(&db)?,
+                SessionCmd::List { .. } => Catalog::open_read(&db)?,
+            };
             match cmd {
                 SessionCmd::Add {
                     name,
@@ -218,7 +299,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             status,
             json,
         } => {
-            let cat = Catalog::open(&db)?;
+            let cat = Catalog::open_read(&db)?;
             let clips = cat.clips(&ClipFilter {
                 actor,
                 session,
@@ -284,7 +365,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             limit,
             json,
         } => {
-            let cat = Catalog::open(&db)?;
+            let cat = Catalog::open_read(&db)?;
             cat.clip(clip)?;
             let frames = cat.frames(clip, from, limit)?;
             if json {
@@ -388,7 +469,11 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             list,
             json,
         } => {
-            let cat = Catalog::open(&db)?;
+            let cat = if list {
+                Catalog::open_read(&db)?
+            } else {
+                Catalog::open(&db)?
+            };
             if let Some(id) = remove {
                 cat.remove_exclusion(id, &current_user())?;
                 println!("exclusion {id} removed");
@@ -430,7 +515,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             min_takes,
             json,
         } => {
-            let cat = Catalog::open(&db)?;
+            let cat = Catalog::open_read(&db)?;
             let st = cat.status(session.as_deref(), min_takes)?;
             if json {
                 print_json(&st)?;
@@ -444,7 +529,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             println!("each actor now needs {min_takes} take(s) of each label");
         }
         Command::Audit { clip, limit, json } => {
-            let cat = Catalog::open(&db)?;
+            let cat = Catalog::open_read(&db)?;
             let rows = cat.audit_log(clip, limit)?;
             if json {
                 print_json(&rows)?;
@@ -464,7 +549,11 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                 print!("{}", t.render());
             }
         }
-        Command::Relink { folders, json } => return relink_cmd(&db, folders, json),
+        Command::Relink {
+            folders,
+            follow_links,
+            json,
+        } => return relink_cmd(&db, folders, follow_links, json),
         Command::Export(args) => return super::export_cmd::run(&db, args),
         Command::Train(args) => return super::train_cmd::run(&db, args),
         Command::Eval(args) => return super::eval_cmd::run(&db, args),
@@ -567,12 +656,37 @@ fn import_cmd(db: &Path, a: ImportArgs) -> Result<i32> {
     if let Some(plan) = &a.plan {
         items.extend(ImportPlan::load(plan)?.rows);
     }
+    let walk = walk_folders(&a.paths, a.follow_links)?;
     items.extend(
-        ingest::collect_files(&a.paths)
+        walk.files
             .into_iter()
             .map(|p| (p, ImportRequest::default())),
     );
     if items.is_empty() {
+        if a.paths.iter().any(|p| p.is_dir()) {
+            bail!(
+                "no video files in {} ({} entries looked at{}; taken: {})",
+                a.paths
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                walk.entries,
+                if walk.links_skipped > 0 {
+                    format!(
+                        ", {} links to folders not followed: add --follow-links",
+                        walk.links_skipped
+                    )
+                } else {
+                    String::new()
+                },
+                ingest::import::VIDEO_EXTENSIONS
+                    .iter()
+                    .map(|e| format!(".{e}"))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            );
+        }
         bail!("nothing to import: give files, folders or --plan FILE.csv");
     }
     let progress = Progress::new(items.len() as u64, "files");
@@ -592,7 +706,7 @@ fn import_cmd(db: &Path, a: ImportArgs) -> Result<i32> {
                 None => req,
             }
             .or(&flags);
-            ingest::import_file(&cat, &path, &req)
+            ingest::import_file(&cat, &path, &req, a.allow_stills)
         })();
         match result {
             Ok(o) => {
@@ -803,9 +917,22 @@ fn run_clips(
         errors: vec![],
     };
     let verb = if faces_only { "faces" } else { "decode" };
+    let mut skipped = 0;
+    let mut interrupted = None;
+    let mut resource = 0;
     for c in todo {
-        if c.status != "pending" && !faces_only {
-            cat.reset_clip(c.id, &current_user())?;
+        if crate::interrupt::requested() {
+            interrupted = Some(c.id);
+            break;
+        }
+        // Another decode running at the same time takes other clips.
+        if !faces_only && !cat.claim(c.id, &c.status)? {
+            skipped += 1;
+            progress.println(format!(
+                "{verb} clip {}: skipped, another decode has it or has done it",
+                c.id
+            ));
+            continue;
         }
         progress.set_message(format!("clip {}", c.id));
         progress.println(format!(
@@ -835,8 +962,25 @@ fn run_clips(
                 ));
                 report.ok.push(o);
             }
+            Err(e) if crate::interrupt::is_interrupted(&e) => {
+                let kept = match c.status.as_str() {
+                    "decoded" if faces_only => "keeps its earlier faces".to_string(),
+                    "decoded" => format!("keeps its earlier decode ({} frames)", c.frame_count),
+                    other => format!("stays {other}"),
+                };
+                progress.println(format!("{verb} clip {}: stopped; it {kept}", c.id));
+                interrupted = Some(c.id);
+                break;
+            }
             Err(e) => {
-                progress.println(format!("error: clip {}: {e:#}", c.id));
+                if crate::catalog::is_resource_error(&e) {
+                    resource += 1;
+                }
+                let e = crate::catalog::in_words(e, cat.path());
+                progress.println(crate::text::terminal_safe(&format!(
+                    "error: clip {}: {e:#}",
+                    c.id
+                )));
                 report.errors.push(ItemError {
                     item: format!("clip {}", c.id),
                     error: format!("{e:#}"),
@@ -845,15 +989,31 @@ fn run_clips(
         }
     }
     progress.finish();
+    let frames: u64 = report.ok.iter().map(|o| o.frames).sum();
+    let done = report.ok.len();
+    let clips = if done == 1 { "clip" } else { "clips" };
+    let mut summary = format!(
+        "{verb}: {done} {clips} done ({frames} frames), {} failed",
+        report.errors.len()
+    );
+    if resource > 0 {
+        summary.push_str(&format!(
+            " ({resource} for lack of space or memory, left to retry as they are)"
+        ));
+    }
+    if skipped > 0 {
+        summary.push_str(&format!(", {skipped} taken by another decode"));
+    }
     if json {
         print_json(&report)?;
     } else {
-        let frames: u64 = report.ok.iter().map(|o| o.frames).sum();
-        let done = report.ok.len();
-        let clips = if done == 1 { "clip" } else { "clips" };
-        println!(
-            "{verb}: {done} {clips} done ({frames} frames), {} failed",
-            report.errors.len()
+        println!("{summary}");
+    }
+    if let Some(id) = interrupted {
+        return Err(
+            anyhow::Error::new(crate::interrupt::Interrupted).context(format!(
+                "{summary}; stopped at clip {id}: every clip not done is as it was"
+            )),
         );
     }
     Ok(if report.errors.is_empty() {
@@ -863,6 +1023,34 @@ fn run_clips(
     })
 }
 
+/// Walk the folders of `paths` for video files, showing the count as it runs.
+fn walk_folders(paths: &[PathBuf], follow_links: bool) -> Result<ingest::Walk> {
+    let spinner = Progress::spinner("entries");
+    spinner.set_message("searching folders".into());
+    let mut last = 0;
+    let walk = ingest::collect_files(
+        paths,
+        ingest::WalkOptions {
+            follow_links,
+            ..Default::default()
+        },
+        &mut |n| {
+            spinner.inc(n - last);
+            last = n;
+        },
+    );
+    spinner.finish();
+    let walk = walk?;
+    if walk.links_skipped > 0 || walk.repeats > 0 {
+        eprintln!(
+            "note: {} entries searched; {} links to folders not followed (--follow-links follows \
+             them), {} folders reached twice and searched once",
+            walk.entries, walk.links_skipped, walk.repeats
+        );
+    }
+    Ok(walk)
+}
+
 #[derive(Serialize)]
 struct Relinked {
     file_id: i64,
@@ -870,19 +1058,20 @@ struct Relinked {
     new: String,
 }
 
-fn relink_cmd(db: &Path, folders: Vec<PathBuf>, json: bool) -> Result<i32> {
+fn relink_cmd(db: &Path, folders: Vec<PathBuf>, follow_links: bool, json: bool) -> Result<i32> {
     let cat = Catalog::open(db)?;
     if folders.is_empty() {
         bail!("give the folders to search for moved files");
     }
+    // Missing, and also present but changed (replaced by other content).
     let lost: Vec<_> = cat
         .files()?
         .into_iter()
-        .filter(|f| !Path::new(&f.path).exists())
+        .filter(|f| !ingest::media_matches(f))
         .collect();
     let mut done = Vec::new();
     if !lost.is_empty() {
-        let candidates = ingest::collect_files(&folders);
+        let candidates = walk_folders(&folders, follow_links)?.files;
         let progress = Progress::new(candidates.len() as u64, "files");
         for p in candidates {
             progress.inc(1);
@@ -902,6 +1091,9 @@ fn relink_cmd(db: &Path, folders: Vec<PathBuf>, json: bool) -> Result<i32> {
                     .display()
                     .to_string();
                 cat.set_file_path(f.id, &new)?;
+                if let Ok(m) = std::fs::metadata(&p) {
+                    cat.set_file_mtime(f.id, ingest::import::mtime_ns(&m))?;
+                }
                 done.push(Relinked {
                     file_id: f.id,
                     old: f.path.clone(),

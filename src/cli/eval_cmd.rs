@@ -109,7 +109,12 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
     let cat = if a.no_store && a.from_export.is_some() {
         None
     } else {
-        Some(Catalog::open(db).with_context(|| {
+        let open = if a.no_store {
+            Catalog::open_read
+        } else {
+            Catalog::open
+        };
+        Some(open(db).with_context(|| {
             if a.from_export.is_some() {
                 "eval stores its run in the catalog: give --db, or pass --no-store".to_string()
             } else {

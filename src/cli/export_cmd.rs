@@ -43,7 +43,7 @@ pub fn run(db: &Path, a: ExportArgs) -> Result<i32> {
         seed: a.seed,
         include_excluded: a.include_excluded,
     };
-    let cat = Catalog::open(db)?;
+    let cat = Catalog::open_read(db)?;
     let plan = export::plan(&cat, &options)?;
     for w in &plan.warnings {
         eprintln!("warning: {w}");

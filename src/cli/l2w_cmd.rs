@@ -189,7 +189,11 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     // The model first: a wrong file is refused before any footage is read.
     Landmarks2Weights::load(&a.l2w_model)?;
     let neutral = Neutral::parse(&a.neutral)?;
-    let cat = Catalog::open(db)?;
+    let cat = if a.no_store {
+        Catalog::open_read(db)?
+    } else {
+        Catalog::open(db)?
+    };
     let character = load_character(&a.character)?;
     let clips = if a.all { Vec::new() } else { a.clips.clone() };
     let faces = eval::catalog_faces(&cat, &clips)?;
@@ -493,7 +497,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
         bail!("{} was made from another character than the default one; the ablation scores the default character", a.data.display());
     }
     let faces = if db.exists() {
-        eval::catalog_faces(&Catalog::open(db)?, &a.clips)?
+        eval::catalog_faces(&Catalog::open_read(db)?, &a.clips)?
     } else {
         Vec::new()
     };

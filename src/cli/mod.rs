@@ -47,6 +47,18 @@ pub enum Command {
         #[arg(long, default_value_t = 1)]
         min_takes: u32,
     },
+    /// Bring the catalog's schema up to this facereel's version, after a backup beside it.
+    Migrate,
+    /// Write a consistent copy of the catalog to FILE (also while others use it).
+    Backup {
+        /// The copy to write; it must not exist yet.
+        file: PathBuf,
+    },
+    /// The catalog's label set: show it, or replace it with another (with an audit row).
+    Labels {
+        #[command(subcommand)]
+        cmd: LabelsCmd,
+    },
     /// Register or list actors.
     Actor {
         #[command(subcommand)]
@@ -253,6 +265,9 @@ pub enum Command {
     /// Find moved files by content in the given folders and update their paths.
     Relink {
         folders: Vec<PathBuf>,
+        /// Follow symbolic links to folders (each folder is still visited once).
+        #[arg(long)]
+        follow_links: bool,
         #[arg(long)]
         json: bool,
     },
@@ -314,6 +329,18 @@ pub struct StageArgs {
 }
 
 #[derive(Subcommand, Debug)]
+pub enum LabelsCmd {
+    /// Print the catalog's label set (name, hash, labels and keys).
+    Show {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replace the label set with the one in FILE (TOML). Refused when a clip
+    /// has a label the new set lacks, or a sided label changes sidedness.
+    Set { file: PathBuf },
+}
+
+#[derive(Subcommand, Debug)]
 pub enum ActorCmd {
     Add {
         name: String,
@@ -372,17 +399,55 @@ pub struct ImportArgs {
     /// CSV plan with columns path,actor,session,label,side,take,from,to.
     #[arg(long)]
     pub plan: Option<PathBuf>,
+    /// Accept still pictures and one-picture files as (one-frame) takes.
+    #[arg(long)]
+    pub allow_stills: bool,
+    /// Follow symbolic links to folders when searching folders (each folder is still visited once).
+    #[arg(long)]
+    pub follow_links: bool,
     #[arg(long)]
     pub json: bool,
 }
 
+/// Exit code of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
+pub const EXIT_INTERRUPTED: i32 = 130;
+
 /// Run the CLI; returns the process exit code.
 pub fn run(cli: Cli) -> i32 {
+    // Ctrl-C stops long work between steps; the TUI reads it as a key.
+    if !matches!(cli.command, Command::Tui { .. }) {
+        crate::interrupt::install();
+    }
+    let db = cli.db.clone();
     match commands::dispatch(cli) {
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            if crate::interrupt::is_interrupted(&e) {
+                eprintln!("{}", crate::text::terminal_safe(&format!("{e:#}")));
+                return EXIT_INTERRUPTED;
+            }
+            let e = crate::catalog::in_words(e, &db);
+            // One line, whatever a file name or a stored text holds.
+            eprintln!("error: {}", crate::text::terminal_safe(&format!("{e:#}")));
             1
         }
     }
+}
+
+/// A closed standard output (`facereel ... | head`) ends the program quietly
+/// with status 0, as `head`'s other inputs do; any other panic is reported as usual.
+pub fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info
+            .payload()
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| info.payload().downcast_ref::<&str>().copied())
+            .unwrap_or("");
+        if msg.contains("failed printing to std") && msg.contains("Broken pipe") {
+            std::process::exit(0);
+        }
+        default(info);
+    }));
 }

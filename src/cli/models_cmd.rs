@@ -41,7 +41,7 @@ struct Listed {
 
 /// The catalog, if there is one: models can be listed without it.
 fn catalog(db: &Path) -> Option<Catalog> {
-    db.exists().then(|| Catalog::open(db).ok()).flatten()
+    db.exists().then(|| Catalog::open_read(db).ok()).flatten()
 }
 
 fn eval_line(r: &EvalRun) -> String {
@@ -131,6 +131,8 @@ pub fn run(db: &Path, cmd: ModelsCmd) -> Result<i32> {
                         format!("{:.1} MB", r.info.size as f64 / 1e6),
                         if r.info.ok {
                             "ok".into()
+                        } else if r.info.broken {
+                            "broken".into()
                         } else {
                             "refused".into()
                         },

@@ -25,6 +25,20 @@ impl Progress {
         Progress { bar: Some(bar) }
     }
 
+    /// A count without a known end (a folder search).
+    pub fn spinner(unit: &str) -> Progress {
+        if !std::io::stderr().is_terminal() {
+            return Progress { bar: None };
+        }
+        let bar = ProgressBar::with_draw_target(None, ProgressDrawTarget::stderr_with_hz(10));
+        let template = format!("{{spinner}} {{msg}} {{pos}} {unit}");
+        bar.set_style(
+            ProgressStyle::with_template(&template)
+                .unwrap_or_else(|_| ProgressStyle::default_spinner()),
+        );
+        Progress { bar: Some(bar) }
+    }
+
     pub fn set_message(&self, msg: String) {
         // Without a bar the start and end lines already say what is going on.
         if let Some(b) = &self.bar {

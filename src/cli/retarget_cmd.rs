@@ -103,7 +103,7 @@ fn resolve(db: &Path, target: &str) -> Result<Source> {
     let Ok(id) = target.parse::<i64>() else {
         bail!("{target:?} is neither a video file nor a clip id (`facereel clips` lists them)");
     };
-    let cat = Catalog::open(db)?;
+    let cat = Catalog::open_read(db)?;
     let c = cat.clip(id)?;
     if c.face_frames == 0 {
         bail!(
@@ -255,7 +255,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         };
         match src {
             Source::Clip { id, actor, .. } => {
-                let cat = Catalog::open(db)?;
+                let cat = Catalog::open_read(db)?;
                 // The models need the pixels: one decode of the clip first.
                 let outputs = models.clip_outputs(&cat, *id)?;
                 let mut from = 0;

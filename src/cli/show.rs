@@ -29,7 +29,7 @@ pub fn show_cmd(
     width: Option<u32>,
 ) -> Result<i32> {
     let (clip, idx) = parse_target(target)?;
-    let cat = Catalog::open(db)?;
+    let cat = Catalog::open_read(db)?;
     let face = cat.faces(clip, idx, 1)?.into_iter().find(|f| f.idx == idx);
     if json {
         let face = face.ok_or_else(|| {

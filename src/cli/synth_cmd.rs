@@ -55,7 +55,7 @@ struct Footage {
 }
 
 fn catalog_footage(db: &Path) -> Result<Footage> {
-    let cat = Catalog::open(db)?;
+    let cat = Catalog::open_read(db)?;
     let mut out = Footage {
         poses: Vec::new(),
         pose_clips: 0,

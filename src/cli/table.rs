@@ -13,8 +13,15 @@ impl Table {
         }
     }
 
+    /// Add a row; control characters in a cell are shown escaped, so stored
+    /// text cannot repaint the terminal or split the row.
     pub fn row(&mut self, cells: Vec<String>) {
-        self.rows.push(cells);
+        self.rows.push(
+            cells
+                .iter()
+                .map(|c| crate::text::terminal_safe(c))
+                .collect(),
+        );
     }
 
     pub fn render(&self) -> String {

@@ -147,7 +147,7 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
             memory::export_frames_per_split(dir, kind)?[2],
         ),
         None => {
-            let cat = Catalog::open(db)?;
+            let cat = Catalog::open_read(db)?;
             let options = Options {
                 kind: kind.export_kind(),
                 split_by: SplitBy::parse(&a.split_by)?,

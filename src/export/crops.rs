@@ -3,7 +3,7 @@
 //! stored transform. The export writes them as PNG; training and evaluation
 //! take them in memory, so all three see the same pixels.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use image::{GrayImage, RgbImage};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -33,20 +33,7 @@ pub fn visit_clip(
     let clip = &pc.clip;
     let file = cat.file(clip.file_id)?;
     let path = Path::new(&file.path);
-    let size = std::fs::metadata(path)
-        .map_err(|e| {
-            anyhow!(
-                "{}: {e}; if the file moved, run `facereel relink FOLDER`",
-                file.path
-            )
-        })?
-        .len();
-    if size != file.size as u64 {
-        bail!(
-            "{}: the file changed since it was imported; import and decode it again",
-            file.path
-        );
-    }
+    crate::ingest::verify_media(cat, &file)?;
     let wanted: BTreeMap<u32, &PlannedFrame> = pc.frames.iter().map(|f| (f.idx, f)).collect();
     let last = wanted.keys().next_back().copied().unwrap_or(0);
     let mut found = 0usize;

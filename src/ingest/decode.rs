@@ -33,9 +33,14 @@ pub fn expected_frames(cat: &Catalog, clip: &Clip) -> Result<u64> {
 
 /// Decode one clip into frame rows, running the face stage on every frame
 /// in the same pass when `analyzers` is not empty (one per worker thread).
-/// `on_frame` is called after every frame (for progress). On error nothing
-/// is kept for the clip and it is marked failed with the cause; the error is
-/// returned too.
+/// `on_frame` is called after every frame (for progress).
+///
+/// The new rows are staged and replace the clip's old frames and faces in
+/// one commit, so an earlier decode stays whole until then. On error:
+/// a clip that was decoded keeps its earlier decode; a clip stopped by
+/// Ctrl-C or by a lack of resources (full disk) stays as it was, to be
+/// decoded again as it is; any other clip is marked failed with the cause.
+/// The error is returned in every case.
 pub fn decode_clip(
     cat: &Catalog,
     clip: &Clip,
@@ -45,6 +50,22 @@ pub fn decode_clip(
     match decode_inner(cat, clip, analyzers, false, on_frame) {
         Ok(o) => Ok(o),
         Err(e) => {
+            let _ = cat.release_claim(clip.id);
+            if crate::interrupt::is_interrupted(&e) {
+                return Err(e);
+            }
+            if clip.status == "decoded" {
+                return Err(e.context(format!(
+                    "clip {} keeps its earlier decode ({} frames)",
+                    clip.id, clip.frame_count
+                )));
+            }
+            if crate::catalog::is_resource_error(&e) {
+                return Err(e.context(format!(
+                    "clip {} stays {} (not failed): run `facereel decode` again once there is room",
+                    clip.id, clip.status
+                )));
+            }
             let msg = format!("{e:#}");
             cat.mark_failed(clip.id, &msg).with_context(|| {
                 format!("and recording the failure of clip {} failed too", clip.id)
@@ -76,20 +97,13 @@ fn decode_inner(
     let started = std::time::Instant::now();
     let file = cat.file(clip.file_id)?;
     let path = Path::new(&file.path);
-    let meta = std::fs::metadata(path).map_err(|e| {
-        anyhow!(
-            "{}: {e}; if the file moved, run `facereel relink FOLDER` to find it by content",
-            file.path
-        )
-    })?;
-    if meta.len() != file.size as u64 {
-        bail!(
-            "{}: the file changed since it was imported ({} bytes then, {} now); import it again",
-            file.path,
-            file.size,
-            meta.len()
-        );
-    }
+    super::import::verify_media(cat, &file)?;
+    let stop = || -> Result<()> {
+        if crate::interrupt::requested() {
+            return Err(crate::interrupt::Interrupted.into());
+        }
+        Ok(())
+    };
     let window = Window {
         from: clip.seg_from,
         to: clip.seg_to,
@@ -114,6 +128,7 @@ fn decode_inner(
             })?;
             n += 1;
             on_frame(n);
+            stop()?;
         }
     } else {
         // The decoder runs here; RGB conversion and the face stage run on one
@@ -215,6 +230,7 @@ fn decode_inner(
                     }
                     n += 1;
                     on_frame(n);
+                    stop()?;
                     drain(&mut writer, &mut repeats, &mut found, false)?;
                 }
                 Ok(())
@@ -304,6 +320,7 @@ impl Repeats {
 pub fn frame_image(cat: &Catalog, clip: i64, idx: u32) -> Result<image::RgbImage> {
     let c = cat.clip(clip)?;
     let file = cat.file(c.file_id)?;
+    super::import::verify_media(cat, &file)?;
     let window = Window {
         from: c.seg_from,
         to: c.seg_to,

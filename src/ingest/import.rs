@@ -10,7 +10,7 @@ use sha2::{Digest, Sha256};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 
-use crate::catalog::{Catalog, NewClip, NewOutcome};
+use crate::catalog::{Catalog, MediaFile, NewClip, NewOutcome};
 use crate::labels::{hex, Side};
 use crate::media;
 
@@ -196,36 +196,121 @@ pub fn parse_time(s: &str) -> Result<f64> {
     Ok(total)
 }
 
-/// Expand the given paths: files as they are, folders recursively (video files only), sorted.
-pub fn collect_files(paths: &[PathBuf]) -> Vec<PathBuf> {
-    fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            out.push(dir.to_path_buf()); // reported as unreadable when imported
-            return;
+/// How [`collect_files`] walks folders.
+#[derive(Clone, Copy, Debug)]
+pub struct WalkOptions {
+    /// Follow symbolic links to folders (each folder is still visited once).
+    pub follow_links: bool,
+    /// Stop with an error after this many folder entries.
+    pub max_entries: u64,
+}
+
+impl Default for WalkOptions {
+    fn default() -> Self {
+        WalkOptions {
+            follow_links: false,
+            max_entries: 1_000_000,
+        }
+    }
+}
+
+/// What a folder walk found.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Walk {
+    /// Files given by name, and the video files of the folders, sorted per folder.
+    pub files: Vec<PathBuf>,
+    /// Folder entries looked at.
+    pub entries: u64,
+    /// Symbolic links to folders that were not followed.
+    pub links_skipped: u64,
+    /// Folders reached a second time (a link loop or two links to one folder), skipped.
+    pub repeats: u64,
+}
+
+/// Expand the given paths: files as they are, folders recursively (video
+/// files only, sorted). Each folder is visited once, by device and inode, so
+/// a link loop ends; links to folders are followed only when asked; the walk
+/// stops with an error after `opts.max_entries` entries. `on_count` gets the
+/// number of entries seen, every 256 entries.
+pub fn collect_files(
+    paths: &[PathBuf],
+    opts: WalkOptions,
+    on_count: &mut dyn FnMut(u64),
+) -> Result<Walk> {
+    use std::os::unix::fs::MetadataExt;
+    struct State<'a> {
+        opts: WalkOptions,
+        seen: std::collections::HashSet<(u64, u64)>,
+        walk: Walk,
+        on_count: &'a mut dyn FnMut(u64),
+    }
+    fn walk(dir: &Path, st: &mut State<'_>) -> Result<()> {
+        let Ok(meta) = std::fs::metadata(dir) else {
+            st.walk.files.push(dir.to_path_buf()); // reported as unreadable when imported
+            return Ok(());
         };
-        let mut items: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).collect();
+        if !st.seen.insert((meta.dev(), meta.ino())) {
+            st.walk.repeats += 1;
+            return Ok(());
+        }
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            st.walk.files.push(dir.to_path_buf());
+            return Ok(());
+        };
+        let mut items: Vec<PathBuf> = Vec::new();
+        for e in entries.flatten() {
+            st.walk.entries += 1;
+            if st.walk.entries % 256 == 0 {
+                (st.on_count)(st.walk.entries);
+            }
+            if st.walk.entries > st.opts.max_entries {
+                bail!(
+                    "stopped after {} entries under {}: the folders are larger than the \
+                     search allows; import a smaller folder",
+                    st.opts.max_entries,
+                    dir.display()
+                );
+            }
+            items.push(e.path());
+        }
         items.sort();
         for p in items {
-            if p.is_dir() {
-                walk(&p, out);
+            let Ok(lmeta) = std::fs::symlink_metadata(&p) else {
+                continue;
+            };
+            let is_link = lmeta.file_type().is_symlink();
+            let is_dir = if is_link { p.is_dir() } else { lmeta.is_dir() };
+            if is_dir {
+                if is_link && !st.opts.follow_links {
+                    st.walk.links_skipped += 1;
+                    continue;
+                }
+                walk(&p, st)?;
             } else if p
                 .extension()
                 .and_then(|e| e.to_str())
                 .is_some_and(|e| VIDEO_EXTENSIONS.contains(&e.to_ascii_lowercase().as_str()))
             {
-                out.push(p);
+                st.walk.files.push(p);
             }
         }
+        Ok(())
     }
-    let mut out = Vec::new();
+    let mut st = State {
+        opts,
+        seen: Default::default(),
+        walk: Walk::default(),
+        on_count,
+    };
     for p in paths {
         if p.is_dir() {
-            walk(p, &mut out);
+            walk(p, &mut st)?;
         } else {
-            out.push(p.clone());
+            st.walk.files.push(p.clone());
         }
     }
-    out
+    (st.on_count)(st.walk.entries);
+    Ok(st.walk)
 }
 
 /// SHA-256 of a file's content, read in 1 MiB blocks.
@@ -245,6 +330,94 @@ pub fn hash_file(path: &Path) -> Result<(String, u64)> {
     Ok((hex(&h.finalize()), size))
 }
 
+/// FFmpeg's demuxers for still pictures (`image2` and the `*_pipe` family).
+fn is_picture_container(container: &str) -> bool {
+    container
+        .split(',')
+        .any(|c| c == "image2" || c.ends_with("_pipe"))
+}
+
+/// A take is footage: a still picture, or a file holding one picture, is
+/// refused (it would fill a label's coverage with one frame).
+fn refuse_still(path: &Path, probe: &media::Probe) -> Result<()> {
+    if is_picture_container(&probe.container) || probe.frames <= 1 {
+        bail!(
+            "{} is a still picture ({} {}, {} frame{}), not a video take; \
+             give --allow-stills to import it as a one-frame clip anyway",
+            path.display(),
+            probe.container,
+            probe.codec,
+            probe.frames,
+            if probe.frames == 1 { "" } else { "s" }
+        );
+    }
+    Ok(())
+}
+
+/// A file's modification time in nanoseconds since the epoch (0 where the
+/// file system has none), compared as a whole with the stored one.
+pub fn mtime_ns(meta: &std::fs::Metadata) -> i64 {
+    meta.modified()
+        .ok()
+        .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+        .map(|d| d.as_nanos() as i64)
+        .unwrap_or(0)
+}
+
+/// Check that the file behind `file` still holds what was imported: size
+/// and modification time as recorded, or else its full SHA-256. A match by
+/// hash is remembered (new modification time) on a writable catalog.
+pub fn verify_media(cat: &Catalog, file: &MediaFile) -> Result<()> {
+    let path = Path::new(&file.path);
+    let meta = std::fs::metadata(path).map_err(|e| {
+        anyhow!(
+            "{}: {e}; if the file moved, run `facereel relink FOLDER` to find it by content",
+            file.path
+        )
+    })?;
+    if !meta.is_file() {
+        bail!(
+            "{} is not a file any more; run `facereel relink FOLDER` to find the imported file by content",
+            file.path
+        );
+    }
+    let mtime = mtime_ns(&meta);
+    if meta.len() == file.size as u64 && file.mtime_ns == Some(mtime) {
+        return Ok(());
+    }
+    let (sha, size) = hash_file(path).with_context(|| format!("cannot read {}", file.path))?;
+    if sha != file.sha256 {
+        bail!(
+            "{} is not the file that was imported: its content changed (SHA-256 {} now, {} at \
+             import; {size} bytes now, {} then). Put the imported file back, or point the \
+             catalog at it with `facereel relink FOLDER`; to use the new content, import it \
+             as a new clip",
+            file.path,
+            &sha[..12],
+            &file.sha256[..12.min(file.sha256.len())],
+            file.size
+        );
+    }
+    cat.set_file_mtime(file.id, mtime)?;
+    Ok(())
+}
+
+/// Whether the file at `file.path` holds the imported content (`false` when
+/// it is missing or changed), by the same check as [`verify_media`].
+pub fn media_matches(file: &MediaFile) -> bool {
+    let path = Path::new(&file.path);
+    let Ok(meta) = std::fs::metadata(path) else {
+        return false;
+    };
+    if !meta.is_file() || meta.len() != file.size as u64 {
+        return false;
+    }
+    if file.mtime_ns == Some(mtime_ns(&meta)) {
+        return true;
+    }
+    hash_file(path).is_ok_and(|(sha, _)| sha == file.sha256)
+}
+
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct ImportOutcome {
     pub path: String,
@@ -255,7 +428,12 @@ pub struct ImportOutcome {
 
 /// Import one file as one clip: check the request, probe, hash, and register
 /// in one transaction. Every check runs before anything is written.
-pub fn import_file(cat: &Catalog, path: &Path, req: &ImportRequest) -> Result<ImportOutcome> {
+pub fn import_file(
+    cat: &Catalog,
+    path: &Path,
+    req: &ImportRequest,
+    allow_stills: bool,
+) -> Result<ImportOutcome> {
     let label = req.label.clone().ok_or_else(|| {
         anyhow!("no label: give --label, a {{label}} in --pattern, or a label column in the plan")
     })?;
@@ -269,6 +447,10 @@ pub fn import_file(cat: &Catalog, path: &Path, req: &ImportRequest) -> Result<Im
     })?;
     cat.session_id(&session)?;
     let probe = media::probe(path)?;
+    if !allow_stills {
+        refuse_still(path, &probe)?;
+    }
+    let mtime_ns = std::fs::metadata(path).ok().map(|m| mtime_ns(&m));
     let (sha256, size) = hash_file(path).context("cannot read the file")?;
     let abs = std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf());
     let clip = NewClip {
@@ -283,6 +465,7 @@ pub fn import_file(cat: &Catalog, path: &Path, req: &ImportRequest) -> Result<Im
         take: req.take.clone().unwrap_or_default(),
         seg_from: req.from.unwrap_or(0.0),
         seg_to: req.to,
+        mtime_ns,
     };
     let outcome = cat.add_clip(&clip)?;
     Ok(ImportOutcome {
@@ -360,5 +543,42 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("colour"));
+    }
+
+    /// A loop of links (to the parent and to the folder itself) ends: links
+    /// are skipped unless asked, and when followed each folder is visited
+    /// once; the bound stops a walk with its count.
+    #[test]
+    fn folder_walks_end_on_link_loops_and_stop_at_their_bound() {
+        let dir = tempfile::tempdir().unwrap();
+        let sub = dir.path().join("a/b");
+        std::fs::create_dir_all(&sub).unwrap();
+        std::fs::write(sub.join("x.mp4"), b"").unwrap();
+        std::fs::write(dir.path().join("a/y.MOV"), b"").unwrap();
+        std::fs::write(dir.path().join("a/notes.txt"), b"").unwrap();
+        std::os::unix::fs::symlink(dir.path(), sub.join("up")).unwrap();
+        std::os::unix::fs::symlink(".", sub.join("self")).unwrap();
+        let top = vec![dir.path().to_path_buf()];
+        let mut counts = Vec::new();
+        let w = collect_files(&top, WalkOptions::default(), &mut |n| counts.push(n)).unwrap();
+        assert_eq!(w.files.len(), 2, "{w:?}");
+        assert_eq!(w.links_skipped, 2);
+        assert_eq!(w.repeats, 0);
+        assert_eq!(counts.last(), Some(&w.entries));
+        let opts = WalkOptions {
+            follow_links: true,
+            ..Default::default()
+        };
+        let w = collect_files(&top, opts, &mut |_| {}).unwrap();
+        assert_eq!(w.files.len(), 2, "{w:?}");
+        assert_eq!(w.repeats, 2);
+        let tight = WalkOptions {
+            follow_links: true,
+            max_entries: 3,
+        };
+        let e = collect_files(&top, tight, &mut |_| {})
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("stopped after 3 entries"), "{e}");
     }
 }

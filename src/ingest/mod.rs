@@ -7,5 +7,6 @@ pub mod import;
 
 pub use decode::{decode_clip, frame_image, refresh_faces, DecodeOutcome};
 pub use import::{
-    collect_files, hash_file, import_file, ImportOutcome, ImportPlan, ImportRequest, Pattern,
+    collect_files, hash_file, import_file, media_matches, verify_media, ImportOutcome, ImportPlan,
+    ImportRequest, Pattern, Walk, WalkOptions,
 };

@@ -30,6 +30,7 @@ pub struct Landmarks2Weights {
     targets: Vec<String>,
     meta: BTreeMap<String, String>,
     input: Vec<f32>,
+    path: std::path::PathBuf,
 }
 
 /// The targets an l2w model declares, checked against its output shape.
@@ -81,12 +82,21 @@ impl Landmarks2Weights {
         let session = open_session(path, threads)?;
         let targets = check(&session, path)?;
         let meta = metadata(&session)?;
-        Ok(Landmarks2Weights {
+        let mut m = Landmarks2Weights {
             session,
             targets,
             meta,
             input: Vec::new(),
-        })
+            path: path.to_path_buf(),
+        };
+        // A probe face (the unit circle): any non-finite weight refuses the model.
+        let probe: Aligned = std::array::from_fn(|i| {
+            let a = i as f32 / 68.0 * std::f32::consts::TAU;
+            [a.cos() * 0.5, a.sin() * 0.5]
+        });
+        m.predict_batch(&[probe])
+            .map_err(|e| e.context(format!("model {} fails its probe face", path.display())))?;
+        Ok(m)
     }
 
     /// Target names, in output order.
@@ -134,6 +144,15 @@ impl Landmarks2Weights {
             bail!(
                 "the model returned {} values for {n} faces of {t} targets",
                 raw.len()
+            );
+        }
+        if let Some(i) = raw.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "model {} gave a non-finite weight ({}) for target {:?}: its weights are \
+                 damaged or overflow; train or copy it again",
+                self.path.display(),
+                raw[i],
+                self.targets.get(i % t).map(String::as_str).unwrap_or("?")
             );
         }
         Ok(raw.chunks_exact(t).map(<[f32]>::to_vec).collect())

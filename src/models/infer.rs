@@ -17,6 +17,7 @@ pub struct Classifier {
     pub kind: ModelKind,
     session: Session,
     input: Vec<f32>,
+    path: std::path::PathBuf,
 }
 
 /// Read an ONNX file's `metadata_props` (ort's custom metadata).
@@ -33,11 +34,23 @@ pub fn metadata(session: &Session) -> Result<BTreeMap<String, String>> {
         .collect())
 }
 
-/// Open `path` as an ONNX session; a file that is not ONNX is an error saying so.
+/// Open `path` as an ONNX session; a file that is not ONNX, or whose stored
+/// weights hold a NaN or an infinity, is an error saying so.
 pub fn open_session(path: &Path, threads: usize) -> Result<Session> {
+    if path.is_dir() {
+        bail!(
+            "model {} is a folder: give the .onnx file (`facereel models list --dir {}` lists them)",
+            path.display(),
+            crate::text::shell_quote(&path.display().to_string())
+        );
+    }
     if !path.is_file() {
         bail!("model {} does not exist", path.display());
     }
+    let bytes =
+        std::fs::read(path).map_err(|e| anyhow!("cannot read model {}: {e}", path.display()))?;
+    super::weights::check_finite(&bytes)
+        .map_err(|e| anyhow!("model {} is broken: {e:#}", path.display()))?;
     let mut b = ort_env::session_builder_with_threads(threads)?;
     b.commit_from_file(path).map_err(|e| {
         anyhow!(
@@ -72,10 +85,31 @@ impl Classifier {
             ),
         };
         ort_env::check_shapes(&session, path, kind.spec())?;
-        Ok(Classifier {
+        let mut c = Classifier {
             kind,
             session,
             input: Vec::new(),
+            path: path.to_path_buf(),
+        };
+        c.probe()?;
+        Ok(c)
+    }
+
+    /// Run a probe batch (black, mid-grey, white and a ramp) and refuse the
+    /// model when any output is not finite: weights that are finite but
+    /// overflow, or damage the weight check cannot see.
+    fn probe(&mut self) -> Result<()> {
+        let len = self.kind.input_len();
+        let mut pixels = Vec::with_capacity(4 * len);
+        for fill in [0u8, 128, 255] {
+            pixels.extend(std::iter::repeat_n(fill, len));
+        }
+        pixels.extend((0..len).map(|i| (i * 251 % 256) as u8));
+        self.predict(&pixels, 4).map(|_| ()).map_err(|e| {
+            e.context(format!(
+                "model {} fails its probe batch",
+                self.path.display()
+            ))
         })
     }
 
@@ -107,6 +141,15 @@ impl Classifier {
                 "the model returned {} values for {n} samples, expected {}",
                 raw.len(),
                 n * 2
+            );
+        }
+        if let Some(i) = raw.iter().position(|v| !v.is_finite()) {
+            bail!(
+                "model {} gave a non-finite output ({}) for sample {} of {n}: its weights are \
+                 damaged or overflow; train or copy it again",
+                self.path.display(),
+                raw[i],
+                i / 2
             );
         }
         Ok(raw.chunks_exact(2).map(|p| [p[0], p[1]]).collect())

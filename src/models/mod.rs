@@ -7,3 +7,4 @@ pub mod infer;
 pub mod kind;
 pub mod onnx_meta;
 pub mod registry;
+pub mod weights;

@@ -22,6 +22,9 @@ pub struct ModelInfo {
     pub ok: bool,
     /// Why it cannot.
     pub error: Option<String>,
+    /// It is a model file, but its weights hold a NaN or an infinity, or it
+    /// computes non-finite outputs on a probe batch.
+    pub broken: bool,
     /// Inputs and outputs as ONNX Runtime reads them.
     pub inputs: Vec<String>,
     pub outputs: Vec<String>,
@@ -53,6 +56,7 @@ pub fn inspect(path: &Path) -> Result<ModelInfo> {
         kind: None,
         ok: false,
         error: None,
+        broken: false,
         inputs: Vec::new(),
         outputs: Vec::new(),
         metadata: BTreeMap::new(),
@@ -61,6 +65,7 @@ pub fn inspect(path: &Path) -> Result<ModelInfo> {
         Ok(s) => s,
         Err(e) => {
             info.error = Some(format!("{e:#}"));
+            info.broken = is_broken(&info.error);
             return Ok(info);
         }
     };
@@ -89,6 +94,11 @@ pub fn inspect(path: &Path) -> Result<ModelInfo> {
             AnyKind::L2w => crate::l2w::infer::check(&session, path).map(|_| ()),
             _ => ort_env::check_shapes(&session, path, k.spec()),
         };
+        // Shapes fit: a probe run shows whether it computes finite numbers.
+        let checked = checked.and_then(|()| match k {
+            AnyKind::L2w => crate::l2w::infer::Landmarks2Weights::load(path).map(|_| ()),
+            AnyKind::Classifier(c) => super::infer::Classifier::load(path, Some(*c), 1).map(|_| ()),
+        });
         match checked {
             Ok(()) => {
                 info.kind = Some(*k);
@@ -102,7 +112,14 @@ pub fn inspect(path: &Path) -> Result<ModelInfo> {
         info.kind = Some(kinds[0]);
     }
     info.error = Some(errors.join("; "));
+    info.broken = is_broken(&info.error);
     Ok(info)
+}
+
+fn is_broken(error: &Option<String>) -> bool {
+    error
+        .as_deref()
+        .is_some_and(|e| e.contains("is broken") || e.contains("non-finite"))
 }
 
 /// [`inspect`], as an error when the file is not a usable model.

@@ -199,6 +199,7 @@ impl Pictures {
     pub fn open(cat: &Catalog, clip: i64, faces: Vec<Option<FaceRecord>>) -> Result<Pictures> {
         let c = cat.clip(clip)?;
         let file = cat.file(c.file_id)?;
+        crate::ingest::verify_media(cat, &file)?;
         let pts: Vec<i64> = cat
             .frames(clip, 0, u32::MAX)?
             .into_iter()
