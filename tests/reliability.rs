@@ -419,8 +419,10 @@ fn a_catalog_on_read_only_media_is_readable() {
         return;
     };
     let db = fs.0.join("facereel.db");
-    env.ok(&["backup", db.to_str().unwrap()]);
-    // The copy is in WAL mode like every catalog; nothing beside it.
+    // A plain copy, as onto a stick: in WAL mode like every catalog, with
+    // no -wal or -shm beside it (the last connection removed them).
+    std::fs::copy(env.db(), &db).unwrap();
+    assert_eq!(std::fs::read(&db).unwrap()[18], 2, "WAL mode");
     fs.remount("ro");
     let before = snapshot(&db);
     let run = |args: &[&str]| env.cmd(args).env("FACEREEL_DB", &db).output().unwrap();
@@ -465,7 +467,7 @@ fn a_full_disk_leaves_the_clip_pending_and_the_next_decode_does_it() {
         assert!(run(args).status.success());
     }
     let q = env.path("clip.mp4");
-    synthetic(&q, "30", 40.0, "64x48");
+    synthetic(&q, "30", 200.0, "32x32");
     let o = run(&[
         "import",
         q.to_str().unwrap(),
@@ -486,7 +488,7 @@ fn a_full_disk_leaves_the_clip_pending_and_the_next_decode_does_it() {
         assert_eq!(unsafe { libc::statvfs(c.as_ptr(), &mut s) }, 0);
         s.f_bavail as u64 * s.f_frsize as u64
     };
-    std::fs::write(&filler, vec![0u8; free.saturating_sub(16 * 1024) as usize]).unwrap();
+    std::fs::write(&filler, vec![0u8; free.saturating_sub(96 * 1024) as usize]).unwrap();
     let o = run(&["decode", "--no-faces"]);
     let e = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{e}");
@@ -500,7 +502,7 @@ fn a_full_disk_leaves_the_clip_pending_and_the_next_decode_does_it() {
     let o = run(&["decode", "--no-faces", "--json"]);
     assert!(o.status.success(), "{}", stderr(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    assert_eq!(v["ok"][0]["frames"], 1200);
+    assert_eq!(v["ok"][0]["frames"], 6000);
     drop(fs);
 }
 
@@ -537,8 +539,14 @@ fn a_replaced_file_of_the_same_size_is_refused_and_relink_finds_the_original() {
         "{e}"
     );
     assert_eq!(env.json(&["clips"])[0]["frame_count"], 30);
-    let o = env.run(&["show", "1:0", "--json"]);
-    assert!(stderr(&o).contains("not the file that was imported") || o.status.success());
+    let png = env.path("f.png");
+    let o = env.run(&["show", "1:0", "--png", png.to_str().unwrap()]);
+    assert!(
+        stderr(&o).contains("not the file that was imported"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!png.exists());
     // relink sees the replaced file as lost and finds the original by content.
     let out = env.json(&["relink", keep.to_str().unwrap()]);
     assert_eq!(out["relinked"].as_array().unwrap().len(), 1, "{out}");

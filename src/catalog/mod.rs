@@ -101,6 +101,17 @@ impl Catalog {
     /// version is backed up next to itself (`VACUUM INTO`) and then migrated.
     /// A file that is not a catalog is refused before anything is written to it.
     pub fn open(path: &Path) -> Result<Catalog> {
+        if let Some(why) = path.exists().then(|| not_writable(path)).flatten() {
+            // Said only of a catalog: anything else gets the reader's refusal.
+            drop(Self::open_read(path)?);
+            bail!(
+                "catalog {} cannot be written: {why}. Commands that only read work; to change \
+                 it, copy it to a writable folder (`facereel --db {} backup COPY.db`) or fix \
+                 its permissions",
+                path.display(),
+                crate::text::shell_quote(&path.display().to_string())
+            );
+        }
         let flags = OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_NO_MUTEX;
         let conn = open_existing(path, flags)?;
         let version = identify(&conn, path)?;
@@ -487,6 +498,30 @@ pub fn in_words(e: anyhow::Error, path: &Path) -> anyhow::Error {
     }
 }
 
+/// An error's chain as one line (`a: b: c`, like `{:#}`), with SQLite's own
+/// errors as their message alone (without "Error code N") once words for
+/// them come before.
+pub fn error_text(e: &anyhow::Error) -> String {
+    let explained = e.downcast_ref::<Explained>().is_some();
+    let mut parts: Vec<String> = Vec::new();
+    for cause in e.chain() {
+        let text = match cause.downcast_ref::<rusqlite::Error>() {
+            Some(rusqlite::Error::SqliteFailure(f, msg)) if explained => {
+                let m = msg.clone().unwrap_or_else(|| format!("{:?}", f.code));
+                // Its source repeats it with the code number: stop here.
+                parts.push(format!("SQLite: {m}"));
+                break;
+            }
+            _ => cause.to_string(),
+        };
+        // anyhow repeats a source's text in some wrappers: show it once.
+        if parts.last() != Some(&text) {
+            parts.push(text);
+        }
+    }
+    parts.join(": ")
+}
+
 /// The words [`in_words`] put on an error, so they are put on once.
 #[derive(Debug)]
 struct Explained(String);
@@ -525,9 +560,24 @@ pub fn explain(e: &anyhow::Error, path: &Path) -> Option<String> {
                      and go back to a backup (`facereel backup` makes one; an upgrade leaves \
                      {p}.vN.bak); `sqlite3 {p} .recover` may save the rest"
                 ),
-                C::CannotOpen => format!(
-                    "cannot open catalog {p}: its folder does not exist, is not readable, or the \
-                     path is a folder; check --db / FACEREEL_DB"
+                C::CannotOpen => match path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    Some(d) if !d.is_dir() => format!(
+                        "cannot open catalog {p}: the folder {} does not exist; check --db / \
+                         FACEREEL_DB",
+                        d.display()
+                    ),
+                    _ if path.is_dir() => {
+                        format!("{p} is a folder, not a catalog file: check --db / FACEREEL_DB")
+                    }
+                    _ => format!(
+                        "cannot open catalog {p} (or the -wal and -shm files SQLite keeps beside \
+                         it): check the permissions of the file and its folder, and that the \
+                         folder is writable or the catalog is not in use"
+                    ),
+                },
+                C::SystemIoFailure if disk_nearly_full(path) => format!(
+                    "the disk holding catalog {p} is full (SQLite could not grow its files); \
+                     nothing of this command was kept. Free some space and run it again"
                 ),
                 C::SystemIoFailure => format!(
                     "reading or writing catalog {p} failed at the disk (IO error); check the \
@@ -549,6 +599,46 @@ pub fn explain(e: &anyhow::Error, path: &Path) -> Option<String> {
     None
 }
 
+/// Why the catalog at `path` cannot be written (the file, or its folder,
+/// where SQLite keeps the -wal and -shm files), if it cannot.
+fn not_writable(path: &Path) -> Option<String> {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    for (what, p) in [("the file", path), ("its folder", dir)] {
+        let c = std::ffi::CString::new(p.as_os_str().as_encoded_bytes()).ok()?;
+        // SAFETY: access() only reads the C string.
+        if unsafe { libc::access(c.as_ptr(), libc::W_OK) } != 0 {
+            let e = std::io::Error::last_os_error();
+            let why = match e.raw_os_error() {
+                Some(libc::EROFS) => "it is on read-only media (a read-only file system)".into(),
+                Some(libc::EACCES) | Some(libc::EPERM) => format!("{what} is read-only"),
+                _ => format!("{what}: {e}"),
+            };
+            return Some(why);
+        }
+    }
+    None
+}
+
+/// Whether the file system holding `path` has under 1 MiB free.
+fn disk_nearly_full(path: &Path) -> bool {
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    let Ok(c) = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()) else {
+        return false;
+    };
+    // SAFETY: statvfs only writes into `s`; `c` is a valid C string.
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    if unsafe { libc::statvfs(c.as_ptr(), &mut s) } != 0 {
+        return false;
+    }
+    (s.f_bavail as u64).saturating_mul(s.f_frsize as u64) < 1 << 20
+}
+
 /// An IO error's cause in words, for the errors a user can act on.
 pub fn io_words(io: &std::io::Error) -> Option<String> {
     use std::io::ErrorKind as K;
@@ -563,14 +653,19 @@ pub fn io_words(io: &std::io::Error) -> Option<String> {
 }
 
 /// Whether `e` is a lack of resources (disk full, out of memory): the work
-/// itself was fine and can be retried as it is.
-pub fn is_resource_error(e: &anyhow::Error) -> bool {
+/// itself was fine and can be retried as it is. An SQLite IO error on the
+/// catalog at `path` counts when its disk is (nearly) full: SQLite reports a
+/// shared-memory or WAL file that cannot grow as an IO error.
+pub fn is_resource_error(e: &anyhow::Error, path: &Path) -> bool {
     e.chain().any(|c| {
         if let Some(s) = c.downcast_ref::<rusqlite::Error>() {
-            return matches!(
-                s.sqlite_error_code(),
-                Some(rusqlite::ErrorCode::DiskFull) | Some(rusqlite::ErrorCode::OutOfMemory)
-            );
+            return match s.sqlite_error_code() {
+                Some(rusqlite::ErrorCode::DiskFull) | Some(rusqlite::ErrorCode::OutOfMemory) => {
+                    true
+                }
+                Some(rusqlite::ErrorCode::SystemIoFailure) => disk_nearly_full(path),
+                _ => false,
+            };
         }
         if let Some(io) = c.downcast_ref::<std::io::Error>() {
             return matches!(

@@ -718,12 +718,17 @@ fn import_cmd(db: &Path, a: ImportArgs) -> Result<i32> {
                     ),
                 };
                 if !a.json {
-                    progress.println(line);
+                    progress.println(crate::text::terminal_safe(&line));
                 }
                 report.ok.push(o);
             }
             Err(e) => {
-                progress.println(format!("error: {}: {e:#}", path.display()));
+                let e = crate::catalog::in_words(e, cat.path());
+                progress.println(crate::text::terminal_safe(&format!(
+                    "error: {}: {}",
+                    path.display(),
+                    crate::catalog::error_text(&e)
+                )));
                 report.errors.push(ItemError {
                     item: path.display().to_string(),
                     error: format!("{e:#}"),
@@ -973,13 +978,14 @@ fn run_clips(
                 break;
             }
             Err(e) => {
-                if crate::catalog::is_resource_error(&e) {
+                if crate::catalog::is_resource_error(&e, cat.path()) {
                     resource += 1;
                 }
                 let e = crate::catalog::in_words(e, cat.path());
                 progress.println(crate::text::terminal_safe(&format!(
-                    "error: clip {}: {e:#}",
-                    c.id
+                    "error: clip {}: {}",
+                    c.id,
+                    crate::catalog::error_text(&e)
                 )));
                 report.errors.push(ItemError {
                     item: format!("clip {}", c.id),

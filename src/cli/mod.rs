@@ -428,7 +428,10 @@ pub fn run(cli: Cli) -> i32 {
             }
             let e = crate::catalog::in_words(e, &db);
             // One line, whatever a file name or a stored text holds.
-            eprintln!("error: {}", crate::text::terminal_safe(&format!("{e:#}")));
+            eprintln!(
+                "error: {}",
+                crate::text::terminal_safe(&crate::catalog::error_text(&e))
+            );
             1
         }
     }

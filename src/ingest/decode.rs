@@ -60,7 +60,7 @@ pub fn decode_clip(
                     clip.id, clip.frame_count
                 )));
             }
-            if crate::catalog::is_resource_error(&e) {
+            if crate::catalog::is_resource_error(&e, cat.path()) {
                 return Err(e.context(format!(
                     "clip {} stays {} (not failed): run `facereel decode` again once there is room",
                     clip.id, clip.status
