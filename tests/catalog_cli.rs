@@ -220,7 +220,14 @@ fn relabel_trim_and_exclusions_propagate_in_one_step_with_audit() {
         .unwrap();
     assert_eq!(label_row["old"], "open");
     assert_eq!(label_row["new"], "wink");
-    assert_eq!(label_row["who"], "tester");
+    // $USER, with the OS account beside it when the two differ.
+    let os = facereel::catalog::os_account().unwrap();
+    let expected = if os == "tester" {
+        "tester".to_string()
+    } else {
+        format!("tester (os: {os})")
+    };
+    assert_eq!(label_row["who"], expected.as_str());
 }
 
 #[test]

@@ -476,6 +476,13 @@ fn real_binary_in_a_terminal_changes_a_label_and_quits() {
     assert_eq!(label_of(&db, 3).0, "closed");
     let audit = Catalog::open(&db).unwrap().audit_log(Some(3), 10).unwrap();
     let a = &audit[0];
+    // $USER, with the OS account beside it when the two differ.
+    let os = facereel::catalog::os_account().unwrap();
+    let who = if os == "tmux-tester" {
+        os.clone()
+    } else {
+        format!("tmux-tester (os: {os})")
+    };
     assert_eq!(
         (
             a.field.as_str(),
@@ -483,7 +490,7 @@ fn real_binary_in_a_terminal_changes_a_label_and_quits() {
             a.new.as_deref(),
             a.who.as_str()
         ),
-        ("label", Some("open"), Some("closed"), "tmux-tester")
+        ("label", Some("open"), Some("closed"), who.as_str())
     );
 }
 
