@@ -46,6 +46,21 @@ fn with_largest_tensor(bytes: &[u8], v: f32) -> (Vec<u8>, String) {
     (b, t.name.clone())
 }
 
+/// `bytes` with every f32 weight set to +-3e38, the sign alternating.
+fn with_every_tensor_huge(bytes: &[u8]) -> Vec<u8> {
+    let mut b = bytes.to_vec();
+    for t in facereel::models::weights::float_tensors(bytes).unwrap() {
+        if t.width != 4 {
+            continue;
+        }
+        for (i, c) in b[t.values.clone()].chunks_exact_mut(4).enumerate() {
+            let v: f32 = if i % 2 == 0 { 3.0e38 } else { -3.0e38 };
+            c.copy_from_slice(&v.to_le_bytes());
+        }
+    }
+    b
+}
+
 #[test]
 fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
     let env = Env::new();
@@ -70,8 +85,9 @@ fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
         "{e}"
     );
 
-    // Finite but huge: the weights pass, the probe batch overflows.
-    let (huge, _) = with_largest_tensor(&bytes, 3.0e38);
+    // Finite but huge, of both signs: the weights pass, the probe batch
+    // overflows (+inf and -inf meet: NaN).
+    let huge = with_every_tensor_huge(&bytes);
     let huge_path = dir.join("huge.onnx");
     std::fs::write(&huge_path, huge).unwrap();
     let e = format!(

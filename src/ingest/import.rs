@@ -170,7 +170,10 @@ impl ImportPlan {
                 actor: get("actor"),
                 session: get("session"),
                 label: get("label"),
-                side: get("side").map(|s| Side::parse(&s)).transpose()?,
+                side: get("side")
+                    .map(|s| Side::parse(&s))
+                    .transpose()
+                    .with_context(|| format!("plan {} line {line}, column side", path.display()))?,
                 take: get("take"),
                 from: num("from")?,
                 to: num("to")?,
@@ -538,6 +541,9 @@ mod tests {
         assert_eq!(p.rows[0].1.to, Some(2.5));
         assert_eq!(p.rows[1].1.label.as_deref(), Some("open"));
         assert_eq!(p.rows[1].1.side, None);
+        std::fs::write(&plan, "path,side\na.mp4,left\nb.mp4,up\n").unwrap();
+        let e = format!("{:#}", ImportPlan::load(&plan).unwrap_err());
+        assert!(e.contains("line 3, column side") && e.contains("\"up\""), "{e}");
         std::fs::write(&plan, "path,colour\na.mp4,red\n").unwrap();
         assert!(ImportPlan::load(&plan)
             .unwrap_err()
