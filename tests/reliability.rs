@@ -899,3 +899,23 @@ fn audit_who_records_the_os_account() {
     );
     assert!(who.contains(&os.as_str()), "{who:?}");
 }
+
+/// A character whose name holds an escape sequence and a newline is shown
+/// escaped by `character validate` and `character show`.
+#[test]
+fn a_hostile_character_name_is_escaped_on_the_terminal() {
+    let env = Env::new();
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("models/character-default.json"),
+    )
+    .unwrap();
+    let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    v["name"] = serde_json::Value::String("rig\u{1b}]0;owned\u{7}\nline".into());
+    let p = env.path("hostile.json");
+    std::fs::write(&p, serde_json::to_string(&v).unwrap()).unwrap();
+    for cmd in ["validate", "show"] {
+        let out = env.ok(&["character", cmd, p.to_str().unwrap()]);
+        assert!(!out.contains('\u{1b}') && !out.contains('\u{7}'), "{out:?}");
+        assert!(out.contains("rig\\e]0;owned\\u{7}\\nline"), "{out:?}");
+    }
+}

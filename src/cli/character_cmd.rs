@@ -105,19 +105,29 @@ fn summary(c: &Character) -> Summary {
     }
 }
 
+/// The summary as text; names, units and source come from the file and are
+/// shown with their control characters escaped.
 fn print_summary(s: &Summary, full: bool) {
+    let safe = crate::text::terminal_safe;
     println!(
         "{} ({} targets, {} disallowed pairs, {})",
-        s.name, s.targets, s.disallowed_pairs, s.units
+        safe(&s.name),
+        s.targets,
+        s.disallowed_pairs,
+        safe(&s.units)
     );
     println!("sha256 {}", s.sha256);
     if !s.source.is_empty() {
-        println!("source: {}", s.source);
+        println!("source: {}", safe(&s.source));
     }
     if full {
         for b in &s.blendshapes {
-            let moves: Vec<String> = b.moves.iter().map(|(r, m)| format!("{r} {m:.1}")).collect();
-            println!("  {:<20} {}", b.name, moves.join(", "));
+            let moves: Vec<String> = b
+                .moves
+                .iter()
+                .map(|(r, m)| format!("{} {m:.1}", safe(r)))
+                .collect();
+            println!("  {:<20} {}", safe(&b.name), moves.join(", "));
         }
     }
 }
@@ -164,7 +174,7 @@ pub fn run(cmd: CharacterCmd) -> Result<i32> {
                     }))?
                 );
             } else {
-                println!("{}: valid", file.display());
+                println!("{}: valid", crate::text::terminal_safe(&file.display().to_string()));
                 print_summary(&s, false);
             }
         }

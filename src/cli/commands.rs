@@ -1117,14 +1117,15 @@ fn relink_cmd(db: &Path, folders: Vec<PathBuf>, follow_links: bool, json: bool) 
     if json {
         print_json(&serde_json::json!({ "relinked": done, "still_missing": still }))?;
     } else {
+        let safe = crate::text::terminal_safe;
         for d in &done {
-            println!("relinked {} -> {}", d.old, d.new);
+            println!("relinked {} -> {}", safe(&d.old), safe(&d.new));
         }
         for s in &still {
-            println!("still missing: {s}");
+            println!("still missing or changed: {}", safe(s));
         }
         println!(
-            "relink: {} found, {} still missing",
+            "relink: {} found, {} still missing or changed",
             done.len(),
             still.len()
         );
