@@ -649,3 +649,58 @@ fn real_footage_export_killed_mid_way_leaves_nothing_under_the_target() {
     assert!(!tmp.exists());
     assert!(out.join("dataset.json").exists());
 }
+
+/// A take that a spreadsheet would run as a formula lands in `samples.csv`
+/// with a leading `'` (OWASP's advice), whatever its first character; the
+/// other cells are as they were.
+#[test]
+fn real_footage_formula_takes_are_neutralised_in_samples_csv() {
+    let env = copy_catalog();
+    let conn = rusqlite::Connection::open(env.db()).unwrap();
+    conn.execute_batch(
+        "UPDATE clips SET take = '=HYPERLINK(\"http://x\",\"y\")' WHERE id = 1;
+         UPDATE clips SET take = '+1' WHERE id = 2;
+         UPDATE clips SET take = '@SUM(A1)' WHERE id = 3;
+         UPDATE clips SET take = '-2+3' WHERE id = 4;
+         UPDATE clips SET take = 'take 5' WHERE id = 5;",
+    )
+    .unwrap();
+    drop(conn);
+    let work = tempfile::tempdir().unwrap();
+    let out = work.path().join("ds");
+    export_ok(&env, &out, &["--kind", "blink"]);
+    let mut rd = csv::Reader::from_path(out.join("samples.csv")).unwrap();
+    let col = rd
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|h| h == "take")
+        .unwrap();
+    let clip = rd
+        .headers()
+        .unwrap()
+        .iter()
+        .position(|h| h == "clip")
+        .unwrap();
+    let mut seen = BTreeMap::new();
+    for r in rd.records() {
+        let r = r.unwrap();
+        seen.insert(r[clip].to_string(), r[col].to_string());
+    }
+    let want = [
+        ("1", "'=HYPERLINK(\"http://x\",\"y\")"),
+        ("2", "'+1"),
+        ("3", "'@SUM(A1)"),
+        ("4", "'-2+3"),
+        ("5", "take 5"),
+    ];
+    for (c, t) in want {
+        if let Some(got) = seen.get(c) {
+            assert_eq!(got, t, "clip {c}");
+        }
+    }
+    assert!(seen.len() >= 3, "{seen:?}");
+    for t in seen.values() {
+        assert!(!t.starts_with(['=', '+', '-', '@']), "{t}");
+    }
+}

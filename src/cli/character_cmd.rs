@@ -174,7 +174,10 @@ pub fn run(cmd: CharacterCmd) -> Result<i32> {
                     }))?
                 );
             } else {
-                println!("{}: valid", crate::text::terminal_safe(&file.display().to_string()));
+                println!(
+                    "{}: valid",
+                    crate::text::terminal_safe(&file.display().to_string())
+                );
                 print_summary(&s, false);
             }
         }

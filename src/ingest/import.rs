@@ -543,7 +543,10 @@ mod tests {
         assert_eq!(p.rows[1].1.side, None);
         std::fs::write(&plan, "path,side\na.mp4,left\nb.mp4,up\n").unwrap();
         let e = format!("{:#}", ImportPlan::load(&plan).unwrap_err());
-        assert!(e.contains("line 3, column side") && e.contains("\"up\""), "{e}");
+        assert!(
+            e.contains("line 3, column side") && e.contains("\"up\""),
+            "{e}"
+        );
         std::fs::write(&plan, "path,colour\na.mp4,red\n").unwrap();
         assert!(ImportPlan::load(&plan)
             .unwrap_err()
