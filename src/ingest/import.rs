@@ -263,7 +263,7 @@ pub fn collect_files(
         let mut items: Vec<PathBuf> = Vec::new();
         for e in entries.flatten() {
             st.walk.entries += 1;
-            if st.walk.entries % 256 == 0 {
+            if st.walk.entries.is_multiple_of(256) {
                 (st.on_count)(st.walk.entries);
             }
             if st.walk.entries > st.opts.max_entries {
