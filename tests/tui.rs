@@ -374,7 +374,14 @@ fn a_label_key_the_tui_needs_is_refused() {
         .arg(&set)
         .output()
         .unwrap();
-    assert!(o.status.success());
+    // `init` refuses it at once...
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("TUI"));
+    assert!(!db.exists());
+    // ...and a catalog that holds such a set (made before init checked) is
+    // refused by the TUI, naming the label and the key.
+    let labels = facereel::labels::LabelSet::load(&set).unwrap();
+    drop(facereel::catalog::Catalog::create(&db, &labels).unwrap());
     let err = Driver::open(&db, Picker::halfblocks(), false)
         .err()
         .unwrap()
