@@ -127,7 +127,6 @@ fn main() {
         take: String::new(),
         seg_from: 0.0,
         seg_to: None,
-        mtime_ns: None,
     })
     .unwrap();
     const ROWS: u32 = 1_000_000;

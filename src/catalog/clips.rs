@@ -36,8 +36,6 @@ pub struct NewClip {
     pub take: String,
     pub seg_from: f64,
     pub seg_to: Option<f64>,
-    /// The file's modification time when it was hashed (see [`MediaFile::mtime_ns`]).
-    pub mtime_ns: Option<i64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -186,8 +184,8 @@ impl Catalog {
                 Some(id) => id,
                 None => {
                     tx.execute(
-                        "INSERT INTO media_files(sha256, path, size, probe, mtime_ns) VALUES (?1, ?2, ?3, ?4, ?5)",
-                        params![c.sha256, c.path, c.size as i64, serde_json::to_string(&c.probe)?, c.mtime_ns],
+                        "INSERT INTO media_files(sha256, path, size, probe) VALUES (?1, ?2, ?3, ?4)",
+                        params![c.sha256, c.path, c.size as i64, serde_json::to_string(&c.probe)?],
                     )?;
                     tx.last_insert_rowid()
                 }

@@ -468,9 +468,16 @@ pub fn import_file(
         take: req.take.clone().unwrap_or_default(),
         seg_from: req.from.unwrap_or(0.0),
         seg_to: req.to,
-        mtime_ns,
     };
     let outcome = cat.add_clip(&clip)?;
+    // The time the content was hashed at, so that the next check of an
+    // unchanged file need not hash it again.
+    if let (NewOutcome::Added(id), Some(t)) = (&outcome, mtime_ns) {
+        let file = cat.file(cat.clip(*id)?.file_id)?;
+        if file.path == clip.path && file.mtime_ns.is_none() {
+            cat.set_file_mtime(file.id, t)?;
+        }
+    }
     Ok(ImportOutcome {
         path: abs.display().to_string(),
         outcome,
