@@ -919,3 +919,29 @@ fn a_hostile_character_name_is_escaped_on_the_terminal() {
         assert!(out.contains("rig\\e]0;owned\\u{7}\\nline"), "{out:?}");
     }
 }
+
+/// An empty folder, or one with no video file, says what was searched and
+/// which extensions are taken, instead of a generic message.
+#[test]
+fn an_empty_folder_says_what_was_searched() {
+    let env = Env::new();
+    let dir = env.path("takes");
+    std::fs::create_dir(&dir).unwrap();
+    std::fs::write(dir.join("notes.txt"), b"x").unwrap();
+    let o = env.run(&[
+        "import",
+        dir.to_str().unwrap(),
+        "--actor",
+        "ana",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    let e = stderr(&o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(
+        e.contains("no video files in") && e.contains("1 entries looked at") && e.contains(".mp4"),
+        "{e}"
+    );
+}
