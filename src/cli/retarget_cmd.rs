@@ -179,7 +179,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     let cat_for_neutrals = sources
         .iter()
         .any(|s| matches!(s, Source::Clip { .. }))
-        .then(|| Catalog::open(db))
+        .then(|| Catalog::open_read(db))
         .transpose()?;
     // Of the character's targets, those the output names (ARKit's): visemes stay out.
     let keep: std::collections::BTreeSet<String> = set.blendshapes.iter().cloned().collect();

@@ -98,7 +98,9 @@ impl OnlineNeutral {
             self.frames
                 .push(face.iter().map(|p| TemplatePoint(*p)).collect());
             let n = self.frames.len();
-            if n >= ONLINE_MIN && (n - ONLINE_MIN) % ONLINE_EVERY == 0 || n == ONLINE_FRAMES {
+            if n >= ONLINE_MIN && (n - ONLINE_MIN).is_multiple_of(ONLINE_EVERY)
+                || n == ONLINE_FRAMES
+            {
                 self.estimate = fitter.neutral_of(&self.frames);
             }
         }
