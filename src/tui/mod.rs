@@ -27,7 +27,7 @@ use std::time::{Duration, Instant};
 
 use crate::catalog::{current_user, Catalog};
 use crate::character::Character;
-use state::{App, Picture, RESERVED_KEYS};
+use state::{App, Picture};
 use update::{update, want_picture, Effect, Msg, Why};
 pub use worker::TrackModels;
 use worker::{Pictures, Reply, Request};
@@ -112,19 +112,13 @@ impl Driver {
     ) -> Result<Driver> {
         let cat = Catalog::open(db)?;
         let labels = cat.labels().clone();
-        if let Some(l) = labels
-            .labels
-            .iter()
-            .find(|l| l.key.chars().count() != 1 || RESERVED_KEYS.contains(&first(&l.key)))
-        {
-            bail!(
-                "label {:?} has key {:?}, which the TUI needs for itself or is not one \
-                 character: give it another key in the label set (reserved: {})",
-                l.name,
-                l.key,
-                RESERVED_KEYS.iter().collect::<String>()
-            );
-        }
+        // A catalog made before `init` checked the keys may still hold one.
+        labels.check_keys().map_err(|e| {
+            anyhow!(
+                "{}: {e:#}: `facereel labels set FILE` changes the label set",
+                db.display()
+            )
+        })?;
         let snap = data::load(&cat, &model_dirs)?;
         let app = App::new(labels, snap);
         let work = if threaded {
@@ -348,10 +342,6 @@ impl Driver {
             Reply::Failed(e) => Msg::Failed(e),
         }
     }
-}
-
-fn first(s: &str) -> char {
-    s.chars().next().unwrap_or(' ')
 }
 
 /// Serve a worker request on this thread.
