@@ -265,6 +265,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             l2w_model,
             solver,
             neutral,
+            json,
         } => {
             use super::retarget_cmd::{CalibrationScope, Format, Options};
             let opts = stage_options(&stage);
@@ -283,6 +284,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                     l2w_model,
                     solver: crate::l2w::solver::Solver::parse(&solver)?,
                     neutral: crate::l2w::solver::Neutral::parse(&neutral)?,
+                    json,
                 },
             );
         }
@@ -561,6 +563,10 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
         Command::Character { cmd } => return super::character_cmd::run(cmd),
         Command::Synth(args) => return super::synth_cmd::run(&db, args),
         Command::EvalRetarget(args) => return super::l2w_cmd::eval_retarget(&db, args),
+        Command::EvalBlink(args) => {
+            let stage = stage_options(&args.stage);
+            return super::eval_blink_cmd::run(&db, args, stage);
+        }
         Command::L2wAblation(args) => return super::l2w_cmd::ablation(&db, args),
     }
     Ok(0)
@@ -767,7 +773,7 @@ struct ImageFace {
     face: Option<crate::face::record::FaceRecord>,
 }
 
-fn stage_options(a: &super::StageArgs) -> StageOptions {
+pub(super) fn stage_options(a: &super::StageArgs) -> StageOptions {
     StageOptions {
         pick: if a.pick == "largest" {
             Pick::Largest
@@ -839,7 +845,7 @@ struct DecodeOpts {
 }
 
 /// One face stage per worker thread, sharing the landmark model.
-fn analyzers(workers: Option<usize>, opts: StageOptions) -> Result<Vec<Box<dyn Analyzer>>> {
+pub(super) fn analyzers(workers: Option<usize>, opts: StageOptions) -> Result<Vec<Box<dyn Analyzer>>> {
     let n = workers
         .unwrap_or_else(|| {
             std::thread::available_parallelism()

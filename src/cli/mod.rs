@@ -3,6 +3,7 @@
 
 mod character_cmd;
 mod commands;
+mod eval_blink_cmd;
 mod eval_cmd;
 mod export_cmd;
 mod l2w_cmd;
@@ -165,6 +166,11 @@ pub enum Command {
         /// first seconds) or off.
         #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
         neutral: String,
+        /// The closing per-target summary (closed frames, blinks, downward
+        /// looks, model/geometry disagreement) as JSON: on standard output
+        /// with --out, else on standard error.
+        #[arg(long)]
+        json: bool,
     },
     /// Show a frame in the terminal with its face drawn on it, and its aligned crops.
     Show {
@@ -310,6 +316,9 @@ pub enum Command {
     Synth(synth_cmd::SynthArgs),
     /// Score an l2w model on real footage by landmark similarity, per clip and per label; stored in the catalog.
     EvalRetarget(l2w_cmd::EvalRetargetArgs),
+    /// Score the blink weights (geometric, a blink model, fused) against an
+    /// annotated video: Eyeblink8 .tag or start,end CSV; stored as an eval run.
+    EvalBlink(eval_blink_cmd::EvalBlinkArgs),
     /// The ablation of the l2w network (No-, Conv-, Full-Grouping): train each, compare on synthetic and real data.
     L2wAblation(l2w_cmd::AblationArgs),
 }

@@ -10,6 +10,7 @@ use std::path::{Path, PathBuf};
 use super::commands::EXIT_PARTIAL;
 use super::table::Table;
 use crate::catalog::{Catalog, EvalRun};
+use crate::models::infer::TRAINED_ON_KEY;
 use crate::models::registry::{self, ModelInfo};
 
 #[derive(Subcommand, Debug)]
@@ -56,6 +57,30 @@ fn eval_line(r: &EvalRun) -> String {
                 .map_or("-".to_string(), |v| format!("{v:.3}"))
         );
     }
+    if r.kind == "blink-eval" {
+        let f1: Vec<String> = r.metrics["scores"]
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter(|o| o["output"].as_str().is_some_and(|n| n.ends_with("_both")))
+                    .map(|o| {
+                        format!(
+                            "{} F1 {}",
+                            o["output"].as_str().unwrap_or("?"),
+                            o["f1"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"))
+                        )
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        return format!(
+            "{} {} ({} frames): blinks {}",
+            r.at,
+            r.split,
+            r.frames,
+            f1.join(", ")
+        );
+    }
     let acc: Vec<String> = r.metrics["outputs"]
         .as_array()
         .map(|a| {
@@ -78,6 +103,29 @@ fn eval_line(r: &EvalRun) -> String {
         r.split,
         r.frames,
         acc.join(", ")
+    )
+}
+
+/// The actors and labels of a model's training split, from its metadata, in words.
+pub fn trained_on(info: &ModelInfo) -> String {
+    let Some(v) = info.metadata.get(TRAINED_ON_KEY) else {
+        return "unknown (the model's metadata does not say)".to_string();
+    };
+    let list = |key: &str| -> String {
+        match v[key].as_object() {
+            Some(m) if !m.is_empty() => m
+                .iter()
+                .map(|(k, n)| format!("{k} ({n} frames)"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            _ => "unknown".to_string(),
+        }
+    };
+    let n = v["actors"].as_object().map_or(0, |m| m.len());
+    format!(
+        "{n} actor(s): {}; labels: {}",
+        list("actors"),
+        list("labels")
     )
 }
 
@@ -161,12 +209,15 @@ pub fn run(db: &Path, cmd: ModelsCmd) -> Result<i32> {
                 struct Shown<'a> {
                     #[serde(flatten)]
                     info: &'a ModelInfo,
+                    /// In words; the metadata holds the counts.
+                    trained_on: String,
                     evaluations: &'a [EvalRun],
                 }
                 println!(
                     "{}",
                     serde_json::to_string_pretty(&Shown {
                         info: &info,
+                        trained_on: trained_on(&info),
                         evaluations: &evals
                     })?
                 );
@@ -179,9 +230,13 @@ pub fn run(db: &Path, cmd: ModelsCmd) -> Result<i32> {
             );
             println!("sha256   {}", info.sha256);
             println!("size     {} bytes", info.size);
+            println!("trained on {}", trained_on(&info));
             println!("inputs   {}", info.inputs.join(", "));
             println!("outputs  {}", info.outputs.join(", "));
             for (k, v) in &info.metadata {
+                if k == TRAINED_ON_KEY {
+                    continue;
+                }
                 if k == "facereel.training" {
                     let best = &v["best"];
                     println!(

@@ -13,7 +13,9 @@ use crate::face::Analyzer;
 use crate::l2w::infer::Landmarks2Weights;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
+use crate::retarget::eyes::EyeSummary;
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
+use serde::Serialize;
 use crate::retarget::{BlendshapeSet, ReasonableArray};
 
 /// Face rows read per query: a clip streams through in pages.
@@ -72,18 +74,20 @@ pub struct Options {
     pub l2w_model: Option<PathBuf>,
     pub solver: Solver,
     pub neutral: Neutral,
+    /// The closing summary as JSON.
+    pub json: bool,
 }
 
 pub type AnalyzerFactory = Box<dyn FnMut() -> Result<Vec<Box<dyn Analyzer>>>>;
 
 /// What one target is: a catalogued clip or a video file.
-enum Source {
+pub enum Source {
     Clip { id: i64, actor: String, frames: u64 },
     Video { path: PathBuf, frames: u64 },
 }
 
 impl Source {
-    fn name(&self) -> String {
+    pub fn name(&self) -> String {
         match self {
             Source::Clip { id, .. } => id.to_string(),
             Source::Video { path, .. } => path.display().to_string(),
@@ -91,7 +95,7 @@ impl Source {
     }
 }
 
-fn resolve(db: &Path, target: &str) -> Result<Source> {
+pub fn resolve(db: &Path, target: &str) -> Result<Source> {
     let p = Path::new(target);
     if p.is_file() {
         let probe = crate::media::probe(p).with_context(|| format!("{target}: not a video"))?;
@@ -214,6 +218,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     // The bar only when the weights go to a file: on stdout they are the output.
     let progress = opts.out.as_ref().map(|_| Progress::new(total, "frames"));
     let mut last_actor: Option<String> = None;
+    let mut summaries = Vec::new();
     for src in sources {
         let same_actor =
             matches!(src, Source::Clip { actor, .. } if last_actor.as_ref() == Some(actor));
@@ -253,43 +258,12 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
             }
             Ok(())
         };
-        match src {
-            Source::Clip { id, actor, .. } => {
-                let cat = Catalog::open_read(db)?;
-                // The models need the pixels: one decode of the clip first.
-                let outputs = models.clip_outputs(&cat, *id)?;
-                let mut from = 0;
-                loop {
-                    let page = cat.faces(*id, from, PAGE)?;
-                    let Some(last) = page.last() else { break };
-                    from = last.idx + 1;
-                    for f in &page {
-                        let m = outputs.get(&f.idx).copied().unwrap_or_default();
-                        emit(f.idx, f.record.as_ref().filter(|_| f.found), m)?;
-                    }
-                }
-                last_actor = Some(actor.clone());
-            }
-            Source::Video { path, .. } => {
-                let mut analyzers = (opts.analyzers)()?;
-                let (eyes, face) = models.wants();
-                let template = models.template().clone();
-                let crops = (!models.is_empty()).then_some((&template, eyes, face));
-                crate::retarget::video::faces_in_order(
-                    path,
-                    &mut analyzers,
-                    crops,
-                    &mut |i, f, cut| {
-                        let m = match f {
-                            Some(_) => models.predict(&cut)?,
-                            None => ModelOutputs::default(),
-                        };
-                        emit(i, f.as_ref(), m)
-                    },
-                )?;
-                last_actor = None;
-            }
-        }
+        each_frame(db, src, &mut models, &mut opts.analyzers, &mut emit)?;
+        last_actor = match src {
+            Source::Clip { actor, .. } => Some(actor.clone()),
+            Source::Video { .. } => None,
+        };
+        summaries.push(SourceSummary::new(name, rt.eye_summary()));
     }
     if let Some(p) = &progress {
         p.finish();
@@ -298,6 +272,98 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     drop(sink);
     if let (Some(tmp), Some(dst)) = (&tmp, &opts.out) {
         std::fs::rename(tmp, dst).with_context(|| format!("cannot write {}", dst.display()))?;
+    }
+    // The summary goes to standard output when the weights went to a file,
+    // else to standard error, after them.
+    let text = if opts.json {
+        serde_json::to_string_pretty(&serde_json::json!({ "sources": summaries }))?
+    } else {
+        summaries
+            .iter()
+            .map(SourceSummary::line)
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    if opts.out.is_some() {
+        println!("{text}");
+    } else {
+        eprintln!("{text}");
+    }
+    Ok(())
+}
+
+/// One target's line of the summary.
+#[derive(Clone, Debug, Serialize)]
+pub struct SourceSummary {
+    pub source: String,
+    #[serde(flatten)]
+    pub eyes: EyeSummary,
+    pub blink_mode: &'static str,
+}
+
+impl SourceSummary {
+    pub fn new(source: String, eyes: EyeSummary) -> SourceSummary {
+        SourceSummary {
+            blink_mode: eyes.blink_mode(),
+            source,
+            eyes,
+        }
+    }
+
+    pub fn line(&self) -> String {
+        let e = &self.eyes;
+        let mut s = format!(
+            "{}: {} frames, {} with a face; eyes closed on {}, {} blink(s) or closure(s), downward look on {}; blink: {}",
+            self.source, e.frames, e.face_frames, e.closed_frames, e.blinks, e.look_frames, self.blink_mode
+        );
+        if let (Some(d), Some(w)) = (e.disagreement, e.model_share) {
+            s.push_str(&format!(
+                " (model and geometry disagree on {:.1}% of eye readings; model share {:.2})",
+                100.0 * d,
+                w
+            ));
+        }
+        s
+    }
+}
+
+/// Every frame of one target in order, with what the classifiers said about it.
+pub fn each_frame(
+    db: &Path,
+    src: &Source,
+    models: &mut Classifiers,
+    analyzers: &mut AnalyzerFactory,
+    emit: &mut dyn FnMut(u32, Option<&FaceRecord>, ModelOutputs) -> Result<()>,
+) -> Result<()> {
+    match src {
+        Source::Clip { id, .. } => {
+            let cat = Catalog::open_read(db)?;
+            // The models need the pixels: one decode of the clip first.
+            let outputs = models.clip_outputs(&cat, *id)?;
+            let mut from = 0;
+            loop {
+                let page = cat.faces(*id, from, PAGE)?;
+                let Some(last) = page.last() else { break };
+                from = last.idx + 1;
+                for f in &page {
+                    let m = outputs.get(&f.idx).copied().unwrap_or_default();
+                    emit(f.idx, f.record.as_ref().filter(|_| f.found), m)?;
+                }
+            }
+        }
+        Source::Video { path, .. } => {
+            let mut analyzers = analyzers()?;
+            let (eyes, face) = models.wants();
+            let template = models.template().clone();
+            let crops = (!models.is_empty()).then_some((&template, eyes, face));
+            crate::retarget::video::faces_in_order(path, &mut analyzers, crops, &mut |i, f, cut| {
+                let m = match f {
+                    Some(_) => models.predict(&cut)?,
+                    None => ModelOutputs::default(),
+                };
+                emit(i, f.as_ref(), m)
+            })?;
+        }
     }
     Ok(())
 }
@@ -405,11 +471,16 @@ impl Writer<'_> {
                     "raw": w.raw,
                     "pose": { "yaw": w.yaw, "pitch": w.pitch, "roll": w.roll },
                 });
+                if let (true, Some(e)) = (self.landmarks, &w.eyes) {
+                    line["eyes"] = serde_json::to_value(e)?;
+                }
                 if let (true, Some(rec)) = (self.landmarks, rec) {
                     line["box"] = serde_json::to_value(rec.bbox)?;
                     line["landmarks"] = serde_json::to_value(&rec.landmarks)?;
                     line["iris_right"] = serde_json::to_value(&rec.iris_right)?;
                     line["iris_left"] = serde_json::to_value(&rec.iris_left)?;
+                    line["lids_right"] = serde_json::to_value(&rec.lids_right)?;
+                    line["lids_left"] = serde_json::to_value(&rec.lids_left)?;
                 }
                 writeln!(self.sink, "{line}")?;
             }

@@ -2,6 +2,7 @@
 //! predictions per frame, the metrics of `metrics`, and the run stored in
 //! the catalog with every prediction (`catalog::eval_runs`).
 
+pub mod blink;
 pub mod metrics;
 
 use anyhow::{Context, Result};

@@ -32,6 +32,12 @@ pub const CROP: usize = 64;
 pub const CROP_SCALE: f32 = 2.3;
 /// Number of eyelid and brow contour points.
 pub const CONTOUR_POINTS: usize = 71;
+/// The first points of the contour trace the eyelids: a corner (0), the
+/// lower lid (1-7), the other corner (8), the upper lid (9-15), each lid
+/// from the first corner's side (MediaPipe's mapping of these points onto
+/// its face mesh: 33, 7, 163, 144, 145, 153, 154, 155, 133, 246, 161, 160,
+/// 159, 158, 157, 173 for the eye read unmirrored).
+pub const LID_POINTS: usize = 16;
 
 /// tflite2onnx moves the channels first; a channels-last conversion of the
 /// same model is accepted too.
@@ -63,6 +69,11 @@ pub struct IrisResult {
 }
 
 impl IrisResult {
+    /// The eyelid part of the contour (see [`LID_POINTS`]).
+    pub fn lids(&self) -> &[Point] {
+        &self.contour[..LID_POINTS.min(self.contour.len())]
+    }
+
     /// Mean distance from the iris centre to its four edge points: the iris radius in pixels.
     pub fn iris_radius(&self) -> f32 {
         let c = self.iris[0];

@@ -186,7 +186,8 @@ impl FaceStage {
         if rect.left < 0 || rect.top < 0 || rect.right >= w || rect.bottom >= h {
             fl |= flags::AT_BORDER;
         }
-        let landmarks = self.predictor.predict_rgb(img, rect);
+        // Sub-pixel points: openness, the alignment and the crops all read them.
+        let landmarks = self.predictor.predict_rgb_unrounded(img, rect);
         let transform = Similarity::fit(&landmarks, &self.template)?;
         let fit_rms = {
             let s: f32 = landmarks
@@ -203,16 +204,21 @@ impl FaceStage {
         if fit_rms > 6.0 {
             fl |= flags::POOR_FIT;
         }
-        let (iris_right, iris_left) = match self.iris.as_mut() {
+        let (iris_right, iris_left, lids_right, lids_left) = match self.iris.as_mut() {
             Some(m) => {
                 // The model reads the image-left eye as is; the other is mirrored (see iris.rs).
                 let r = m.predict(img, (landmarks[36], landmarks[39]), false)?;
                 let l = m.predict(img, (landmarks[42], landmarks[45]), true)?;
-                (Some(r.iris.to_vec()), Some(l.iris.to_vec()))
+                (
+                    Some(r.iris.to_vec()),
+                    Some(l.iris.to_vec()),
+                    Some(r.lids().to_vec()),
+                    Some(l.lids().to_vec()),
+                )
             }
             None => {
                 fl |= flags::NO_IRIS;
-                (None, None)
+                (None, None, None, None)
             }
         };
         let pose =
@@ -232,6 +238,8 @@ impl FaceStage {
             landmarks,
             iris_right,
             iris_left,
+            lids_right,
+            lids_left,
             transform,
             fit_rms,
             pose,

@@ -28,11 +28,19 @@ pub struct FaceRecord {
     pub keypoints: Vec<Point>,
     /// The box handed to the landmark predictor, in dlib's convention (left, top, right, bottom).
     pub dlib_rect: [i64; 4],
-    /// The 68 iBUG landmarks.
+    /// The 68 iBUG landmarks, sub-pixel (the predictor's points before dlib's
+    /// rounding to whole pixels).
     pub landmarks: Vec<Point>,
     /// Iris centre then 4 edge points, for the subject's right and left eye.
     pub iris_right: Option<Vec<Point>>,
     pub iris_left: Option<Vec<Point>>,
+    /// The iris model's eyelid contour for the subject's right and left eye
+    /// ([`LID_POINTS`](super::iris::LID_POINTS) points: a corner, the lower lid,
+    /// the other corner, the upper lid); absent in records made before it was kept.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lids_right: Option<Vec<Point>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lids_left: Option<Vec<Point>>,
     /// Image pixels to the aligned 128x128 template.
     pub transform: Similarity,
     /// RMS distance in template pixels between the aligned landmarks and the template.

@@ -12,6 +12,9 @@ use crate::face::ort_env;
 
 /// Metadata key naming the model kind.
 pub const KIND_KEY: &str = "facereel.kind";
+/// The actors and labels a model was trained on (JSON: `actors` and
+/// `labels`, each name to its training frames).
+pub const TRAINED_ON_KEY: &str = "facereel.trained_on";
 
 pub struct Classifier {
     pub kind: ModelKind,

@@ -5,9 +5,11 @@
 
 pub mod calibration;
 pub mod classifiers;
+pub mod eyes;
 pub mod gaze;
 pub mod runtime;
 pub mod smoothing;
+pub mod stats;
 pub mod video;
 
 use anyhow::{anyhow, bail, Result};

@@ -1,14 +1,15 @@
-//! The per-frame retargeting pipeline over face records: blink (geometric,
-//! from the calibrated openness, until the blink model is wired in), gaze,
+//! The per-frame retargeting pipeline over face records: the eyes (blink
+//! told apart from a downward look, calibrated gaze, a blink model fused with
+//! the geometry: see [`super::eyes`]), puff/sneer, landmarks-to-weights,
 //! Reasonable-Array, EMA, head pose. Targets no stage produces are absent,
 //! never zero-filled.
 
 use serde::Serialize;
 use std::collections::BTreeMap;
 
-use super::calibration::{CalibrationConfig, EyeCalibration};
+use super::calibration::CalibrationConfig;
 use super::classifiers::ModelOutputs;
-use super::gaze::{gaze_weights, GazeConfig};
+use super::eyes::{EyeFrame, EyeSummary, Eyes, EyesFrame, FusionStats};
 use super::smoothing::Ema;
 use super::ReasonableArray;
 use crate::face::record::FaceRecord;
@@ -16,11 +17,11 @@ use crate::face::record::FaceRecord;
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RetargetConfig {
     pub calibration: CalibrationConfig,
-    pub gaze: GazeConfig,
     /// EMA factor in (0, 1]; 1 = no smoothing.
     pub ema_alpha: f32,
-    /// Learn each eye's open and closed centroids from the frames (online
-    /// K-means); `false` keeps the prior's centroids throughout.
+    /// Learn each eye's open and closed centroids (online K-means), the gaze's
+    /// primary position and range and the lids' open positions from the
+    /// frames; `false` keeps the priors throughout.
     pub calibrate: bool,
 }
 
@@ -28,7 +29,6 @@ impl Default for RetargetConfig {
     fn default() -> Self {
         RetargetConfig {
             calibration: CalibrationConfig::default(),
-            gaze: GazeConfig::default(),
             ema_alpha: 0.5,
             calibrate: true,
         }
@@ -39,9 +39,13 @@ impl Default for RetargetConfig {
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct FrameWeights {
     pub face: bool,
-    /// Where the blink weights came from: "geometric" (eyelid openness) or
-    /// "model" (a blink model re-ranged by the calibration).
+    /// Where the blink weights came from: "geometric" (eyelid openness and
+    /// the look evidence) or "fused" (a blink model, re-ranged by the
+    /// calibration, blended with the geometry).
     pub blink_source: Option<&'static str>,
+    /// The eyes' workings for the frame: closure, look evidence, geometric,
+    /// model and fused blink, calibrated gaze (absent without a face).
+    pub eyes: Option<EyesFrame>,
     /// Smoothed weights, each in [0, 1].
     pub weights: BTreeMap<String, f32>,
     /// The same before smoothing.
@@ -54,8 +58,7 @@ pub struct FrameWeights {
 pub struct Retargeter {
     cfg: RetargetConfig,
     ra: ReasonableArray,
-    right: EyeCalibration,
-    left: EyeCalibration,
+    eyes: Eyes,
     ema: Ema,
     names: Vec<String>,
 }
@@ -63,8 +66,7 @@ pub struct Retargeter {
 impl Retargeter {
     pub fn new(cfg: RetargetConfig, ra: ReasonableArray) -> Retargeter {
         Retargeter {
-            right: EyeCalibration::new(cfg.calibration),
-            left: EyeCalibration::new(cfg.calibration),
+            eyes: Eyes::new(cfg.calibration, cfg.calibrate),
             ema: Ema::new(cfg.ema_alpha),
             cfg,
             ra,
@@ -77,9 +79,28 @@ impl Retargeter {
         *self = Retargeter::new(self.cfg, self.ra.clone());
     }
 
-    /// Forget the smoothing only (a new clip of the same actor).
+    /// Forget the smoothing only (a new clip of the same actor): the
+    /// calibration carries on, the fusion's per-clip count starts over.
     pub fn reset_smoothing(&mut self) {
         self.ema.reset();
+        self.eyes.lost();
+        self.eyes.reset_fusion();
+    }
+
+    /// How model and geometry have agreed so far in this clip.
+    pub fn fusion(&self) -> FusionStats {
+        self.eyes.fusion()
+    }
+
+    /// The eyes over this clip so far: closed frames, blinks, downward
+    /// looks, and the model/geometry disagreement with the blend it led to.
+    pub fn eye_summary(&self) -> EyeSummary {
+        self.eyes.summary()
+    }
+
+    /// Each eye's open and closed openness centroids (subject's right, left).
+    pub fn centroids(&self) -> [(f32, f32); 2] {
+        self.eyes.centroids()
     }
 
     pub fn frame(&mut self, face: Option<&FaceRecord>) -> FrameWeights {
@@ -115,13 +136,14 @@ impl Retargeter {
         models: ModelOutputs,
         others: Option<&BTreeMap<String, f32>>,
     ) -> FrameWeights {
-        let model_blink = models.blink;
         let Some(f) = face else {
             // The face is lost: a new face must not inherit the old one's smoothing.
             self.ema.reset();
+            self.eyes.no_face();
             return FrameWeights {
                 face: false,
                 blink_source: None,
+                eyes: None,
                 weights: BTreeMap::new(),
                 raw: BTreeMap::new(),
                 yaw: None,
@@ -129,24 +151,15 @@ impl Retargeter {
                 roll: None,
             };
         };
-        if self.cfg.calibrate {
-            self.right.update(f.openness_right);
-            self.left.update(f.openness_left);
+        let eyes = self.eyes.frame(f, models.blink);
+        let source = if models.blink.is_some() {
+            "fused"
         } else {
-            self.right.start();
-            self.left.start();
-        }
-        let mut raw = BTreeMap::new();
-        let (blink_left, blink_right, source) = match model_blink {
-            Some([l, r]) => (self.left.adjust(l), self.right.adjust(r), "model"),
-            None => (
-                self.left.geometric(f.openness_left),
-                self.right.geometric(f.openness_right),
-                "geometric",
-            ),
+            "geometric"
         };
-        raw.insert("eyeBlinkRight".to_string(), blink_right);
-        raw.insert("eyeBlinkLeft".to_string(), blink_left);
+        let mut raw = BTreeMap::new();
+        raw.insert("eyeBlinkRight".to_string(), eyes.right.blink);
+        raw.insert("eyeBlinkLeft".to_string(), eyes.left.blink);
         for (name, v) in others.into_iter().flatten() {
             // The complementary modules own the eyes, puff and sneer (§3.2).
             let owned = name.starts_with("eyeBlink")
@@ -163,12 +176,9 @@ impl Retargeter {
             raw.insert("noseSneerLeft".to_string(), sneer);
             raw.insert("noseSneerRight".to_string(), sneer);
         }
-        if let (Some(r), Some(l)) = (&f.iris_right, &f.iris_left) {
-            if let (Some(r), Some(l)) = (r.first(), l.first()) {
-                if let Some(g) = gaze_weights(&f.landmarks, *r, *l, &self.cfg.gaze) {
-                    raw.extend(g);
-                }
-            }
+        if let (Some(r), Some(l)) = (gaze_of(&eyes.right, true), gaze_of(&eyes.left, false)) {
+            raw.extend(r);
+            raw.extend(l);
         }
         self.ra.apply(&mut raw);
         // Smooth in a fixed order of names; a change of the set restarts the average.
@@ -189,6 +199,7 @@ impl Retargeter {
         FrameWeights {
             face: true,
             blink_source: Some(source),
+            eyes: Some(eyes),
             weights,
             raw,
             yaw: finite(f.pose.yaw),
@@ -196,4 +207,28 @@ impl Retargeter {
             roll: finite(f.pose.roll),
         }
     }
+}
+
+/// ARKit's four gaze weights of one eye from its calibrated gaze. Left and
+/// right are the subject's: the right eye is on the image's left, so the
+/// iris toward the image's right is toward its nose ("In"); for the left
+/// eye it is "Out". A clear downward look (the look evidence) reads down
+/// even where the lids hide most of the iris.
+fn gaze_of(e: &EyeFrame, right: bool) -> Option<Vec<(String, f32)>> {
+    let [h, v] = e.gaze?;
+    let side = if right { "Right" } else { "Left" };
+    let (toward_right, toward_left) = (h.max(0.0), (-h).max(0.0));
+    let (inward, outward) = if right {
+        (toward_right, toward_left)
+    } else {
+        (toward_left, toward_right)
+    };
+    let down = v.max(0.0).max(if e.held { 0.0 } else { e.look });
+    let up = (-v).max(0.0) * (1.0 - e.look);
+    Some(vec![
+        (format!("eyeLookIn{side}"), inward),
+        (format!("eyeLookOut{side}"), outward),
+        (format!("eyeLookUp{side}"), up),
+        (format!("eyeLookDown{side}"), down),
+    ])
 }

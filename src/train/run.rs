@@ -11,7 +11,7 @@ use super::fit::{fit, predict_frames, EpochReport, Event, TrainConfig};
 use super::net::BlinkPair;
 use super::onnx::{accept_export, export, Exportable};
 use crate::export::memory::{CropSet, FrameSample, Provenance};
-use crate::models::infer::{Classifier, KIND_KEY};
+use crate::models::infer::{Classifier, KIND_KEY, TRAINED_ON_KEY};
 use crate::models::kind::{ModelKind, NORMALISATION};
 
 /// Frames run through both burn and ort before a model is accepted.
@@ -84,6 +84,7 @@ pub fn metadata(
     let v = |k: &str, v: String| (k.to_string(), v);
     Ok(vec![
         v(KIND_KEY, kind.name().to_string()),
+        v(TRAINED_ON_KEY, trained_on(set).to_string()),
         v("facereel.version", env!("CARGO_PKG_VERSION").to_string()),
         v("facereel.outputs", serde_json::to_string(&kind.outputs())?),
         v("facereel.input", input.to_string()),
@@ -101,6 +102,19 @@ pub fn metadata(
         v("facereel.split", split.to_string()),
         v("facereel.training", training.to_string()),
     ])
+}
+
+/// Which actors and labels the training split held, with frame counts:
+/// `facereel models show` prints them, so that a model's reach is plain (one
+/// that has seen a single actor with eyes closed will not carry a new face).
+pub fn trained_on(set: &CropSet) -> serde_json::Value {
+    let mut actors: std::collections::BTreeMap<&str, u64> = Default::default();
+    let mut labels: std::collections::BTreeMap<&str, u64> = Default::default();
+    for s in set.split(0) {
+        *actors.entry(&s.actor).or_default() += 1;
+        *labels.entry(&s.label).or_default() += 1;
+    }
+    serde_json::json!({ "split": "train", "actors": actors, "labels": labels })
 }
 
 /// Train, export to `out` (written to a temporary file beside it and renamed

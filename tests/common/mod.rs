@@ -11,10 +11,15 @@ pub const BIN: &str = env!("CARGO_BIN_EXE_facereel");
 /// Real footage from the py-feat wheel (see scripts/setup.sh). Tests that use
 /// it fail, rather than skip, when it is missing: the test command fetches it.
 pub fn real(name: &str) -> PathBuf {
+    real_in("py-feat", name)
+}
+
+/// Real footage from another package's folder under .cache/data (see scripts/setup.d/).
+pub fn real_in(package: &str, name: &str) -> PathBuf {
     let dir = std::env::var_os("FACEREEL_DATA")
         .map(PathBuf::from)
         .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join(".cache/data"));
-    let p = dir.join("py-feat").join(name);
+    let p = dir.join(package).join(name);
     assert!(
         p.exists(),
         "{} is missing: run scripts/setup.sh (the test command does)",

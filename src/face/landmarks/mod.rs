@@ -280,6 +280,18 @@ impl ShapePredictor {
 
     /// As [`predict`](Self::predict), without the final rounding to whole pixels.
     pub fn predict_unrounded(&self, gray: &image::GrayImage, rect: DlibRect) -> Vec<Point> {
+        self.unrounded(gray, rect)
+    }
+
+    /// As [`predict_rgb`](Self::predict_rgb), without the final rounding: the
+    /// sub-pixel points the face stage keeps. On a small face whole pixels are
+    /// coarse (an eye 30 px wide has a lid gap of about 8 px, so rounding moves
+    /// its openness by up to about 10%).
+    pub fn predict_rgb_unrounded(&self, img: &image::RgbImage, rect: DlibRect) -> Vec<Point> {
+        self.unrounded(img, rect)
+    }
+
+    fn unrounded<G: GreyPixels>(&self, gray: &G, rect: DlibRect) -> Vec<Point> {
         let shape = self.run(gray, rect);
         let to_img = Unnormalize::new(rect);
         shape
