@@ -87,9 +87,11 @@ pub const HOLD_TAU_S: f32 = 0.5;
 pub const HOLD_AT: f32 = 0.5;
 /// Look evidence ramps (from, to): the iris below primary and the lower
 /// lid below its open position in eye lengths, the head pitched down in degrees.
-pub const LOOK_IRIS: (f32, f32) = (0.03, 0.08);
+pub const LOOK_IRIS: (f32, f32) = (0.02, 0.06);
 pub const LOOK_LID: (f32, f32) = (0.02, 0.06);
 pub const LOOK_PITCH: (f32, f32) = (4.0, 12.0);
+/// A head pitched down by `LOOK_PITCH` raises the look evidence by up to this share.
+pub const PITCH_BOOST: f32 = 0.3;
 /// How much a clear look takes off the blink weight.
 pub const LOOK_CAP: f32 = 0.7;
 /// Fusion: the model's share while model and geometry agree, and the
@@ -326,7 +328,7 @@ pub struct Eyes {
 /// A closure episode starts when the mean closure reaches `ONSET_TO`; its
 /// onset is the number of frames since it was last under `ONSET_FROM`, and
 /// it ends when the closure falls back under `ONSET_FROM`.
-pub const ONSET_FROM: f32 = 0.3;
+pub const ONSET_FROM: f32 = 0.15;
 pub const ONSET_TO: f32 = 0.65;
 /// A closure that came on within this many frames (67 ms at 30 fps) is a blink (or a deliberate
 /// closure): the look evidence is dropped for the episode.
@@ -338,8 +340,13 @@ pub const SLOW_ONSET: (f32, f32) = (6.0, 14.0);
 /// The iris reading is trusted for the look while the closure is under the
 /// first value, not at all above the second.
 pub const TRUST: (f32, f32) = (0.4, 0.75);
-/// Untrusted frames let the look evidence fade with this time constant (s).
-pub const LOOK_TAU_S: f32 = 2.5;
+/// Untrusted frames let the look evidence fade with this time constant (s)
+/// while the lids are lowered, and with `SHUT_TAU_S` once they are fully
+/// shut (closure at or above `SHUT`): a look lowers the lids nearly shut, a
+/// closure shuts them.
+pub const LOOK_TAU_S: f32 = 8.0;
+pub const SHUT_TAU_S: f32 = 0.3;
+pub const SHUT: f32 = 0.95;
 
 impl Eyes {
     /// `learn = false` keeps every prior (`--calibration off`).
@@ -438,10 +445,13 @@ impl Eyes {
         ];
         let obs = [EyeObs::of(rec, true), EyeObs::of(rec, false)];
         let learn = self.learn;
+        // Frames of a look teach the lids' K-means nothing: they are neither
+        // open nor closed, and a long look would drag the closed centroid up.
+        let learn_lids = learn && self.look < 0.5;
         let seen: Vec<Option<Seen>> = [&mut self.right, &mut self.left]
             .into_iter()
             .zip(obs)
-            .map(|(eye, o)| o.map(|o| eye.observe(&o, comp, learn)))
+            .map(|(eye, o)| o.map(|o| eye.observe(&o, comp, learn, learn_lids)))
             .collect();
         let present: Vec<&Seen> = seen.iter().flatten().collect();
         let n = present.len().max(1) as f32;
@@ -466,7 +476,12 @@ impl Eyes {
         // rest let it fade.
         let trust = present.iter().map(|s| s.trust).sum::<f32>() / n;
         let target = present.iter().map(|s| s.target).sum::<f32>() / n;
-        let fade = (-1.0 / (LOOK_TAU_S * self.fps)).exp();
+        let tau = if closure >= SHUT {
+            SHUT_TAU_S
+        } else {
+            LOOK_TAU_S
+        };
+        let fade = (-1.0 / (tau * self.fps)).exp();
         if !fast {
             self.look = self.look * fade * (1.0 - trust) + trust * target;
         }
@@ -475,7 +490,8 @@ impl Eyes {
             _ => 0.0,
         };
         let e_pitch = ramp(head_down, LOOK_PITCH);
-        let look = (self.look.max(slow) * (0.85 + 0.15 * e_pitch)).min(1.0);
+        // The head pitched down with it makes a look the likelier reading.
+        let look = (self.look.max(slow) * (1.0 + PITCH_BOOST * e_pitch)).min(1.0);
         let mut out = [EyeFrame::default(); 2];
         let mut any_open = false;
         for (k, s) in seen.iter().enumerate() {
@@ -563,8 +579,8 @@ impl Eyes {
 }
 
 impl Eye {
-    fn observe(&mut self, o: &EyeObs, comp: [f32; 2], learn: bool) -> Seen {
-        if learn {
+    fn observe(&mut self, o: &EyeObs, comp: [f32; 2], learn: bool, learn_lids: bool) -> Seen {
+        if learn_lids {
             self.lids.update(o.openness);
             if let Some(g) = o.contour_gap {
                 self.contour.update(g);
@@ -611,4 +627,226 @@ fn calibrated(d: f32, spread: f32, full_min: f32) -> f32 {
     let full = (FULL_SPREADS * spread).max(full_min).max(dead + 1e-3);
     let m = ((d.abs() - dead) / (full - dead)).clamp(0.0, 1.0);
     m.copysign(d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::face::align::Similarity;
+    use crate::face::pose::HeadPose;
+    use crate::face::BoxPx;
+
+    /// A synthetic face: both eyes 30 px wide with level corners; `open` is
+    /// the lid gap over the eye width (the eye aspect ratio), `lower` how far
+    /// the lower lid sits below the corner line and `iris_v` the iris centre
+    /// (both in eye lengths, down positive), `iris_h` toward the image's right.
+    fn face(open: f32, lower: f32, iris_h: f32, iris_v: f32, pitch: f32) -> FaceRecord {
+        let mut lm = vec![[0.0f32, 0.0]; 68];
+        let mut iris = Vec::new();
+        for (o, x0) in [(36usize, 100.0f32), (42, 170.0)] {
+            let y = 100.0;
+            let (lo, up) = (lower * 30.0, (open - lower) * 30.0);
+            lm[o] = [x0, y];
+            lm[o + 1] = [x0 + 10.0, y - up];
+            lm[o + 2] = [x0 + 20.0, y - up];
+            lm[o + 3] = [x0 + 30.0, y];
+            lm[o + 4] = [x0 + 20.0, y + lo];
+            lm[o + 5] = [x0 + 10.0, y + lo];
+            iris.push(vec![[x0 + 15.0 + 30.0 * iris_h, y + 30.0 * iris_v]; 5]);
+        }
+        FaceRecord {
+            score: 1.0,
+            bbox: BoxPx {
+                x0: 80.0,
+                y0: 60.0,
+                x1: 220.0,
+                y1: 200.0,
+            },
+            keypoints: vec![],
+            dlib_rect: [80, 60, 220, 200],
+            landmarks: lm,
+            iris_right: Some(iris[0].clone()),
+            iris_left: Some(iris[1].clone()),
+            lids_right: None,
+            lids_left: None,
+            transform: Similarity {
+                a: 1.0,
+                b: 0.0,
+                tx: 0.0,
+                ty: 0.0,
+            },
+            fit_rms: 0.0,
+            openness_right: open,
+            openness_left: open,
+            pose: HeadPose {
+                yaw: 0.0,
+                pitch,
+                roll: 0.0,
+                rms_px: 0.0,
+            },
+            flags: 0,
+        }
+    }
+
+    /// An actor's open eye: aspect ratio 0.26, lower lid 0.06 below the line,
+    /// iris 0.12 above it (this actor's primary position), small jitter.
+    fn open_frame(i: usize) -> FaceRecord {
+        let j = ((i * 37 % 11) as f32 - 5.0) * 0.002;
+        face(0.26 + j, 0.06, j, -0.12 + j, 0.0)
+    }
+
+    fn mean_blink(f: &EyesFrame) -> f32 {
+        (f.right.blink + f.left.blink) / 2.0
+    }
+
+    fn warm(eyes: &mut Eyes) {
+        for i in 0..150 {
+            eyes.frame(&open_frame(i), None);
+        }
+    }
+
+    #[test]
+    fn synthetic_gaze_learns_the_primary_position_and_range() {
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        // The first frames read the prior: this actor's iris, 0.02 above the
+        // prior's primary position, reads about level.
+        let first = eyes.frame(&open_frame(0), None);
+        let v = first.right.gaze.unwrap()[1];
+        assert!(v.abs() < 0.2, "{v}");
+        warm(&mut eyes);
+        // Looking at the camera reads the primary position.
+        let f = eyes.frame(&open_frame(3), None);
+        let [h, v] = f.right.gaze.unwrap();
+        assert!(h.abs() < 0.1 && v.abs() < 0.1, "{h} {v}");
+        // The iris 0.07 lower with the lids still open: a full look down; 0.06 to the side: most of a look.
+        let down = eyes.frame(&face(0.24, 0.07, 0.0, -0.05, 0.0), None);
+        assert!(down.right.gaze.unwrap()[1] > 0.8, "{down:?}");
+        let side = eyes.frame(&face(0.26, 0.06, 0.09, -0.12, 0.0), None);
+        assert!(side.right.gaze.unwrap()[0] > 0.5, "{side:?}");
+        // Without calibration the prior holds: the same open eye reads a little up.
+        let mut off = Eyes::new(CalibrationConfig::default(), false);
+        for i in 0..150 {
+            off.frame(&open_frame(i), None);
+        }
+        let v_off = off.frame(&face(0.26, 0.06, 0.0, -0.17, 0.0), None).right.gaze.unwrap()[1];
+        assert!(v_off < -0.3, "{v_off}");
+    }
+
+    #[test]
+    fn synthetic_blink_reads_closed_and_holds_the_gaze() {
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        warm(&mut eyes);
+        // A glance to the side, then a blink: shut within one frame, for four frames.
+        let side = eyes.frame(&face(0.26, 0.06, 0.06, -0.12, 0.0), None);
+        let g = side.right.gaze.unwrap();
+        let mut peak: f32 = 0.0;
+        for k in 0..4 {
+            let f = eyes.frame(&face(0.03, 0.06, 0.0, -0.02, 0.0), None);
+            peak = peak.max(mean_blink(&f));
+            // The iris model's guess under the lid is not read: the gaze holds, easing.
+            let held = f.right.gaze.unwrap();
+            assert!(f.right.held, "frame {k}");
+            assert!(held[0] <= g[0] && held[0] > 0.5 * g[0], "{held:?} {g:?}");
+        }
+        assert!(peak > 0.9, "{peak}");
+        let after = eyes.frame(&open_frame(7), None);
+        assert!(mean_blink(&after) < 0.2 && !after.right.held);
+    }
+
+    #[test]
+    fn synthetic_downward_look_is_not_a_blink_and_a_closure_stays_closed() {
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        warm(&mut eyes);
+        // A look down: over six frames the iris goes down and the lids follow it
+        // to nearly shut, then it holds for 1.4 s.
+        let mut worst: f32 = 0.0;
+        let mut down = Vec::new();
+        for k in 0..48 {
+            let t = (k as f32 / 6.0).min(1.0);
+            let f = eyes.frame(
+                &face(0.26 - 0.19 * t, 0.06 + 0.03 * t, 0.0, -0.12 + 0.12 * t, -6.0 * t),
+                None,
+            );
+            worst = worst.max(mean_blink(&f));
+            down.push(f);
+        }
+        assert!(worst < 0.5, "the look read as a blink: {worst}");
+        let weights_down = down[10..]
+            .iter()
+            .all(|f| f.right.look >= 0.4 && f.right.gaze.is_some());
+        assert!(weights_down, "{:?}", down.last());
+        // Back up, then a deliberate closure: shut fast and held for three seconds.
+        for i in 0..30 {
+            eyes.frame(&open_frame(i), None);
+        }
+        let shut: Vec<f32> = (0..90)
+            .map(|_| mean_blink(&eyes.frame(&face(0.03, 0.05, 0.0, -0.03, 0.0), None)))
+            .collect();
+        assert!(shut.iter().all(|b| *b > 0.8), "{shut:?}");
+        let s = eyes.summary();
+        assert_eq!(s.blinks, 1, "{s:?}");
+        assert!(s.look_frames >= 30, "{s:?}");
+    }
+
+    #[test]
+    fn synthetic_model_that_reads_a_new_face_closed_is_outvoted() {
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        // A model that never saw this face: 0.9 on open eyes, 1.0 on a blink.
+        let mut last = EyesFrame::default();
+        for i in 0..200 {
+            last = eyes.frame(&open_frame(i), Some([0.9, 0.9]));
+        }
+        assert!(mean_blink(&last) < 0.5, "{last:?}");
+        let f = eyes.fusion();
+        assert!(f.model_share < MODEL_SHARE, "{f:?}");
+        let blink = eyes.frame(&face(0.03, 0.06, 0.0, -0.1, 0.0), Some([1.0, 1.0]));
+        assert!(mean_blink(&blink) > 0.8, "{blink:?}");
+        assert!(eyes.summary().disagreement.is_some());
+        // A model that agrees keeps its share.
+        let mut agree = Eyes::new(CalibrationConfig::default(), true);
+        for i in 0..200 {
+            agree.frame(&open_frame(i), Some([0.05, 0.05]));
+        }
+        assert_eq!(agree.fusion().model_share, MODEL_SHARE);
+        assert_eq!(agree.summary().blink_mode(), "model and geometry blended");
+    }
+
+    #[test]
+    fn hostile_records_never_give_weights_outside_the_unit_range() {
+        // Property-style: random, degenerate and non-finite geometry in any order.
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        let mut x: u64 = 12345;
+        let mut next = || {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % 10_000) as f32 / 10_000.0
+        };
+        for i in 0..600 {
+            let mut rec = face(next() * 0.5, next() * 0.2 - 0.1, next() - 0.5, next() - 0.5, next() * 60.0 - 30.0);
+            if i % 17 == 0 {
+                rec.landmarks[39] = rec.landmarks[36];
+            }
+            if i % 23 == 0 {
+                rec.pose.pitch = f32::NAN;
+                rec.iris_left = None;
+            }
+            if i % 29 == 0 {
+                rec.landmarks[40] = [f32::NAN, f32::INFINITY];
+            }
+            let m = (i % 3 == 0).then(|| [next() * 2.0 - 0.5, f32::NAN.min(next())]);
+            let f = eyes.frame(&rec, m);
+            for e in [f.right, f.left] {
+                for v in [e.blink, e.geometric, e.look, e.model.unwrap_or(0.0)] {
+                    assert!((0.0..=1.0).contains(&v), "{e:?}");
+                }
+                if let Some([h, v]) = e.gaze {
+                    assert!((-1.0..=1.0).contains(&h) && (-1.0..=1.0).contains(&v), "{e:?}");
+                }
+            }
+            if i % 50 == 0 {
+                eyes.no_face();
+            }
+        }
+    }
 }
