@@ -634,7 +634,7 @@ fn real_footage_trained_blink_model_runs_in_retarget() {
         .map(|l| serde_json::from_str::<Value>(l).unwrap())
         .filter(|r| r["face"] == true)
         .map(|r| {
-            assert_eq!(r["blink_source"], "model", "{r}");
+            assert_eq!(r["blink_source"], "fused", "{r}");
             (r["weights"]["eyeBlinkLeft"].as_f64().unwrap()
                 + r["weights"]["eyeBlinkRight"].as_f64().unwrap())
                 / 2.0
@@ -726,7 +726,7 @@ fn real_footage_trained_blink_model_runs_on_a_video_file() {
                 .filter(|r| r["face"] == true)
                 .filter(|r| (from..to).contains(&r["time"].as_f64().unwrap()))
                 .map(|r| {
-                    assert_eq!(r["blink_source"], "model");
+                    assert_eq!(r["blink_source"], "fused");
                     r["weights"]["eyeBlinkLeft"].as_f64().unwrap()
                 })
                 .collect(),
