@@ -67,7 +67,11 @@ fn real_footage_carphone_blinks_scored_from_csv_and_tag_and_stored() {
     // The geometry alone finds the three blinks of a face 176x144 with no false one;
     // the half-shut frames either side are what it misses.
     let g = score(&report, "geometric_both");
-    assert_eq!((g["found"].as_u64(), g["false_events"].as_u64()), (Some(3), Some(0)), "{g}");
+    assert_eq!(
+        (g["found"].as_u64(), g["false_events"].as_u64()),
+        (Some(3), Some(0)),
+        "{g}"
+    );
     assert!(g["precision"].as_f64().unwrap() >= 0.9, "{g}");
     assert!(g["f1"].as_f64().unwrap() >= 0.7, "{g}");
     for eye in ["geometric_right", "geometric_left"] {
@@ -97,13 +101,7 @@ fn real_footage_carphone_blinks_scored_from_csv_and_tag_and_stored() {
     // closed flags) with eye corners taken from the landmarks of the frames: the
     // blink scores are the same, and the corner error is that of the corners'
     // rounding to whole pixels, small against the eye distance.
-    let rows = rows_of(&env.ok(&[
-        "retarget",
-        video,
-        "--landmarks",
-        "--workers",
-        "2",
-    ]));
+    let rows = rows_of(&env.ok(&["retarget", video, "--landmarks", "--workers", "2"]));
     let truth: Vec<(u32, u32)> = vec![(41, 43), (92, 93), (112, 114)];
     let mut tag = String::from("#written by the test from carphone_pristine.blinks.csv\n#start\n");
     for (f, r) in rows.iter().enumerate() {
@@ -178,7 +176,9 @@ fn real_footage_wolfgang_closure_reads_closed_open_reads_open_downcast_reads_dow
         .min(share(366, 478, &|r| both(r, "eyeBlink") < 0.5));
     assert!(open >= 0.97, "open eyes read open on {open}");
     // The blink at source 288 reads closed.
-    let blink = at(358, 364).map(|r| both(r, "eyeBlink")).fold(0.0, f64::max);
+    let blink = at(358, 364)
+        .map(|r| both(r, "eyeBlink"))
+        .fold(0.0, f64::max);
     assert!(blink >= 0.5, "the blink reads {blink}");
     // The downcast look at the start: the lids low, yet no blink; the gaze reads down.
     let start = at(0, 19).map(|r| both(r, "eyeBlink")).fold(0.0, f64::max);

@@ -845,7 +845,10 @@ struct DecodeOpts {
 }
 
 /// One face stage per worker thread, sharing the landmark model.
-pub(super) fn analyzers(workers: Option<usize>, opts: StageOptions) -> Result<Vec<Box<dyn Analyzer>>> {
+pub(super) fn analyzers(
+    workers: Option<usize>,
+    opts: StageOptions,
+) -> Result<Vec<Box<dyn Analyzer>>> {
     let n = workers
         .unwrap_or_else(|| {
             std::thread::available_parallelism()

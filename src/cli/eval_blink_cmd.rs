@@ -105,8 +105,12 @@ fn remap(truth: &Truth, fps: f64) -> Truth {
     t
 }
 
-pub fn run(db: &Path, args: EvalBlinkArgs, stage: crate::face::pipeline::StageOptions) -> Result<i32> {
-    if !(args.threshold > 0.0 && args.threshold <= 1.0) {
+pub fn run(
+    db: &Path,
+    args: EvalBlinkArgs,
+    stage: crate::face::pipeline::StageOptions,
+) -> Result<i32> {
+    if args.threshold.is_nan() || args.threshold <= 0.0 || args.threshold > 1.0 {
         bail!("--threshold must be in (0, 1], got {}", args.threshold);
     }
     let truth_file = read_truth(&args.truth)?;
@@ -119,7 +123,7 @@ pub fn run(db: &Path, args: EvalBlinkArgs, stage: crate::face::pipeline::StageOp
             let p = crate::media::probe(path)
                 .with_context(|| format!("{}: not a video", path.display()))?;
             let f = p.avg_fps.as_f64();
-            if !(f > 0.0) {
+            if f.is_nan() || f <= 0.0 {
                 bail!(
                     "{}: the frame rate is unknown; give the annotation's with --truth-fps",
                     path.display()

@@ -67,7 +67,9 @@ fn eval_line(r: &EvalRun) -> String {
                         format!(
                             "{} F1 {}",
                             o["output"].as_str().unwrap_or("?"),
-                            o["f1"].as_f64().map_or("-".to_string(), |v| format!("{v:.3}"))
+                            o["f1"]
+                                .as_f64()
+                                .map_or("-".to_string(), |v| format!("{v:.3}"))
                         )
                     })
                     .collect()

@@ -15,8 +15,8 @@ use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
 use crate::retarget::eyes::EyeSummary;
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
-use serde::Serialize;
 use crate::retarget::{BlendshapeSet, ReasonableArray};
+use serde::Serialize;
 
 /// Face rows read per query: a clip streams through in pages.
 const PAGE: u32 = 1000;
@@ -327,13 +327,16 @@ impl SourceSummary {
     }
 }
 
+/// What [`each_frame`] hands each frame to.
+pub type FrameSink<'a> = dyn FnMut(u32, Option<&FaceRecord>, ModelOutputs) -> Result<()> + 'a;
+
 /// Every frame of one target in order, with what the classifiers said about it.
 pub fn each_frame(
     db: &Path,
     src: &Source,
     models: &mut Classifiers,
     analyzers: &mut AnalyzerFactory,
-    emit: &mut dyn FnMut(u32, Option<&FaceRecord>, ModelOutputs) -> Result<()>,
+    emit: &mut FrameSink<'_>,
 ) -> Result<()> {
     match src {
         Source::Clip { id, .. } => {
@@ -356,13 +359,18 @@ pub fn each_frame(
             let (eyes, face) = models.wants();
             let template = models.template().clone();
             let crops = (!models.is_empty()).then_some((&template, eyes, face));
-            crate::retarget::video::faces_in_order(path, &mut analyzers, crops, &mut |i, f, cut| {
-                let m = match f {
-                    Some(_) => models.predict(&cut)?,
-                    None => ModelOutputs::default(),
-                };
-                emit(i, f.as_ref(), m)
-            })?;
+            crate::retarget::video::faces_in_order(
+                path,
+                &mut analyzers,
+                crops,
+                &mut |i, f, cut| {
+                    let m = match f {
+                        Some(_) => models.predict(&cut)?,
+                        None => ModelOutputs::default(),
+                    };
+                    emit(i, f.as_ref(), m)
+                },
+            )?;
         }
     }
     Ok(())

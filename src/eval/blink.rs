@@ -59,11 +59,8 @@ impl Truth {
     /// The same annotation with every frame number passed through `map`
     /// (from the file's frame rate to the tool's 30 fps frames).
     pub fn remapped(&self, map: &dyn Fn(u32) -> u32) -> Truth {
-        let mut blinks: Vec<(u32, u32)> = self
-            .blinks
-            .iter()
-            .map(|&(a, b)| (map(a), map(b)))
-            .collect();
+        let mut blinks: Vec<(u32, u32)> =
+            self.blinks.iter().map(|&(a, b)| (map(a), map(b))).collect();
         blinks = merge(blinks);
         let frames = self
             .frames
@@ -346,7 +343,7 @@ pub fn corner_error(truth: [Point; 4], landmarks: &[Point]) -> Option<f32> {
     p.sort_by(|a, b| a[0].total_cmp(&b[0]));
     let d = |a: Point, b: Point| (a[0] - b[0]).hypot(a[1] - b[1]);
     let outer = d(t[0], t[3]);
-    if !(outer > f32::EPSILON) {
+    if outer.is_nan() || outer <= f32::EPSILON {
         return None;
     }
     let mean = t.iter().zip(&p).map(|(a, b)| d(*a, *b)).sum::<f32>() / 4.0;

@@ -14,19 +14,24 @@
 //!
 //! **A downward look is not a blink.** In a downward look the upper lid
 //! follows the iris down, so the closure rises, often for a second or more.
-//! What tells it from a blink or a closure, per frame (each as a ramp from
-//! "nothing" to "clear", in units of the actor's own spread):
-//! - the iris centre below its primary position (`LOOK_IRIS`);
-//! - the lower lid below its open position (`LOOK_LID`): in a blink or a
-//!   squeeze it stays or rises;
-//! - the head pitched down from its running centre (`LOOK_PITCH`);
-//! - how the closure came on: a blink closes within about 100 ms, a look
-//!   lowers the lids more slowly and not all the way.
-//! The look evidence `L` in [0, 1] is the iris or the lid, whichever is
-//! clearer, raised a little by the pitch, and it caps the blink:
-//! `eyeBlink = c * (1 - LOOK_CAP * L)`, so a clear look with the lids
-//! nearly shut reads `eyeBlink` about 0.45 and `eyeLookDown` high, while a
-//! closure with the lower lid up and no iris below reads closed throughout.
+//! What tells it from a blink or a closure:
+//! - the iris centre below its primary position (`LOOK_IRIS`), read while
+//!   the lids still leave it visible (`TRUST`): under a nearly shut lid the
+//!   iris model guesses;
+//! - the lower lid below its open position (`LOOK_LID`, worth `LID_SHARE`):
+//!   in a blink or a squeeze it stays or rises;
+//! - how the closure came on: within `FAST_ONSET` frames is a blink or a
+//!   deliberate closure (the look evidence is dropped), `SLOW_ONSET` frames
+//!   or more is the lids following a look;
+//! - the head pitched down from its running centre (`LOOK_PITCH`, raising
+//!   the evidence by up to `PITCH_BOOST`).
+//!
+//! The look evidence `L` in [0, 1] follows trusted frames and fades on the
+//! others (`LOOK_TAU_S` while the lids are lowered, `SHUT_TAU_S` once they
+//! are fully shut), and it caps the blink: `eyeBlink = c * (1 - LOOK_CAP *
+//! L)`. A clear look with the lids nearly shut reads `eyeBlink` about
+//! 0.3-0.45 and `eyeLookDown` high; a closure that shut fast, or that went
+//! fully shut, reads closed throughout.
 //!
 //! **Gaze.** Per eye, the iris offsets from the corner line (paper §3.5.2)
 //! are compensated for head pose (a head pitched down moves the iris down
@@ -224,8 +229,12 @@ impl EyeSummary {
     pub fn blink_mode(&self) -> &'static str {
         match self.model_share {
             None => "geometry (no blink model)",
-            Some(s) if s <= f32::EPSILON => "geometry (the model disagreed too often and is not used)",
-            Some(s) if s < MODEL_SHARE => "model and geometry, the model's share lowered by disagreement",
+            Some(s) if s <= f32::EPSILON => {
+                "geometry (the model disagreed too often and is not used)"
+            }
+            Some(s) if s < MODEL_SHARE => {
+                "model and geometry, the model's share lowered by disagreement"
+            }
             Some(_) => "model and geometry blended",
         }
     }
@@ -596,12 +605,19 @@ impl Eye {
         let (hc, vc) = (self.h.centre(), self.v.centre());
         let (hs, vs) = (self.h.spread(), self.v.spread());
         let lower_c = self.lower.centre();
-        let iris = o.iris.map(|i| [i.horizontal - comp[0], i.vertical - comp[1]]);
+        let iris = o
+            .iris
+            .map(|i| [i.horizontal - comp[0], i.vertical - comp[1]]);
         let e_iris = iris.map_or(0.0, |i| ramp(i[1] - vc, LOOK_IRIS));
         let e_lid = ramp(o.lower_lid - lower_c, LOOK_LID);
         let target = e_iris.max(LID_SHARE * e_lid);
         let trust = 1.0 - ramp(closure, TRUST);
-        let gaze = iris.map(|i| [calibrated(i[0] - hc, hs, FULL_H), calibrated(i[1] - vc, vs, FULL_V)]);
+        let gaze = iris.map(|i| {
+            [
+                calibrated(i[0] - hc, hs, FULL_H),
+                calibrated(i[1] - vc, vs, FULL_V),
+            ]
+        });
         if learn && closure < OPEN_GATE {
             if let Some(i) = iris {
                 self.h.push(i[0]);
@@ -728,7 +744,11 @@ mod tests {
         for i in 0..150 {
             off.frame(&open_frame(i), None);
         }
-        let v_off = off.frame(&face(0.26, 0.06, 0.0, -0.17, 0.0), None).right.gaze.unwrap()[1];
+        let v_off = off
+            .frame(&face(0.26, 0.06, 0.0, -0.17, 0.0), None)
+            .right
+            .gaze
+            .unwrap()[1];
         assert!(v_off < -0.3, "{v_off}");
     }
 
@@ -764,7 +784,13 @@ mod tests {
         for k in 0..48 {
             let t = (k as f32 / 6.0).min(1.0);
             let f = eyes.frame(
-                &face(0.26 - 0.19 * t, 0.06 + 0.03 * t, 0.0, -0.12 + 0.12 * t, -6.0 * t),
+                &face(
+                    0.26 - 0.19 * t,
+                    0.06 + 0.03 * t,
+                    0.0,
+                    -0.12 + 0.12 * t,
+                    -6.0 * t,
+                ),
                 None,
             );
             worst = worst.max(mean_blink(&f));
@@ -823,7 +849,13 @@ mod tests {
             (x % 10_000) as f32 / 10_000.0
         };
         for i in 0..600 {
-            let mut rec = face(next() * 0.5, next() * 0.2 - 0.1, next() - 0.5, next() - 0.5, next() * 60.0 - 30.0);
+            let mut rec = face(
+                next() * 0.5,
+                next() * 0.2 - 0.1,
+                next() - 0.5,
+                next() - 0.5,
+                next() * 60.0 - 30.0,
+            );
             if i % 17 == 0 {
                 rec.landmarks[39] = rec.landmarks[36];
             }
@@ -841,7 +873,10 @@ mod tests {
                     assert!((0.0..=1.0).contains(&v), "{e:?}");
                 }
                 if let Some([h, v]) = e.gaze {
-                    assert!((-1.0..=1.0).contains(&h) && (-1.0..=1.0).contains(&v), "{e:?}");
+                    assert!(
+                        (-1.0..=1.0).contains(&h) && (-1.0..=1.0).contains(&v),
+                        "{e:?}"
+                    );
                 }
             }
             if i % 50 == 0 {
