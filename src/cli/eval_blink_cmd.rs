@@ -151,8 +151,8 @@ pub fn run(
     let (mut frames, mut corner_sum, mut corner_n) = (0u32, 0f64, 0u32);
     let mut emit = |idx: u32, face: Option<&FaceRecord>, m: ModelOutputs| -> Result<()> {
         frames += 1;
-        let w = rt.frame_with(face, m, None);
-        if let (Some(e), Some(rec)) = (w.eyes, face) {
+        rt.frame_with(face, m, None);
+        if let (Some(e), Some(rec)) = (rt.last_eyes(), face) {
             let pair = |r: f32, l: f32| [r, l];
             rows.push(Row {
                 frame: idx,

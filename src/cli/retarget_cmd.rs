@@ -13,7 +13,7 @@ use crate::face::Analyzer;
 use crate::l2w::infer::Landmarks2Weights;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
-use crate::retarget::eyes::EyeSummary;
+use crate::retarget::eyes::{EyeSummary, EyesFrame};
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
 use crate::retarget::{BlendshapeSet, ReasonableArray};
 use serde::Serialize;
@@ -252,7 +252,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
                 _ => None,
             };
             let w = rt.frame_with(face, m, others.as_ref());
-            out.row(&name, idx, &w, face)?;
+            out.row(&name, idx, &w, rt.last_eyes().as_ref(), face)?;
             if let Some(p) = &progress {
                 p.inc(1);
             }
@@ -439,6 +439,7 @@ impl Writer<'_> {
         source: &str,
         idx: u32,
         w: &FrameWeights,
+        eyes: Option<&EyesFrame>,
         rec: Option<&FaceRecord>,
     ) -> Result<()> {
         let time = idx as f64 / 30.0;
@@ -479,7 +480,7 @@ impl Writer<'_> {
                     "raw": w.raw,
                     "pose": { "yaw": w.yaw, "pitch": w.pitch, "roll": w.roll },
                 });
-                if let (true, Some(e)) = (self.landmarks, &w.eyes) {
+                if let (true, Some(e)) = (self.landmarks, eyes) {
                     line["eyes"] = serde_json::to_value(e)?;
                 }
                 if let (true, Some(rec)) = (self.landmarks, rec) {

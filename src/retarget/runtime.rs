@@ -43,9 +43,6 @@ pub struct FrameWeights {
     /// the look evidence) or "fused" (a blink model, re-ranged by the
     /// calibration, blended with the geometry).
     pub blink_source: Option<&'static str>,
-    /// The eyes' workings for the frame: closure, look evidence, geometric,
-    /// model and fused blink, calibrated gaze (absent without a face).
-    pub eyes: Option<EyesFrame>,
     /// Smoothed weights, each in [0, 1].
     pub weights: BTreeMap<String, f32>,
     /// The same before smoothing.
@@ -59,6 +56,8 @@ pub struct Retargeter {
     cfg: RetargetConfig,
     ra: ReasonableArray,
     eyes: Eyes,
+    /// The eyes' workings on the last frame (None without a face).
+    last_eyes: Option<EyesFrame>,
     ema: Ema,
     names: Vec<String>,
 }
@@ -67,6 +66,7 @@ impl Retargeter {
     pub fn new(cfg: RetargetConfig, ra: ReasonableArray) -> Retargeter {
         Retargeter {
             eyes: Eyes::new(cfg.calibration, cfg.calibrate),
+            last_eyes: None,
             ema: Ema::new(cfg.ema_alpha),
             cfg,
             ra,
@@ -96,6 +96,12 @@ impl Retargeter {
     /// looks, and the model/geometry disagreement with the blend it led to.
     pub fn eye_summary(&self) -> EyeSummary {
         self.eyes.summary()
+    }
+
+    /// The eyes' workings on the last frame: closure, look evidence,
+    /// geometric, model and fused blink, calibrated gaze (None without a face).
+    pub fn last_eyes(&self) -> Option<EyesFrame> {
+        self.last_eyes
     }
 
     /// Each eye's open and closed openness centroids (subject's right, left).
@@ -140,10 +146,10 @@ impl Retargeter {
             // The face is lost: a new face must not inherit the old one's smoothing.
             self.ema.reset();
             self.eyes.no_face();
+            self.last_eyes = None;
             return FrameWeights {
                 face: false,
                 blink_source: None,
-                eyes: None,
                 weights: BTreeMap::new(),
                 raw: BTreeMap::new(),
                 yaw: None,
@@ -152,6 +158,7 @@ impl Retargeter {
             };
         };
         let eyes = self.eyes.frame(f, models.blink);
+        self.last_eyes = Some(eyes);
         let source = if models.blink.is_some() {
             "fused"
         } else {
@@ -199,7 +206,6 @@ impl Retargeter {
         FrameWeights {
             face: true,
             blink_source: Some(source),
-            eyes: Some(eyes),
             weights,
             raw,
             yaw: finite(f.pose.yaw),
