@@ -366,13 +366,16 @@ mod tests {
     #[test]
     fn synthetic_tag_file_gives_blinks_flags_and_corners() {
         let t = parse_tag(TAG).unwrap();
-        assert_eq!(t.blinks, vec![(1, 5)], "blinks 1 and 2 touch and merge");
+        assert_eq!(t.blinks, vec![(1, 3), (5, 5)]);
         assert!(t.frames[&2].closed[0] && t.frames[&2].closed[1]);
         assert!(!t.frames[&1].closed[0]);
         assert_eq!(t.frames[&0].corners.unwrap()[3], [42.0, 20.0]);
         assert!(t.frames[&1].corners.is_none());
         let apart = parse_tag("0:1:X:X:X:X:X:\n1:-1:X:X:X:X:X:\n2:2:X:X:X:X:X:\n").unwrap();
         assert_eq!(apart.blinks, vec![(0, 0), (2, 2)]);
+        // Two blink ids on adjacent frames are one closed run.
+        let touching = parse_tag("0:1:X:X:X:X:X:\n1:2:X:X:X:X:X:\n").unwrap();
+        assert_eq!(touching.blinks, vec![(0, 1)]);
         for bad in [
             "",
             "0:1:X:X\n",
