@@ -134,8 +134,9 @@ pub enum Command {
         /// EMA smoothing factor in (0, 1]; 1 = none.
         #[arg(long, default_value_t = 0.5)]
         ema: f32,
-        /// Eyelid calibration: clip (start over for each target), actor (clips
-        /// of one actor, in the order given, share it) or off (the prior only).
+        /// Eye calibration (the lids' K-means, the gaze's primary position and
+        /// range): clip (start over for each target), actor (clips of one
+        /// actor, in the order given, share it) or off (the priors only).
         #[arg(long, default_value = "clip", value_parser = ["clip", "actor", "off"])]
         calibration: String,
         /// Add the face box, the 68 points and the iris centres per frame, in image pixels.
@@ -146,8 +147,9 @@ pub enum Command {
         workers: Option<usize>,
         #[command(flatten)]
         stage: StageArgs,
-        /// Blink weights from this blink model (`facereel train blink`) instead
-        /// of the eyelid geometry, re-ranged by the eyelid calibration.
+        /// Blink weights from this blink model (`facereel train blink`), re-ranged
+        /// by the eyelid calibration and fused with the eyelid geometry (the
+        /// model's share falls where the two disagree on this clip).
         #[arg(long)]
         blink_model: Option<PathBuf>,
         /// Puff and sneer (cheekPuff, noseSneerLeft/Right) from this
