@@ -46,7 +46,7 @@
 //! **Fusion with a blink model.** The model's output is re-ranged by the
 //! eyelid calibration (its low edge, §3.5.1), then by its own level on the
 //! frames the geometry reads open (a model that never saw this actor may
-//! read an open eye as half closed). Per clip the fraction of frames where
+//! read an open eye as half closed). Per clip the fraction of eye readings where
 //! model and geometry disagree (one at or above 0.5, the other below) is
 //! counted; the model's share of the blend is `MODEL_SHARE` while they
 //! disagree on at most `AGREE` of the frames, and falls linearly to none at
@@ -69,7 +69,7 @@ pub const PRIOR_FRAMES: f32 = 30.0;
 pub const OPEN_GATE: f32 = 0.35;
 /// Gaze prior: the primary position is on the corner line's mid-point,
 /// horizontally, and above the line vertically (the corners sit low: on real
-/// faces looking at the camera the iris centre is 0.08-0.17 eye lengths above).
+/// faces looking at the camera the iris centre is 0.05-0.14 eye lengths above).
 pub const PRIMARY_H: f32 = 0.0;
 pub const PRIMARY_V: f32 = -0.10;
 /// Prior spreads of the offsets on open-eye frames, in eye lengths.
@@ -100,7 +100,7 @@ pub const PITCH_BOOST: f32 = 0.3;
 /// How much a clear look takes off the blink weight.
 pub const LOOK_CAP: f32 = 0.7;
 /// Fusion: the model's share while model and geometry agree, and the
-/// disagreement (fraction of frames) where the share starts to fall and where it is gone.
+/// disagreement (fraction of eye readings) where the share starts to fall and where it is gone.
 pub const MODEL_SHARE: f32 = 0.5;
 pub const AGREE: f32 = 0.10;
 pub const DISAGREE: f32 = 0.30;
@@ -111,8 +111,8 @@ fn ramp(x: f32, (from, to): (f32, f32)) -> f32 {
     ((x - from) / (to - from)).clamp(0.0, 1.0)
 }
 
-/// Eye openness from a contour: lower minus upper lid (signed distance from
-/// the corner line), over the corner distance.
+/// The mean signed distance of the upper and of the lower lid points from
+/// the corner line (down positive), over the corner distance.
 fn lid_positions(a: Point, b: Point, upper: &[Point], lower: &[Point]) -> Option<(f32, f32)> {
     let v = |pts: &[Point]| -> Option<f32> {
         let mut s = 0.0;
