@@ -562,6 +562,10 @@ impl Eyes {
                     let ease = (-(eye.since_open as f32) / (HOLD_TAU_S * fps)).exp();
                     f.gaze = Some([g[0] * ease, g[1] * ease]);
                     f.held = true;
+                } else if f.gaze.is_some() {
+                    // Shut since the clip began: neutral, not the guess under the lid.
+                    f.gaze = Some([0.0, 0.0]);
+                    f.held = true;
                 }
             } else {
                 eye.since_open = 0;
@@ -771,6 +775,13 @@ mod tests {
         assert!(peak > 0.9, "{peak}");
         let after = eyes.frame(&open_frame(7), None);
         assert!(mean_blink(&after) < 0.2 && !after.right.held);
+        // A clip that starts shut has no open reading to hold: neutral, not
+        // the iris model's guess (here far to the side) under the lid.
+        let mut shut = Eyes::new(CalibrationConfig::default(), true);
+        for _ in 0..10 {
+            let f = shut.frame(&face(0.03, 0.05, 0.1, 0.0, 0.0), None);
+            assert_eq!(f.left.gaze, Some([0.0, 0.0]), "{f:?}");
+        }
     }
 
     #[test]

@@ -222,15 +222,17 @@ impl Retargeter {
 /// even where the lids hide most of the iris.
 fn gaze_of(e: &EyeFrame, right: bool) -> Option<Vec<(String, f32)>> {
     let [h, v] = e.gaze?;
+    // Never -0.0: a weight reads 0.00, not "-0.00".
+    let pos = |x: f32| if x > 0.0 { x } else { 0.0 };
     let side = if right { "Right" } else { "Left" };
-    let (toward_right, toward_left) = (h.max(0.0), (-h).max(0.0));
+    let (toward_right, toward_left) = (pos(h), pos(-h));
     let (inward, outward) = if right {
         (toward_right, toward_left)
     } else {
         (toward_left, toward_right)
     };
-    let down = v.max(0.0).max(if e.held { 0.0 } else { e.look });
-    let up = (-v).max(0.0) * (1.0 - e.look);
+    let down = pos(v).max(if e.held { 0.0 } else { e.look });
+    let up = pos(-v) * (1.0 - e.look);
     Some(vec![
         (format!("eyeLookIn{side}"), inward),
         (format!("eyeLookOut{side}"), outward),
