@@ -114,6 +114,10 @@ fn real_footage_every_view_at_40x12_80x24_and_160x48() {
         let s = screen(&mut d, w, h);
         assert!(s.contains("30/59"), "{s}");
         assert!(s.contains("▀") || s.contains("▄"), "no picture drawn:\n{s}");
+        if w >= 160 {
+            // How the blink is made, as retarget's summary says it.
+            assert!(s.contains("blink: geometry (no blink model)"), "{s}");
+        }
         // The title keeps the clip's label at every size.
         assert!(s.lines().nth(1).unwrap().contains("closed"), "{s}");
         if w >= 80 {

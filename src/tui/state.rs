@@ -164,6 +164,11 @@ pub struct Track {
     /// Whose neutral the expression weights are measured from (with an
     /// l2w model), in words.
     pub neutral: Option<String>,
+    /// Per frame, the eyes' downward-look evidence (the larger eye's, 0-1).
+    pub look: Vec<f32>,
+    /// How the clip's blink was made: the model's agreement with the eyelid
+    /// geometry and its share, as `retarget`'s summary says it.
+    pub eyes: String,
 }
 
 /// The picture on screen: which frame it is, ready for the terminal.

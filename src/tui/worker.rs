@@ -137,6 +137,7 @@ pub fn track(
         solver.start(n);
     }
     let mut frames = Vec::with_capacity(faces.len());
+    let mut look = Vec::with_capacity(faces.len());
     for (i, f) in faces.iter().enumerate() {
         let others = match (models.l2w.as_mut(), f) {
             (Some(solver), Some(rec)) => {
@@ -148,11 +149,28 @@ pub fn track(
         };
         let m = outputs.get(&(i as u32)).copied().unwrap_or_default();
         frames.push(rt.frame_with(f.as_ref(), m, others.as_ref()));
+        look.push(
+            rt.last_eyes()
+                .filter(|_| f.is_some())
+                .map_or(0.0, |e| e.right.look.max(e.left.look)),
+        );
     }
+    let sum = rt.eye_summary();
+    let eyes = match (sum.disagreement, sum.model_share) {
+        (Some(d), Some(s)) => format!(
+            "blink: {}; model and geometry disagree on {:.0}%, model share {:.2}",
+            sum.blink_mode(),
+            100.0 * d,
+            s
+        ),
+        _ => format!("blink: {}", sum.blink_mode()),
+    };
     Ok(Track {
         clip,
         frames,
         neutral,
+        look,
+        eyes,
     })
 }
 

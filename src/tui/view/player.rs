@@ -159,6 +159,17 @@ pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
             spans.push(Span::styled(format!("blink {src} "), Style::new().dim()));
         }
     }
+    let track = p.track.as_ref();
+    if track
+        .and_then(|t| t.look.get(p.frame as usize))
+        .is_some_and(|l| *l >= 0.5)
+    {
+        // A downward look lowers the lids without being a blink.
+        spans.push(Span::styled("look down ", Style::new().fg(Color::Cyan)));
+    }
+    if let Some(t) = track {
+        spans.push(Span::styled(format!("· {} ", t.eyes), Style::new().dim()));
+    }
     f.render_widget(Paragraph::new(Line::from(spans)), info);
 
     // The next picture is made for the area it will be drawn in.
