@@ -36,7 +36,7 @@ if [ ${#missing[@]} -gt 0 ]; then
 fi
 
 if ! command -v cargo >/dev/null; then
-  say "cargo not found: install a Rust toolchain (1.85 or newer) with rustup, then run this again"
+  say "cargo not found: install a Rust toolchain (1.95 or newer) with rustup, then run this again"
   exit 1
 fi
 
