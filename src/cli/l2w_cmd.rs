@@ -72,13 +72,9 @@ fn load_character(p: &Option<PathBuf>) -> Result<Character> {
     }
 }
 
-/// Score `faces` with the model at `path`; the model must be for `character`.
-fn score_model(
-    path: &Path,
-    character: &Character,
-    faces: &[eval::Face],
-) -> Result<Vec<eval::FrameScore>> {
-    let mut net = Landmarks2Weights::load(path)?;
+/// The l2w model at `path`, refused when it was trained for another character.
+fn load_for(path: &Path, character: &Character) -> Result<Landmarks2Weights> {
+    let net = Landmarks2Weights::load(path)?;
     if let Some(h) = net.character_hash() {
         if h != character.hash() {
             bail!(
@@ -90,6 +86,16 @@ fn score_model(
             );
         }
     }
+    Ok(net)
+}
+
+/// Score `faces` with the model at `path`; the model must be for `character`.
+fn score_model(
+    path: &Path,
+    character: &Character,
+    faces: &[eval::Face],
+) -> Result<Vec<eval::FrameScore>> {
+    let mut net = load_for(path, character)?;
     let bar = Progress::new(faces.len() as u64, "faces");
     bar.set_message("similarity".into());
     let mut last = 0;
@@ -118,18 +124,7 @@ fn compare_model(
     faces: &[eval::Face],
     neutral: Neutral,
 ) -> Result<Vec<compare::FrameComparison>> {
-    let mut net = Landmarks2Weights::load(path)?;
-    if let Some(h) = net.character_hash() {
-        if h != character.hash() {
-            bail!(
-                "{} was trained for another character (hash {}), not {} ({}): pass the character it was trained for with --character",
-                path.display(),
-                &h[..h.len().min(12)],
-                character.name,
-                &character.hash()[..12]
-            );
-        }
-    }
+    let mut net = load_for(path, character)?;
     let bar = Progress::new(faces.len() as u64, "faces");
     bar.set_message("network, fit and zero weights".into());
     let mut last = 0;
