@@ -54,7 +54,7 @@ pub struct L2wConfig {
 /// The learning rate of `facereel train l2w` unless told otherwise. §4.2's
 /// 5e-5 (halved every 3 epochs) is for its ResNets; this net is small and
 /// starts from scratch, and at 5e-5 it is still far from converged when the
-/// schedule has taken the rate to nothing (README-net.md has the figures).
+/// schedule has taken the rate to nothing (docs/l2w.md has the figures).
 pub const DEFAULT_LR: f64 = 1e-3;
 
 /// Epochs between halvings of the learning rate. §4.2 halves every 3; from
