@@ -771,9 +771,176 @@ fn real_footage_the_neutral_correction_and_the_fit_read_a_resting_face_as_rest()
         assert!((0.0..=1.0).contains(&v), "{k} {v}");
     }
     assert_eq!(r["comparison"]["neutral"], "actor");
+    // Learnt along each clip, and none: the network's inputs change, the
+    // scale of the figures (each actor's estimated neutral) does not.
+    let on = env.json(&[
+        "eval-retarget",
+        "--all",
+        "--l2w-model",
+        model,
+        "--no-store",
+        "--neutral",
+        "online",
+    ]);
+    let off = env.json(&[
+        "eval-retarget",
+        "--all",
+        "--l2w-model",
+        model,
+        "--no-store",
+        "--neutral",
+        "off",
+    ]);
+    assert_eq!(on["comparison"]["neutral"], "online");
+    let g = |r: &Value, k: &str| r["comparison"]["overall"][k].as_f64().unwrap();
+    assert_eq!(g(&on, "expression_zero"), f("expression_zero"));
+    assert_eq!(g(&off, "expression_zero"), f("expression_zero"));
+    assert!(g(&on, "expression_fit") < f("expression_zero"), "{on}");
+    eprintln!(
+        "network on neutral frames: actor {:.3}, online {:.3}, off {:.3}",
+        f("neutral_mean_net"),
+        g(&on, "neutral_mean_net"),
+        g(&off, "neutral_mean_net")
+    );
+    assert!(
+        f("neutral_mean_net") < g(&off, "neutral_mean_net"),
+        "{o} vs {off}"
+    );
     let table = env.ok(&["eval-retarget", "--all", "--l2w-model", model, "--no-store"]);
     assert!(
         table.contains("per-frame fit") && table.contains("net share"),
         "{table}"
     );
+}
+
+#[test]
+fn real_footage_a_neutral_set_by_hand_is_stored_shown_and_what_the_weights_measure_from() {
+    // single_face.mp4 (72 frames): a man at rest for about half a second,
+    // then a broad smile to the end. No network: the fit needs no model.
+    let env = Env::new();
+    let s = real("single_face.mp4");
+    env.ok(&[
+        "import",
+        s.to_str().unwrap(),
+        "--actor",
+        "bo",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    env.ok(&["decode", "--workers", "2"]);
+    let shown = env.json(&["actor", "neutral", "bo"]);
+    assert_eq!(shown["stored"], false, "{shown}");
+    assert_eq!(shown["faces"], 72, "{shown}");
+    assert_eq!(shown["points"].as_array().unwrap().len(), 68);
+    let smile = |frames: std::ops::Range<u64>| -> f64 {
+        let rows: Vec<Value> = env
+            .ok(&["retarget", "1", "--ema", "1", "--solver", "fit"])
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        mean_weight(&rows, frames.start, frames.end, Some("mouthSmile"))
+    };
+    let (rest_est, smile_est) = (smile(0..15), smile(40..72));
+
+    // A frame at rest, set by hand: the smile is still read as a smile.
+    env.ok(&["actor", "neutral", "bo", "--clip", "1", "--frame", "5"]);
+    let shown = env.json(&["actor", "neutral", "bo"]);
+    assert_eq!(
+        (&shown["stored"], &shown["method"], &shown["frame"]),
+        (&Value::Bool(true), &Value::from("frame"), &Value::from(5)),
+        "{shown}"
+    );
+    assert!(shown["from_estimate"].as_f64().unwrap() < 2.0, "{shown}");
+    let (rest_5, smile_5) = (smile(0..15), smile(40..72));
+    eprintln!(
+        "fit mouthSmile: estimate rest {rest_est:.3} smile {smile_est:.3}; frame 5 rest {rest_5:.3} smile {smile_5:.3}"
+    );
+    assert!(smile_5 > rest_5 + 0.3, "{smile_5} vs {rest_5}");
+
+    // A smiling frame as the neutral: the smile is the rest now, so the
+    // weights are measured from the stored neutral, not the estimate.
+    env.ok(&["actor", "neutral", "bo", "--clip", "1", "--frame", "60"]);
+    let smile_60 = smile(40..72);
+    eprintln!("fit mouthSmile with frame 60 as the neutral: smile {smile_60:.3}");
+    assert!(smile_60 < 0.5 * smile_5, "{smile_60} vs {smile_5}");
+
+    // The TUI player measures from the same stored neutral, says so, and
+    // draws it: green marks where the face would be at rest.
+    let models = facereel::tui::TrackModels {
+        solver: facereel::l2w::solver::Solver::Fit,
+        ..Default::default()
+    };
+    let mut d = facereel::tui::Driver::open_with(
+        &env.db(),
+        ratatui_image::picker::Picker::halfblocks(),
+        false,
+        Vec::new(),
+        models,
+    )
+    .unwrap();
+    use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};
+    for k in [KeyCode::Char('2'), KeyCode::Enter] {
+        d.dispatch(facereel::tui::update::Msg::Key(KeyEvent::new(
+            k,
+            KeyModifiers::NONE,
+        )));
+    }
+    let track = d.app.player.as_ref().unwrap().track.clone().unwrap();
+    let said = track.neutral.clone().unwrap();
+    assert!(
+        said.contains("bo, stored") && said.contains("fit"),
+        "{said}"
+    );
+    let tui_smile = track.frames[40..72]
+        .iter()
+        .map(|f| f.weights["mouthSmileLeft"] as f64)
+        .sum::<f64>()
+        / 32.0;
+    assert!(tui_smile < 0.5 * smile_5, "{tui_smile} vs {smile_5}");
+    let cat = facereel::catalog::Catalog::open_read(&env.db()).unwrap();
+    let faces = facereel::tui::worker::clip_faces(&cat, 1).unwrap();
+    let mut p = facereel::tui::worker::Pictures::open(&cat, 1, faces).unwrap();
+    let green = |img: &image::RgbImage| img.pixels().filter(|q| q.0 == [60, 230, 60]).count();
+    let before = green(&p.render(20, (320, 180)).unwrap());
+    p.set_rest(
+        facereel::tui::worker::rest_of(&cat, 1, facereel::l2w::solver::Neutral::Actor).unwrap(),
+    );
+    let after = green(&p.render(20, (320, 180)).unwrap());
+    assert!(after >= 40 && before == 0, "{before} -> {after}");
+    drop(cat);
+
+    // Bad asks are refused with what to do, and change nothing.
+    for (args, says) in [
+        (vec!["--clip", "1", "--frame", "9999"], "no usable face"),
+        (vec!["--clip", "7"], "clip 7"),
+        (vec!["--frame", "3"], "--clip"),
+        (vec!["--estimate", "--clear"], "cannot be used with"),
+    ] {
+        let mut a = vec!["actor", "neutral", "bo"];
+        a.extend(args.iter());
+        let o = env.run(&a);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(says), "{a:?}: {err}");
+    }
+    let o = env.run(&["actor", "neutral", "ana", "--clip", "1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("is of actor \"bo\""), "{err}");
+    let o = env.run(&["actor", "neutral", "nobody"]);
+    assert!(String::from_utf8_lossy(&o.stderr).contains("actor add nobody"));
+    assert_eq!(env.json(&["actor", "neutral", "bo"])["frame"], 60);
+
+    // A take at rest, a fixed estimate, and back to the estimate.
+    env.ok(&["actor", "neutral", "bo", "--clip", "1"]);
+    assert_eq!(env.json(&["actor", "neutral", "bo"])["method"], "take");
+    env.ok(&["actor", "neutral", "bo", "--estimate"]);
+    let fixed = env.json(&["actor", "neutral", "bo"]);
+    assert_eq!(fixed["method"], "estimate");
+    assert!(fixed["from_estimate"].as_f64().unwrap() < 1e-6, "{fixed}");
+    env.ok(&["actor", "neutral", "bo", "--clear"]);
+    assert_eq!(env.json(&["actor", "neutral", "bo"])["stored"], false);
+    assert!((smile(40..72) - smile_est).abs() < 1e-6);
+    let trail = env.ok(&["audit"]);
+    assert_eq!(trail.matches("actor.neutral:bo").count(), 5, "{trail}");
 }

@@ -9,6 +9,7 @@ mod clips;
 pub mod eval_runs;
 mod export_queries;
 mod frames;
+mod neutrals;
 mod people;
 pub mod schema;
 mod status;
@@ -16,6 +17,7 @@ mod status;
 pub use clips::{AuditRow, Clip, ClipFilter, Exclusion, MediaFile, NewClip, NewOutcome};
 pub use eval_runs::{EvalRun, NewEvalRun, StoredPrediction};
 pub use frames::{FaceSummary, FrameRow, FrameWriter, StoredFace, StoredFrame};
+pub use neutrals::{NeutralMethod, NewNeutral, StoredNeutral};
 pub use people::{Actor, Session};
 pub use status::{Cell, Status};
 

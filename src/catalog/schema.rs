@@ -138,6 +138,22 @@ pub const MIGRATIONS: &[&str] = &[
     ALTER TABLE media_files ADD COLUMN mtime_ns INTEGER;
     ALTER TABLE clips ADD COLUMN claimed_by TEXT;
     "#,
+    // 6: each actor's neutral face, set by hand or fixed from an estimate,
+    // with where it came from. `points` is JSON, 68 [x, y] in the template's
+    // frame (the face stage's alignment of the record's landmarks).
+    r#"
+    CREATE TABLE actor_neutrals (
+        actor_id INTEGER PRIMARY KEY REFERENCES actors(id) ON DELETE CASCADE,
+        points   TEXT NOT NULL,
+        method   TEXT NOT NULL CHECK (method IN ('frame', 'take', 'estimate')),
+        clip_id  INTEGER,
+        frame    INTEGER,
+        faces    INTEGER NOT NULL,
+        source   TEXT NOT NULL,
+        set_by   TEXT NOT NULL,
+        set_at   TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ', 'now'))
+    );
+    "#,
 ];
 
 pub const CURRENT: u32 = MIGRATIONS.len() as u32;

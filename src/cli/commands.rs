@@ -17,7 +17,7 @@ use crate::media;
 /// Exit code when some items of a batch failed and the rest went through.
 pub const EXIT_PARTIAL: i32 = 2;
 
-fn print_json<T: Serialize>(v: &T) -> Result<()> {
+pub(super) fn print_json<T: Serialize>(v: &T) -> Result<()> {
     println!("{}", serde_json::to_string_pretty(v)?);
     Ok(())
 }
@@ -35,11 +35,15 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             special_model,
             l2w_model,
             character,
+            solver,
+            neutral,
         } => {
             let models = crate::tui::TrackModels {
                 blink: blink_model,
                 special: special_model,
                 l2w: l2w_model,
+                solver: crate::l2w::solver::Solver::parse(&solver)?,
+                neutral: crate::l2w::solver::Neutral::parse(&neutral)?,
             };
             let mode = crate::tui::ImageMode::parse(&images)?;
             return crate::tui::run(&db, mode, models, character.as_deref());
@@ -134,30 +138,42 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                 }
             }
         },
-        Command::Actor { cmd } => {
-            let cat = match cmd {
-                ActorCmd::Add { .. } => Catalog::open(&db)?,
-                ActorCmd::List { .. } => Catalog::open_read(&db)?,
-            };
-            match cmd {
-                ActorCmd::Add { name, notes } => {
-                    let id = cat.add_actor(&name, &notes)?;
-                    println!("actor {name} added (id {id})");
-                }
-                ActorCmd::List { json } => {
-                    let actors = cat.actors()?;
-                    if json {
-                        print_json(&actors)?;
-                    } else {
-                        let mut t = Table::new(&["id", "actor", "clips", "notes"]);
-                        for a in actors {
-                            t.row(vec![a.id.to_string(), a.name, a.clips.to_string(), a.notes]);
-                        }
-                        print!("{}", t.render());
+        Command::Actor { cmd } => match cmd {
+            ActorCmd::Add { name, notes } => {
+                let id = Catalog::open(&db)?.add_actor(&name, &notes)?;
+                println!("actor {name} added (id {id})");
+            }
+            ActorCmd::Neutral {
+                actor,
+                clip,
+                frame,
+                estimate,
+                clear,
+                json,
+            } => super::actor_cmd::run(
+                &db,
+                super::actor_cmd::NeutralArgs {
+                    actor,
+                    clip,
+                    frame,
+                    estimate,
+                    clear,
+                    json,
+                },
+            )?,
+            ActorCmd::List { json } => {
+                let actors = Catalog::open_read(&db)?.actors()?;
+                if json {
+                    print_json(&actors)?;
+                } else {
+                    let mut t = Table::new(&["id", "actor", "clips", "notes"]);
+                    for a in actors {
+                        t.row(vec![a.id.to_string(), a.name, a.clips.to_string(), a.notes]);
                     }
+                    print!("{}", t.render());
                 }
             }
-        }
+        },
         Command::Session { cmd } => {
             let cat = match cmd {
                 SessionCmd::Add { .. } => Catalog::open(&db)?,

@@ -5,6 +5,7 @@
 use anyhow::{bail, Result};
 use clap::Args;
 use serde::Serialize;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[cfg(feature = "train")]
@@ -13,6 +14,7 @@ use super::progress::Progress;
 use super::table::Table;
 use crate::catalog::{Catalog, NewEvalRun, StoredPrediction};
 use crate::character::Character;
+use crate::face::TemplatePoint;
 use crate::l2w::compare::{self, Comparison, Neutral};
 use crate::l2w::eval::{self, Summary};
 use crate::l2w::infer::Landmarks2Weights;
@@ -31,9 +33,10 @@ pub struct EvalRetargetArgs {
     /// The character the model drives (default: models/character-default.json).
     #[arg(long)]
     pub character: Option<PathBuf>,
-    /// What the weights are relative to: each actor's neutral (estimated
-    /// from their frames) or none.
-    #[arg(long, default_value = "actor", value_parser = ["actor", "off"])]
+    /// What the weights are relative to: each actor's neutral (the one
+    /// stored with `facereel actor neutral`, else estimated from their
+    /// frames), one learnt along each clip (online), or none.
+    #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
     pub neutral: String,
     /// Do not store the run in the catalog.
     #[arg(long)]
@@ -117,21 +120,47 @@ struct EvalReport {
     comparison: Comparison,
 }
 
+/// The neutrals stored for the actors of `faces` (`facereel actor neutral`).
+pub fn stored_neutrals(
+    cat: &Catalog,
+    faces: &[eval::Face],
+) -> Result<BTreeMap<String, Vec<TemplatePoint>>> {
+    let mut out = BTreeMap::new();
+    let actors: std::collections::BTreeSet<&str> = faces.iter().map(|f| f.actor.as_str()).collect();
+    for actor in actors {
+        if let Some(n) = cat.actor_neutral(actor)? {
+            out.insert(
+                actor.to_string(),
+                n.points.iter().map(|p| TemplatePoint(*p)).collect(),
+            );
+        }
+    }
+    Ok(out)
+}
+
 /// Network, fit and zero weights on `faces`, with a progress bar.
 fn compare_model(
     path: &Path,
     character: &Character,
     faces: &[eval::Face],
     neutral: Neutral,
+    stored: &BTreeMap<String, Vec<TemplatePoint>>,
 ) -> Result<Vec<compare::FrameComparison>> {
     let mut net = load_for(path, character)?;
     let bar = Progress::new(faces.len() as u64, "faces");
     bar.set_message("network, fit and zero weights".into());
     let mut last = 0;
-    let out = compare::compare(Some(&mut net), character, faces, neutral, &mut |n| {
-        bar.inc(n - last);
-        last = n;
-    });
+    let out = compare::compare(
+        Some(&mut net),
+        character,
+        faces,
+        neutral,
+        stored,
+        &mut |n| {
+            bar.inc(n - last);
+            last = n;
+        },
+    );
     bar.finish();
     out
 }
@@ -195,7 +224,8 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     if faces.is_empty() {
         bail!("no usable face records in {}: decode clips with the face stage first (`facereel decode`)", if clips.is_empty() { "the catalog".to_string() } else { format!("clips {clips:?}") });
     }
-    let frames = compare_model(&a.l2w_model, &character, &faces, neutral)?;
+    let stored = stored_neutrals(&cat, &faces)?;
+    let frames = compare_model(&a.l2w_model, &character, &faces, neutral, &stored)?;
     let scores: Vec<eval::FrameScore> = frames
         .iter()
         .map(|f| eval::FrameScore {

@@ -1,6 +1,7 @@
 //! The command line: argument definitions here, handlers in `commands`.
 //! Handlers only parse, call library functions and print.
 
+mod actor_cmd;
 mod character_cmd;
 mod commands;
 mod eval_blink_cmd;
@@ -297,6 +298,15 @@ pub enum Command {
         /// The character the player poses with each frame's weights (default: models/character-default.json).
         #[arg(long)]
         character: Option<PathBuf>,
+        /// The player's expression weights from the network (the --l2w-model)
+        /// or from the per-frame fit, which needs no model.
+        #[arg(long, default_value = "network", value_parser = ["network", "fit"])]
+        solver: String,
+        /// What the expression weights are measured from: the actor's neutral
+        /// (stored with `facereel actor neutral`, else estimated), online
+        /// (learnt along the clip) or off.
+        #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
+        neutral: String,
     },
     /// Export the labelled data set: eye and face crops as PNG, split by actor, with a manifest.
     Export(export_cmd::ExportArgs),
@@ -359,6 +369,27 @@ pub enum ActorCmd {
         notes: String,
     },
     List {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Show or set the actor's neutral face, the rest their expressions are
+    /// measured from (default: an estimate over their takes).
+    Neutral {
+        actor: String,
+        /// A take recorded at rest: the median of its usable faces (or, with
+        /// --frame, that one frame).
+        #[arg(long)]
+        clip: Option<i64>,
+        /// One frame of --clip.
+        #[arg(long, requires = "clip")]
+        frame: Option<u32>,
+        /// Store the estimate over the actor's takes as it is now, so new
+        /// takes do not move it.
+        #[arg(long, conflicts_with_all = ["clip", "clear"])]
+        estimate: bool,
+        /// Forget the stored neutral; the estimate is used again.
+        #[arg(long, conflicts_with = "clip")]
+        clear: bool,
         #[arg(long)]
         json: bool,
     },

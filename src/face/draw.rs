@@ -85,6 +85,15 @@ pub fn overlay_scaled(small: &RgbImage, face: &FaceRecord, scale: f32) -> RgbIma
     img
 }
 
+/// A face at rest drawn as green marks on a picture scaled by `scale` from
+/// the frame: `rest` is in image pixels, where this frame's face would be
+/// were it at rest.
+pub fn rest_scaled(img: &mut RgbImage, rest: &[Point], scale: f32) {
+    for p in rest {
+        dot(img, [p[0] * scale, p[1] * scale], 0, Rgb([60, 230, 60]));
+    }
+}
+
 fn grey_to_rgb(g: &GrayImage) -> RgbImage {
     RgbImage::from_fn(g.width(), g.height(), |x, y| {
         let v = g.get_pixel(x, y)[0];

@@ -16,11 +16,16 @@
 //! - **jitter**: the mean absolute change of a weight from one frame to the
 //!   next of a clip.
 //!
-//! An actor's neutral is `Fitter::neutral_of` over their frames in
-//! the evaluated set. With `Neutral::Actor` both the network and the fit see
-//! the actor's expression carried onto the character's neutral (aligned
-//! landmarks minus the actor's neutral plus the character's); with
-//! `Neutral::Off` they see the landmarks as they are.
+//! The expression similarity and the neutral frames measure from each
+//! actor's neutral estimated over the evaluated frames
+//! (`Fitter::neutral_of`), whatever the solvers are given, so the figures of
+//! every mode are on one scale. What the network and the fit see is the
+//! solvers' own (`l2w::solver`): with `Neutral::Actor` the actor's
+//! expression carried onto the character's neutral (aligned landmarks minus
+//! the actor's neutral plus the character's), the neutral being the one
+//! stored for the actor where given, else the estimate; with
+//! `Neutral::Online` the same from a neutral learnt along each clip; with
+//! `Neutral::Off` the landmarks as they are.
 
 use anyhow::Result;
 use serde::Serialize;
@@ -28,32 +33,14 @@ use std::collections::BTreeMap;
 
 use super::eval::{character_order, Face};
 use super::infer::Landmarks2Weights;
+pub use super::solver::Neutral;
+use super::solver::OnlineNeutral;
 use super::Aligned;
 use crate::character::fit::{mean_sq, Fitter};
 use crate::character::similarity::{aligned, character_landmarks};
 use crate::character::Character;
 use crate::face::align::Template;
 use crate::face::TemplatePoint;
-
-/// What the weights are taken relative to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Neutral {
-    /// The actor's neutral, estimated from their frames.
-    Actor,
-    /// None: the landmarks as they are.
-    Off,
-}
-
-impl Neutral {
-    pub fn parse(s: &str) -> Result<Neutral> {
-        match s {
-            "actor" => Ok(Neutral::Actor),
-            "off" => Ok(Neutral::Off),
-            _ => anyhow::bail!("--neutral {s:?}: use actor or off"),
-        }
-    }
-}
 
 /// The actor's expression carried onto the character: `face - actor + character`.
 pub fn carry(face: &Aligned, actor: &[TemplatePoint], character: &[TemplatePoint]) -> Aligned {
@@ -127,13 +114,15 @@ pub struct Comparison {
 /// The fraction of each actor's frames counted as their neutral frames.
 pub const NEUTRAL_FRACTION: f64 = 0.1;
 
-/// Score `faces` three ways; `net` is optional (the fit and zero weights
-/// need no model).
+/// Score `faces` (in clip and frame order) three ways; `net` is optional
+/// (the fit and zero weights need no model). `stored` holds the neutrals
+/// stored in the catalog, by actor, in the network's frame.
 pub fn compare(
     mut net: Option<&mut Landmarks2Weights>,
     character: &Character,
     faces: &[Face],
     neutral: Neutral,
+    stored: &BTreeMap<String, Vec<TemplatePoint>>,
     progress: &mut dyn FnMut(u64),
 ) -> Result<Vec<FrameComparison>> {
     let template = Template::default_template()?;
@@ -168,6 +157,27 @@ pub fn compare(
         .iter()
         .filter_map(|(k, v)| fitter.neutral_of(v).map(|n| (*k, n)))
         .collect();
+    // What each face's solvers measure from.
+    let mut online: Option<(i64, OnlineNeutral)> = None;
+    let mut given: Vec<Option<Vec<TemplatePoint>>> = Vec::with_capacity(faces.len());
+    for f in faces {
+        given.push(match neutral {
+            Neutral::Off => None,
+            Neutral::Actor => stored
+                .get(&f.actor)
+                .or_else(|| net_neutrals.get(f.actor.as_str()))
+                .cloned(),
+            Neutral::Online => {
+                if online.as_ref().is_none_or(|(c, _)| *c != f.clip) {
+                    online = Some((f.clip, OnlineNeutral::default()));
+                }
+                let a = super::aligned_landmarks(&f.record)?;
+                online
+                    .as_mut()
+                    .and_then(|(_, o)| o.push(&a, &fitter).map(|n| n.to_vec()))
+            }
+        });
+    }
     // Each actor's frames nearest their neutral.
     let mut near: BTreeMap<&str, f64> = BTreeMap::new();
     for (actor, frames) in &actor_frames {
@@ -184,11 +194,12 @@ pub fn compare(
         let base = chunk_i * 64;
         let inputs: Vec<Aligned> = chunk
             .iter()
-            .map(|f| {
+            .enumerate()
+            .map(|(i, f)| {
                 let a = super::aligned_landmarks(&f.record)?;
-                Ok(match (neutral, net_neutrals.get(f.actor.as_str())) {
-                    (Neutral::Actor, Some(n)) => carry(&a, n, &zero_aligned),
-                    _ => a,
+                Ok(match &given[base + i] {
+                    Some(n) => carry(&a, n, &zero_aligned),
+                    None => a,
                 })
             })
             .collect::<Result<_>>()?;
@@ -199,11 +210,7 @@ pub fn compare(
         for (i, f) in chunk.iter().enumerate() {
             let own = &face_aligned[base + i];
             let own_neutral = neutrals.get(f.actor.as_str());
-            let reference = match neutral {
-                Neutral::Actor => own_neutral.map(|v| v.as_slice()),
-                Neutral::Off => None,
-            };
-            let fit_w = fitter.fit(&f.record.landmarks, &template, reference)?;
+            let fit_w = fitter.fit(&f.record.landmarks, &template, given[base + i].as_deref())?;
             let score = |w: &[f32]| -> Result<Scores> {
                 let posed = aligned(&character_landmarks(character, w)?, &template)?;
                 let similarity = mean_sq(own, &posed);

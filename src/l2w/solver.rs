@@ -34,13 +34,21 @@ use crate::face::record::{flags, FaceRecord};
 use crate::face::TemplatePoint;
 
 /// Which solver turns landmarks into weights.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Solver {
+    #[default]
     Network,
     Fit,
 }
 
 impl Solver {
+    pub fn name(self) -> &'static str {
+        match self {
+            Solver::Network => "network",
+            Solver::Fit => "fit",
+        }
+    }
+
     pub fn parse(s: &str) -> Result<Solver> {
         match s {
             "network" => Ok(Solver::Network),
@@ -51,8 +59,10 @@ impl Solver {
 }
 
 /// Where the neutral the weights are relative to comes from.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Neutral {
+    #[default]
     Actor,
     Online,
     Off,
@@ -119,11 +129,41 @@ pub struct ActorNeutral {
     pub source: String,
     /// Faces it was estimated from.
     pub faces: usize,
+    /// Stored in the catalog (set by hand or fixed), rather than estimated now.
+    pub stored: bool,
 }
 
-/// The neutral of `actor` over every usable face (inside the trim, not
-/// excluded, neither a poor fit nor at the border) of their decoded clips.
-pub fn catalog_neutral(
+/// The usable faces (inside the trim, not excluded, neither a poor fit nor
+/// at the border) of one decoded clip, by frame, aligned as the network
+/// reads them.
+pub fn usable_faces(
+    cat: &crate::catalog::Catalog,
+    clip: i64,
+) -> Result<Vec<(u32, Vec<TemplatePoint>)>> {
+    let usable: std::collections::BTreeSet<u32> = cat
+        .frames(clip, 0, u32::MAX)?
+        .iter()
+        .filter(|f| f.in_trim && !f.excluded)
+        .map(|f| f.idx)
+        .collect();
+    let mut out = Vec::new();
+    for f in cat.faces(clip, 0, u32::MAX)? {
+        let Some(r) = f.record.filter(|_| f.found) else {
+            continue;
+        };
+        if !usable.contains(&f.idx) || r.flags & (flags::POOR_FIT | flags::AT_BORDER) != 0 {
+            continue;
+        }
+        if let Ok(a) = aligned_landmarks(&r) {
+            out.push((f.idx, a.iter().map(|p| TemplatePoint(*p)).collect()));
+        }
+    }
+    Ok(out)
+}
+
+/// The estimate of `actor`'s neutral over every usable face of their
+/// decoded clips (`Fitter::neutral_of`); `None` without faces.
+pub fn estimated_neutral(
     cat: &crate::catalog::Catalog,
     actor: &str,
     fitter: &Fitter,
@@ -136,34 +176,60 @@ pub fn catalog_neutral(
     let mut frames = Vec::new();
     let mut used = 0;
     for c in &clips {
-        let usable: std::collections::BTreeSet<u32> = cat
-            .frames(c.id, 0, u32::MAX)?
-            .iter()
-            .filter(|f| f.in_trim && !f.excluded)
-            .map(|f| f.idx)
-            .collect();
-        let before = frames.len();
-        for f in cat.faces(c.id, 0, u32::MAX)? {
-            let Some(r) = f.record.filter(|_| f.found) else {
-                continue;
-            };
-            if !usable.contains(&f.idx) || r.flags & (flags::POOR_FIT | flags::AT_BORDER) != 0 {
-                continue;
-            }
-            if let Ok(a) = aligned_landmarks(&r) {
-                frames.push(a.iter().map(|p| TemplatePoint(*p)).collect::<Vec<_>>());
-            }
-        }
-        used += usize::from(frames.len() > before);
+        let faces = usable_faces(cat, c.id)?;
+        used += usize::from(!faces.is_empty());
+        frames.extend(faces.into_iter().map(|(_, f)| f));
     }
     Ok(fitter.neutral_of(&frames).map(|points| ActorNeutral {
         points,
         faces: frames.len(),
         source: format!(
-            "median of the least expressive quarter of {} faces in {used} clip(s) of {actor}",
+            "estimate: median of the least expressive quarter of {} faces in {used} clip(s) of {actor}",
             frames.len()
         ),
+        stored: false,
     }))
+}
+
+/// `actor`'s neutral: the one stored in the catalog (`facereel actor
+/// neutral`), else the estimate over their takes.
+pub fn catalog_neutral(
+    cat: &crate::catalog::Catalog,
+    actor: &str,
+    fitter: &Fitter,
+) -> Result<Option<ActorNeutral>> {
+    if let Some(s) = cat.actor_neutral(actor)? {
+        return Ok(Some(ActorNeutral {
+            points: s.points.iter().map(|p| TemplatePoint(*p)).collect(),
+            source: format!("{} (set by {} at {})", s.source, s.set_by, s.set_at),
+            faces: s.faces as usize,
+            stored: true,
+        }));
+    }
+    estimated_neutral(cat, actor, fitter)
+}
+
+/// The per-point median of shapes (a take at rest has no expression to
+/// leave out, so every frame counts).
+pub fn median_of(frames: &[Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
+    let n = frames.first()?.len();
+    if frames.iter().any(|f| f.len() != n) {
+        return None;
+    }
+    let median = |mut v: Vec<f32>| {
+        v.sort_by(f32::total_cmp);
+        v[v.len() / 2]
+    };
+    Some(
+        (0..n)
+            .map(|k| {
+                TemplatePoint([
+                    median(frames.iter().map(|f| f[k].0[0]).collect()),
+                    median(frames.iter().map(|f| f[k].0[1]).collect()),
+                ])
+            })
+            .collect(),
+    )
 }
 
 /// Face records in, weights by target name out.
@@ -211,6 +277,10 @@ impl ExpressionSolver {
 
     pub fn mode(&self) -> Neutral {
         self.mode
+    }
+
+    pub fn solver(&self) -> Solver {
+        self.solver
     }
 
     /// Where the neutral in use comes from, in words.

@@ -368,7 +368,9 @@ fn inline(
             } => {
                 if pictures.as_ref().map(|p| p.clip) != Some(clip) {
                     let faces = worker::clip_faces(cat, clip)?;
-                    *pictures = Some(Pictures::open(cat, clip, faces)?);
+                    let mut p = Pictures::open(cat, clip, faces)?;
+                    p.set_rest(worker::rest_of(cat, clip, models.neutral)?);
+                    *pictures = Some(p);
                 }
                 let p = pictures
                     .as_mut()

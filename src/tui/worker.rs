@@ -14,6 +14,7 @@ use super::state::{Look, Track};
 use crate::catalog::Catalog;
 use crate::face::draw;
 use crate::face::record::FaceRecord;
+use crate::face::TemplatePoint;
 use crate::l2w::infer::Landmarks2Weights;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::media::{PtsReader, RgbConverter};
@@ -65,13 +66,17 @@ pub struct TrackModels {
     pub blink: Option<PathBuf>,
     pub special: Option<PathBuf>,
     pub l2w: Option<PathBuf>,
+    /// The network (needs `l2w`) or the per-frame fit (needs no model).
+    pub solver: Solver,
+    /// What the expression weights are measured from.
+    pub neutral: Neutral,
 }
 
 /// The player's models, loaded once and kept for every clip opened.
 pub struct LoadedModels {
     classifiers: Option<Classifiers>,
-    /// The network, measured from each clip's actor's neutral, as
-    /// `facereel retarget` does by default.
+    /// The network or the fit, measured from the neutral `TrackModels`
+    /// names, as `facereel retarget` does.
     l2w: Option<ExpressionSolver>,
     /// ARKit's names: the l2w targets the player shows.
     keep: std::collections::BTreeSet<String>,
@@ -87,20 +92,23 @@ impl LoadedModels {
         } else {
             None
         };
-        let l2w = models
+        let net = models
             .l2w
             .as_deref()
             .map(|p| {
-                let net = Landmarks2Weights::load(p)
-                    .with_context(|| format!("--l2w-model {}", p.display()))?;
-                ExpressionSolver::new(
-                    Some(net),
-                    &crate::character::Character::default_character()?,
-                    Solver::Network,
-                    Neutral::Actor,
-                )
+                Landmarks2Weights::load(p).with_context(|| format!("--l2w-model {}", p.display()))
             })
             .transpose()?;
+        let l2w = if net.is_some() || models.solver == Solver::Fit {
+            Some(ExpressionSolver::new(
+                net,
+                &crate::character::Character::default_character()?,
+                models.solver,
+                models.neutral,
+            )?)
+        } else {
+            None
+        };
         let keep = crate::retarget::BlendshapeSet::arkit52()?
             .blendshapes
             .into_iter()
@@ -129,11 +137,17 @@ pub fn track(
     let mut neutral = None;
     if let Some(solver) = models.l2w.as_mut() {
         let actor = cat.clip(clip)?.actor;
-        let n = catalog_neutral(cat, &actor, solver.fitter())?;
-        neutral = Some(match &n {
-            Some(a) => format!("{} ({} faces)", actor, a.faces),
-            None => "online (no catalogued face of the actor)".to_string(),
-        });
+        let n = match solver.mode() {
+            Neutral::Actor => catalog_neutral(cat, &actor, solver.fitter())?,
+            _ => None,
+        };
+        let what = match (solver.mode(), &n) {
+            (Neutral::Off, _) => "off".to_string(),
+            (Neutral::Actor, Some(a)) if a.stored => format!("{actor}, stored"),
+            (Neutral::Actor, Some(a)) => format!("{actor}, estimated from {} faces", a.faces),
+            _ => "online, from the clip's first seconds".to_string(),
+        };
+        neutral = Some(format!("{what} · {}", solver.solver().name()));
         solver.start(n);
     }
     let mut frames = Vec::with_capacity(faces.len());
@@ -187,6 +201,21 @@ pub fn loaded<'a>(
         .ok_or_else(|| anyhow::anyhow!("internal: models not loaded"))
 }
 
+/// The neutral the player draws for `clip` with the marks: the actor's,
+/// where the weights are measured from it.
+pub fn rest_of(cat: &Catalog, clip: i64, mode: Neutral) -> Result<Option<Vec<TemplatePoint>>> {
+    if mode != Neutral::Actor {
+        return Ok(None);
+    }
+    let actor = cat.clip(clip)?.actor;
+    let character = crate::character::Character::default_character()?;
+    let fitter = crate::character::fit::Fitter::new(
+        &character,
+        &crate::face::align::Template::default_template()?,
+    )?;
+    Ok(catalog_neutral(cat, &actor, &fitter)?.map(|n| n.points))
+}
+
 /// Pictures kept before the one asked for: a jump decodes from the keyframe
 /// anyway, so the second before it is kept and stepping back costs nothing.
 const KEEP_BEFORE: u32 = 30;
@@ -211,6 +240,9 @@ pub struct Pictures {
     face_region: Option<[f32; 4]>,
     /// Fitted pictures (without marks) and their scale, by frame and size.
     cache: HashMap<(u32, (u32, u32)), (RgbImage, f32)>,
+    /// The actor's neutral (template frame), drawn with the marks where
+    /// each frame's face would be at rest.
+    rest: Option<Vec<TemplatePoint>>,
 }
 
 impl Pictures {
@@ -244,7 +276,28 @@ impl Pictures {
             size: file.probe.display_size(),
             face_region,
             cache: HashMap::new(),
+            rest: None,
         })
+    }
+
+    /// Draw `rest` (the neutral the weights are measured from, in the
+    /// template's frame) with the marks.
+    pub fn set_rest(&mut self, rest: Option<Vec<TemplatePoint>>) {
+        self.rest = rest;
+    }
+
+    /// The marks of frame `idx` on a picture scaled by `scale`.
+    fn marked(&self, img: &RgbImage, idx: u32, scale: f32) -> RgbImage {
+        let Some(face) = self.faces.get(idx as usize).and_then(|f| f.as_ref()) else {
+            return img.clone();
+        };
+        let mut out = draw::overlay_scaled(img, face, scale);
+        if let Some(rest) = &self.rest {
+            let pts: Vec<crate::face::Point> =
+                rest.iter().map(|p| face.transform.invert(*p)).collect();
+            draw::rest_scaled(&mut out, &pts, scale);
+        }
+        out
     }
 
     /// The frame as the player shows it: whole or zoomed to the face, with
@@ -268,12 +321,10 @@ impl Pictures {
             ((self.size.1 as f32 * s).ceil() as u32).max(1),
         );
         let (frame, scale) = self.fitted(idx, big)?;
-        let frame = match (
-            look.dots,
-            self.faces.get(idx as usize).and_then(|f| f.as_ref()),
-        ) {
-            (true, Some(face)) => draw::overlay_scaled(&frame, face, scale),
-            _ => frame,
+        let frame = if look.dots {
+            self.marked(&frame, idx, scale)
+        } else {
+            frame
         };
         let cx = ((x0 * scale).floor().max(0.0) as u32).min(frame.width().saturating_sub(1));
         let cy = ((y0 * scale).floor().max(0.0) as u32).min(frame.height().saturating_sub(1));
@@ -305,12 +356,7 @@ impl Pictures {
     /// The frame fitted into `px` (keeping its shape), with its face drawn on it.
     pub fn render(&mut self, idx: u32, px: (u32, u32)) -> Result<RgbImage> {
         let (small, scale) = self.fitted(idx, px)?;
-        Ok(
-            match self.faces.get(idx as usize).and_then(|f| f.as_ref()) {
-                Some(face) => draw::overlay_scaled(&small, face, scale),
-                None => small,
-            },
-        )
+        Ok(self.marked(&small, idx, scale))
     }
 
     fn fitted(&mut self, idx: u32, px: (u32, u32)) -> Result<(RgbImage, f32)> {
@@ -475,7 +521,9 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                                 Some((c, f)) if c == clip => f,
                                 _ => clip_faces(cat, clip)?,
                             };
-                            pictures = Some(Pictures::open(cat, clip, f.clone())?);
+                            let mut p = Pictures::open(cat, clip, f.clone())?;
+                            p.set_rest(rest_of(cat, clip, models.neutral)?);
+                            pictures = Some(p);
                             faces = Some((clip, f));
                         }
                         let image = match pictures.as_mut() {
