@@ -9,6 +9,7 @@ use crate::catalog::{Catalog, ClipFilter};
 use crate::character::Character;
 use crate::face::record::flags;
 use crate::l2w::aligned_landmarks;
+use crate::synth::identity::{default_identities, Identities, MeasuredActor};
 use crate::synth::{jitter, write, Camera, Generator, Noise, PoseSource};
 
 #[derive(Args, Debug)]
@@ -32,6 +33,12 @@ pub struct SynthArgs {
     /// frame-to-frame jitter), else 0.01.
     #[arg(long)]
     pub noise_nme: Option<f64>,
+    /// Synthetic identities (the character's neutral reshaped as people's
+    /// differ, seen through the run-time neutral correction): auto (spreads
+    /// measured on the catalog's actors if it has faces, else the default),
+    /// catalog (require them), default, or off (the character's own face).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "catalog", "default", "off"])]
+    pub identities: String,
     /// Replace a non-empty --out, once the new set is complete.
     #[arg(long)]
     pub force: bool,
@@ -140,6 +147,81 @@ fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, St
     })
 }
 
+/// Takes of an actor with fewer usable faces than this give no per-take
+/// neutral (too few for the estimate's least expressive quarter).
+const MIN_TAKE_FACES: usize = 30;
+
+/// Every actor's neutral (stored or estimated) and those of their takes.
+fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>> {
+    use crate::l2w::solver::{catalog_neutral, usable_faces};
+    let cat = Catalog::open_read(db)?;
+    let fitter = crate::character::fit::Fitter::new(
+        character,
+        &crate::face::align::Template::default_template()?,
+    )?;
+    let mut out = Vec::new();
+    for actor in cat.actors()? {
+        let Some(n) = catalog_neutral(&cat, &actor.name, &fitter)? else {
+            continue;
+        };
+        let mut per_clip = Vec::new();
+        for c in cat.clips(&ClipFilter {
+            actor: Some(actor.name.clone()),
+            status: Some("decoded".into()),
+            ..Default::default()
+        })? {
+            let faces: Vec<_> = usable_faces(&cat, c.id)?
+                .into_iter()
+                .map(|(_, f)| f)
+                .collect();
+            if faces.len() >= MIN_TAKE_FACES {
+                per_clip.extend(fitter.neutral_of(&faces));
+            }
+        }
+        out.push(MeasuredActor {
+            neutral: n.points,
+            per_clip,
+        });
+    }
+    Ok(out)
+}
+
+/// The identities to draw, from `--identities`.
+fn identities_for(db: &Path, mode: &str, character: &Character) -> Result<Option<Identities>> {
+    if mode == "off" {
+        return Ok(None);
+    }
+    if mode == "default" {
+        return Ok(Some(default_identities()));
+    }
+    let measured = if db.exists() {
+        let n = character.blendshapes.len();
+        let neutral = crate::character::similarity::aligned(
+            &crate::character::similarity::character_landmarks(character, &vec![0.0; n])?,
+            &crate::face::align::Template::default_template()?,
+        )?;
+        Identities::measure(&catalog_actors(db, character)?, &neutral)?
+    } else {
+        None
+    };
+    match measured {
+        Some(m) => {
+            m.check().map_err(|e| {
+                e.context(format!(
+                    "the neutrals of the actors in {} do not look like faces; check their face                      records (`facereel actor neutral ACTOR`), or use --identities default",
+                    db.display()
+                ))
+            })?;
+            Ok(Some(m))
+        }
+        None if mode == "catalog" => bail!(
+            "the catalog {} has no actor with usable faces to measure identities on: decode              clips with the face stage (`facereel decode`), or use --identities default",
+            db.display()
+        ),
+        None => Ok(Some(default_identities())),
+    }
+}
+
 pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
     let character = match &a.character {
         Some(p) => Character::load(p)?,
@@ -176,14 +258,17 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         }
     };
     let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
-    let gen = Generator::new(character, poses, Camera::default(), noise)?;
+    let identities = identities_for(db, &a.identities, &character)?;
+    let gen =
+        Generator::new(character, poses, Camera::default(), noise)?.with_identities(identities)?;
     eprintln!(
-        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} ({noise_from}), into {}",
+        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} ({noise_from}), identities: {}, into {}",
         a.samples,
         gen.character.name,
         gen.character.blendshapes.len(),
         a.seed,
         gen.noise.nme,
+        gen.identities.as_ref().map_or("off (the character's own face)", |i| i.from.as_str()),
         a.out.display()
     );
     let progress = Progress::new(a.samples, "samples");

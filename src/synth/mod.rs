@@ -17,8 +17,13 @@
 //! 4. noise ([`Noise`]): per landmark, isotropic Gaussian in image pixels
 //!    with a per-region scale, so that the mean point error is `nme` times
 //!    the outer-eye-corner distance (NME, the 300-W measure);
-//! 5. alignment: `Similarity::fit` onto `models/template68.json`.
+//! 5. alignment: `Similarity::fit` onto `models/template68.json`;
+//! 6. with identities ([`identity`]), the character's neutral is first
+//!    reshaped into a person's, and what is written is what the solvers give
+//!    the network at run time: the aligned points minus that person's
+//!    estimated neutral plus the character's.
 
+pub mod identity;
 pub mod jitter;
 pub mod rng;
 pub mod write;
@@ -30,6 +35,9 @@ use crate::character::{Character, P3};
 use crate::face::align::{Similarity, Template};
 use crate::face::Point;
 use rng::Rng;
+
+/// Mixed into the seed for the identities' random stream.
+const IDENTITY_STREAM: u64 = 0x1DE7_1713_5EED_0001;
 
 /// The most targets one sample has on (paper §3.3.2).
 pub const MAX_ACTIVE: usize = 5;
@@ -171,6 +179,11 @@ pub struct Generator {
     pub pose_gain: [f64; 3],
     allowed: Vec<Vec<bool>>,
     sigmas: Vec<f64>,
+    /// Identities to draw each sample's face from, if any.
+    pub identities: Option<identity::Identities>,
+    /// The character's neutral, frontal and aligned: what the solvers add
+    /// back after taking an actor's neutral away.
+    character_aligned: Vec<crate::face::TemplatePoint>,
 }
 
 /// One synthetic sample.
@@ -253,9 +266,55 @@ impl Generator {
             pose_gain: [1.0; 3],
             allowed,
             sigmas,
+            identities: None,
+            character_aligned: Vec::new(),
         };
         g.pose_gain = g.measure_pose_gain()?;
+        let n = g.character.blendshapes.len();
+        g.character_aligned = crate::character::similarity::aligned(
+            &crate::character::similarity::character_landmarks(&g.character, &vec![0.0; n])?,
+            &g.template,
+        )?;
         Ok(g)
+    }
+
+    /// Draw every sample's face from `identities` (checked first).
+    pub fn with_identities(
+        mut self,
+        identities: Option<identity::Identities>,
+    ) -> Result<Generator> {
+        if let Some(i) = &identities {
+            i.check()?;
+        }
+        self.identities = identities;
+        Ok(self)
+    }
+
+    /// A template-frame offset as a change of the character's 3-D points
+    /// (x left of the face, y up; depth unchanged).
+    fn to_character(&self, offsets: &[[f64; 2]]) -> Result<Vec<P3>> {
+        let n = self.character.blendshapes.len();
+        let zero =
+            crate::character::similarity::character_landmarks(&self.character, &vec![0.0; n])?;
+        let s = Similarity::fit(&zero, &self.template.points())?;
+        let d = s.a * s.a + s.b * s.b;
+        Ok(offsets
+            .iter()
+            .map(|o| {
+                let (x, y) = (
+                    (s.a * o[0] + s.b * o[1]) / d,
+                    (-s.b * o[0] + s.a * o[1]) / d,
+                );
+                [x as f32, -y as f32, 0.0]
+            })
+            .collect())
+    }
+
+    /// The footage's mean head pose, at which an actor's neutral is seen.
+    fn rest_pose(&self) -> [f32; 3] {
+        match &self.poses {
+            PoseSource::Catalog { mean, .. } | PoseSource::Default { mean, .. } => *mean,
+        }
     }
 
     /// The face stage reads head pose against its own 3-D mean face
@@ -353,7 +412,22 @@ impl Generator {
             (rng.unit() - 0.5) * cam.spread * size as f64 * z / cam.focal_px
         };
         let t = [off(cam.width, &mut rng), off(cam.height, &mut rng), z];
-        let points = self.character.pose(&weights)?;
+        let mut points = self.character.pose(&weights)?;
+        // The identity draws from its own stream, so a set without
+        // identities is the same as before they existed.
+        let person = match &self.identities {
+            Some(ids) => {
+                let mut irng = Rng::for_sample(seed ^ IDENTITY_STREAM, index);
+                let (offsets, error) = ids.draw(&self.character_aligned, &mut irng);
+                let shift = self.to_character(&offsets)?;
+                for (p, d) in points.iter_mut().zip(&shift) {
+                    p[0] += d[0];
+                    p[1] += d[1];
+                }
+                Some((shift, error))
+            }
+            None => None,
+        };
         let mut image = self.project(&points, put, t);
         let iod = {
             let (a, b) = (image[36], image[45]);
@@ -365,7 +439,29 @@ impl Generator {
         }
         let tpl = self.template.points();
         let sim = Similarity::fit(&image, &tpl)?;
-        let aligned = image.iter().map(|p| sim.apply(*p).0).collect();
+        let mut aligned: Vec<[f32; 2]> = image.iter().map(|p| sim.apply(*p).0).collect();
+        if let Some((shift, error)) = person {
+            // The person's neutral as the tool estimates it: at rest, at the
+            // footage's mean pose, straight ahead, with the estimate's error.
+            let rest: Vec<P3> = self
+                .character
+                .neutral
+                .iter()
+                .zip(&shift)
+                .map(|(p, d)| [p[0] + d[0], p[1] + d[1], p[2]])
+                .collect();
+            let rp = self.rest_pose();
+            let put_rest = [0, 1, 2].map(|k| (rp[k] as f64 / self.pose_gain[k]) as f32);
+            let mid = (cam.distance_mm[0] + cam.distance_mm[1]) / 2.0;
+            let seen = self.project(&rest, put_rest, [0.0, 0.0, mid]);
+            let rs = Similarity::fit(&seen, &tpl)?;
+            for (k, a) in aligned.iter_mut().enumerate() {
+                let n = rs.apply(seen[k]).0;
+                let c = self.character_aligned[k].0;
+                a[0] += c[0] - (n[0] + error[k][0] as f32);
+                a[1] += c[1] - (n[1] + error[k][1] as f32);
+            }
+        }
         Ok(Sample {
             weights,
             pose,

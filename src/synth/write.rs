@@ -285,6 +285,14 @@ fn write_into(
             },
         },
         "alignment": "least-squares similarity (face::align::Similarity::fit) of the noisy image points onto the template, as for real landmarks",
+        "identity": match &gen.identities {
+            Some(i) => serde_json::json!({
+                "kind": "drawn",
+                "model": "per sample, the character's neutral reshaped per region (scale along x and y about the region's centre, a shift) and per point, Gaussian with these RMS spreads (template px; log scale); landmarks.f32 holds the aligned points minus the person's neutral (at rest, at the mean head pose, plus the estimate's error) plus the character's, as the solvers give the network",
+                "spreads": i,
+            }),
+            None => serde_json::json!({"kind": "off", "model": "the character's own face; landmarks.f32 holds the aligned points"}),
+        },
         "files": {
             "landmarks": files[0],
             "weights": files[1],
