@@ -147,11 +147,13 @@ fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, St
     })
 }
 
-/// Takes of an actor with fewer usable faces than this give no per-take
-/// neutral (too few for the estimate's least expressive quarter).
-const MIN_TAKE_FACES: usize = 30;
+/// Faces in one stretch of the split that measures the neutral estimate's
+/// error (a second at 30 fps), and the fewest faces an actor needs for it.
+const SPLIT_RUN: usize = 30;
+const SPLIT_MIN_FACES: usize = 120;
 
-/// Every actor's neutral (stored or estimated) and those of their takes.
+/// Every actor's neutral (stored or estimated) and two estimates from
+/// alternate seconds of their faces.
 fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>> {
     use crate::l2w::solver::{catalog_neutral, usable_faces};
     let cat = Catalog::open_read(db)?;
@@ -164,23 +166,26 @@ fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>
         let Some(n) = catalog_neutral(&cat, &actor.name, &fitter)? else {
             continue;
         };
-        let mut per_clip = Vec::new();
+        let mut faces = Vec::new();
         for c in cat.clips(&ClipFilter {
             actor: Some(actor.name.clone()),
             status: Some("decoded".into()),
             ..Default::default()
         })? {
-            let faces: Vec<_> = usable_faces(&cat, c.id)?
-                .into_iter()
-                .map(|(_, f)| f)
-                .collect();
-            if faces.len() >= MIN_TAKE_FACES {
-                per_clip.extend(fitter.neutral_of(&faces));
-            }
+            faces.extend(usable_faces(&cat, c.id)?.into_iter().map(|(_, f)| f));
         }
+        let halves = (faces.len() >= SPLIT_MIN_FACES)
+            .then(|| {
+                let (mut a, mut b) = (Vec::new(), Vec::new());
+                for (k, run) in faces.chunks(SPLIT_RUN).enumerate() {
+                    if k % 2 == 0 { &mut a } else { &mut b }.extend_from_slice(run);
+                }
+                fitter.neutral_of(&a).zip(fitter.neutral_of(&b))
+            })
+            .flatten();
         out.push(MeasuredActor {
             neutral: n.points,
-            per_clip,
+            halves,
         });
     }
     Ok(out)

@@ -17,8 +17,8 @@
 //!    expression's deltas are the character's, added to the identity);
 //! 3. estimates the identity's neutral as the tool would: the identity at
 //!    rest, seen at the footage's mean head pose, aligned, plus the
-//!    estimate's own error (per point, the spread between the neutrals of
-//!    one actor's different takes);
+//!    estimate's own error (per point, measured by estimating an actor's
+//!    neutral twice, from alternate seconds of their footage);
 //! 4. gives the network the sample minus that neutral plus the character's.
 //!
 //! Spreads are RMS over actors, not standard deviations: the character is
@@ -66,16 +66,18 @@ pub struct Identities {
     pub from: String,
 }
 
-/// One actor's neutrals as measured on the catalog: over all their takes,
-/// and per take with enough faces.
+/// One actor's neutrals as measured on the catalog: over all their faces,
+/// and twice more, each from every other second of their footage (where
+/// there is enough of it), which tells the estimate's own error.
 #[derive(Clone, Debug)]
 pub struct MeasuredActor {
     pub neutral: Vec<TemplatePoint>,
-    pub per_clip: Vec<Vec<TemplatePoint>>,
+    pub halves: Option<(Vec<TemplatePoint>, Vec<TemplatePoint>)>,
 }
 
 /// Spreads without footage: what [`Identities::measure`] gives on the
-/// sample catalog's two people (py-feat's clips), rounded up.
+/// sample catalog's two people (py-feat's clips), rounded, the two sides
+/// of the face averaged.
 pub fn default_identities() -> Identities {
     let r = |name: &str, s: [f64; 2], t: [f64; 2]| RegionSpread {
         region: name.into(),
@@ -84,18 +86,18 @@ pub fn default_identities() -> Identities {
     };
     Identities {
         regions: vec![
-            r("jaw", [0.05, 0.08], [0.6, 1.5]),
-            r("brow_right", [0.10, 0.20], [1.0, 1.5]),
-            r("brow_left", [0.10, 0.20], [1.0, 1.5]),
-            r("nose_bridge", [0.0, 0.10], [0.8, 1.0]),
-            r("nostrils", [0.10, 0.0], [0.5, 1.0]),
-            r("eye_right", [0.08, 0.15], [0.8, 0.8]),
-            r("eye_left", [0.08, 0.15], [0.8, 0.8]),
-            r("lips_outer", [0.08, 0.15], [0.6, 1.5]),
-            r("lips_inner", [0.10, 0.30], [0.6, 1.5]),
+            r("jaw", [0.03, 0.01], [1.4, 0.35]),
+            r("brow_right", [0.08, 0.2], [0.5, 2.2]),
+            r("brow_left", [0.08, 0.2], [0.5, 2.2]),
+            r("nose_bridge", [0.0, 0.05], [0.95, 0.45]),
+            r("nostrils", [0.07, 0.0], [0.8, 0.85]),
+            r("eye_right", [0.06, 0.49], [0.8, 2.0]),
+            r("eye_left", [0.06, 0.49], [0.8, 2.0]),
+            r("lips_outer", [0.2, 0.21], [0.55, 0.9]),
+            r("lips_inner", [0.19, 0.0], [0.55, 0.9]),
         ],
-        detail: 0.6,
-        estimate: 0.3,
+        detail: 0.66,
+        estimate: 0.75,
         from: "the default (spreads of the sample footage's two people)".into(),
     }
 }
@@ -103,7 +105,7 @@ pub fn default_identities() -> Identities {
 /// Regions whose extent along an axis is below this (template px, RMS about
 /// the centre) get no scale along it: a near-vertical nose bridge has no
 /// width to scale.
-const MIN_EXTENT: f64 = 1.0;
+const MIN_EXTENT: f64 = 2.0;
 
 /// Least squares of the region model on one axis: `a = ca + s (c - cc)`.
 fn axis_fit(a: &[f64], c: &[f64]) -> (f64, f64, f64) {
@@ -188,30 +190,35 @@ impl Identities {
                 }
             }
         }
+        // Two estimates from disjoint halves each differ from the truth by
+        // the error of a half; their difference over sqrt 2 is that error.
         let mut errors = Vec::new();
+        let mut split = 0;
         for a in &actors {
-            if a.per_clip.len() < 2 {
+            let Some((x, y)) = a
+                .halves
+                .as_ref()
+                .filter(|(x, y)| x.len() == 68 && y.len() == 68)
+            else {
                 continue;
-            }
-            let whole: Vec<[f64; 2]> = aligned_onto(&a.neutral, character)?;
-            for clip in a.per_clip.iter().filter(|c| c.len() == 68) {
-                let q = aligned_onto(clip, character)?;
-                for (x, y) in q.iter().zip(&whole) {
-                    errors.push(x[0] - y[0]);
-                    errors.push(x[1] - y[1]);
-                }
+            };
+            split += 1;
+            let (p, q) = (aligned_onto(x, character)?, aligned_onto(y, character)?);
+            for (u, v) in p.iter().zip(&q) {
+                errors.push((u[0] - v[0]) / std::f64::consts::SQRT_2);
+                errors.push((u[1] - v[1]) / std::f64::consts::SQRT_2);
             }
         }
-        let takes: usize = actors.iter().map(|a| a.per_clip.len()).sum();
         let (estimate, est_from) = if errors.is_empty() {
             (
                 default_identities().estimate,
-                "the estimate's error is the default (no actor has two takes)".to_string(),
+                "the estimate's error is the default (no actor has footage enough to split)"
+                    .to_string(),
             )
         } else {
             (
                 rms(&errors),
-                format!("the estimate's error over {takes} takes"),
+                format!("the estimate's error from split footage of {split} actor(s)"),
             )
         };
         Ok(Some(Identities {
@@ -322,45 +329,78 @@ mod tests {
     #[test]
     fn synthetic_measuring_drawn_identities_gives_back_the_spreads_they_were_drawn_with() {
         let c = character_neutral();
-        let truth = default_identities();
-        let mut rng = crate::synth::rng::Rng::for_sample(11, 0);
-        let actors: Vec<MeasuredActor> = (0..400)
-            .map(|_| {
-                let (o, _) = truth.draw(&c, &mut rng);
-                MeasuredActor {
-                    neutral: apply(&c, &o),
-                    per_clip: Vec::new(),
-                }
-            })
-            .collect();
-        let got = Identities::measure(&actors, &c).unwrap().unwrap();
+        let draw_many = |truth: &Identities| -> Identities {
+            let mut rng = crate::synth::rng::Rng::for_sample(11, 0);
+            let actors: Vec<MeasuredActor> = (0..400)
+                .map(|_| {
+                    let (o, _) = truth.draw(&c, &mut rng);
+                    MeasuredActor {
+                        neutral: apply(&c, &o),
+                        halves: None,
+                    }
+                })
+                .collect();
+            Identities::measure(&actors, &c).unwrap().unwrap()
+        };
+        // The regions' scales and shifts, without per-point detail.
+        let truth = Identities {
+            detail: 0.0,
+            ..default_identities()
+        };
+        let got = draw_many(&truth);
         got.check().unwrap();
         for (g, t) in got.regions.iter().zip(&truth.regions) {
             for axis in 0..2 {
-                // The similarity fit of each actor onto the character soaks up
-                // part of the shifts and scales, so what comes back is near,
-                // never above, what was put in (clipped Gaussians, too).
+                // The Gaussians are clipped, and the similarity fit of each
+                // actor onto the character moves part of one region's change
+                // into the others', so what comes back is near what was put
+                // in, not exact.
                 let (gs, ts) = (g.log_scale[axis], t.log_scale[axis]);
                 assert!(
-                    gs <= ts * 1.15 + 0.01 && gs >= ts * 0.6 - 0.01,
+                    gs <= ts * 1.3 + 0.03 && gs >= ts * 0.6 - 0.01,
                     "{} scale {axis}: {gs} vs {ts}",
                     t.region
                 );
                 let (gt, tt) = (g.shift[axis], t.shift[axis]);
                 assert!(
-                    gt <= tt * 1.15 + 0.1 && gt >= tt * 0.5 - 0.1,
+                    gt <= tt * 1.5 + 0.2 && gt >= tt * 0.5 - 0.1,
                     "{} shift {axis}: {gt} vs {tt}",
                     t.region
                 );
             }
         }
-        assert!((got.detail - truth.detail).abs() < 0.25, "{}", got.detail);
+        // Scales past the fit's bounds leave a little for the detail.
+        assert!(
+            got.detail < 0.3 * default_identities().detail,
+            "{}",
+            got.detail
+        );
         assert!(got.from.contains("400 actor"), "{}", got.from);
+        // Per-point detail alone: the region model takes a share of it.
+        let truth = Identities {
+            regions: default_identities()
+                .regions
+                .into_iter()
+                .map(|r| RegionSpread {
+                    log_scale: [0.0; 2],
+                    shift: [0.0; 2],
+                    ..r
+                })
+                .collect(),
+            ..default_identities()
+        };
+        let got = draw_many(&truth);
+        assert!(
+            got.detail > 0.65 * truth.detail && got.detail <= truth.detail,
+            "{} vs {}",
+            got.detail,
+            truth.detail
+        );
         // The character itself has no spread.
         let same = Identities::measure(
             &[MeasuredActor {
                 neutral: c.clone(),
-                per_clip: vec![c.clone(), c.clone()],
+                halves: Some((c.clone(), c.clone())),
             }],
             &c,
         )
@@ -394,7 +434,7 @@ mod tests {
                         })
                         .collect();
                     MeasuredActor {
-                        per_clip: vec![neutral.clone(); case % 3],
+                        halves: (case % 2 == 0).then(|| (neutral.clone(), c.clone())),
                         neutral,
                     }
                 })

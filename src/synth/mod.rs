@@ -532,6 +532,90 @@ mod tests {
         assert!(broke_if_unchecked > 100, "{broke_if_unchecked}");
     }
 
+    fn mean_sq(a: &[[f32; 2]], b: &[[f32; 2]]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| ((p[0] - q[0]) as f64).powi(2) + ((p[1] - q[1]) as f64).powi(2))
+            .sum::<f64>()
+            / a.len() as f64
+    }
+
+    #[test]
+    fn synthetic_an_identity_drawn_in_the_template_frame_is_that_shape_on_the_character() {
+        let g = generator(0.0);
+        let ids = identity::default_identities();
+        let c: Vec<[f32; 2]> = g.character_aligned.iter().map(|p| p.0).collect();
+        for i in 0..20 {
+            let (o, _) = ids.draw(&g.character_aligned, &mut Rng::for_sample(9, i));
+            let want: Vec<[f32; 2]> = c
+                .iter()
+                .zip(&o)
+                .map(|(p, d)| [p[0] + d[0] as f32, p[1] + d[1] as f32])
+                .collect();
+            let shift = g.to_character(&o).unwrap();
+            let person: Vec<Point> = crate::character::similarity::character_landmarks(
+                &g.character,
+                &vec![0.0; g.character.blendshapes.len()],
+            )
+            .unwrap()
+            .iter()
+            .zip(&shift)
+            // character_landmarks is (x, -y) of the 3-D points.
+            .map(|(p, d)| [p[0] + d[0], p[1] - d[1]])
+            .collect();
+            let seen: Vec<[f32; 2]> = crate::character::similarity::aligned(&person, &g.template)
+                .unwrap()
+                .iter()
+                .map(|p| p.0)
+                .collect();
+            // Both aligned to the template: the alignment takes out any
+            // overall shift, turn and scale of the offsets.
+            let want: Vec<[f32; 2]> = crate::character::similarity::aligned(&want, &g.template)
+                .unwrap()
+                .iter()
+                .map(|p| p.0)
+                .collect();
+            let (got, apart) = (mean_sq(&seen, &want), mean_sq(&c, &want));
+            assert!(got < 0.01 * apart, "{got} vs {apart}");
+        }
+    }
+
+    #[test]
+    fn synthetic_the_neutral_correction_cancels_most_of_an_identity_and_leaves_a_residual() {
+        let plain = generator(0.0);
+        let exact = identity::Identities {
+            estimate: 0.0,
+            ..identity::default_identities()
+        };
+        let with = |ids: identity::Identities| generator(0.0).with_identities(Some(ids)).unwrap();
+        let (g, g_exact) = (with(identity::default_identities()), with(exact));
+        let (mut raw, mut corrected, mut exact_corrected) = (0.0, 0.0, 0.0);
+        for i in 0..400 {
+            let (s, e, p) = (
+                g.sample(3, i).unwrap(),
+                g_exact.sample(3, i).unwrap(),
+                plain.sample(3, i).unwrap(),
+            );
+            // The identity draws from its own stream: expression and pose
+            // are the plain set's.
+            assert_eq!((&s.weights, s.pose), (&p.weights, p.pose));
+            let sim = Similarity::fit(&s.image, &g.template.points()).unwrap();
+            let person: Vec<[f32; 2]> = s.image.iter().map(|q| sim.apply(*q).0).collect();
+            raw += mean_sq(&person, &p.aligned);
+            corrected += mean_sq(&s.aligned, &p.aligned);
+            exact_corrected += mean_sq(&e.aligned, &p.aligned);
+        }
+        eprintln!("identity vs the character's face: {raw:.1}, corrected {corrected:.1}, with an exact neutral {exact_corrected:.1}");
+        // An exact neutral leaves only what the head's turn makes of the
+        // face shape; the estimate's error adds its own.
+        assert!(exact_corrected < 0.25 * raw, "{exact_corrected} vs {raw}");
+        assert!(exact_corrected > 0.0 && corrected > exact_corrected);
+        assert!(corrected < 0.6 * raw, "{corrected} vs {raw}");
+        // Off, the samples are the plain ones, byte for byte.
+        let off = generator(0.0).with_identities(None).unwrap();
+        assert_eq!(off.sample(3, 7).unwrap(), plain.sample(3, 7).unwrap());
+    }
+
     #[test]
     fn samples_are_reproducible_and_independent_of_each_other() {
         let g = generator(0.05);
