@@ -307,15 +307,33 @@ fn real_footage_poses_drive_synth_and_synthetic_landmarks_look_real() {
     assert!(d_neutral < 3.0, "{d_neutral}");
     assert!(d_open > 1.5 * d_neutral, "{d_open} vs {d_neutral}");
 
-    // The written data set: its mean shape is near the real frames' mean shape.
-    let lm = floats(&out.join("landmarks.f32"));
-    let mut syn_mean = vec![[0f32; 2]; 68];
-    for s in lm.chunks_exact(136) {
-        for i in 0..68 {
-            syn_mean[i][0] += s[2 * i] / 600.0;
-            syn_mean[i][1] += s[2 * i + 1] / 600.0;
+    // Without identities the written set is the character's own face: its
+    // mean shape is near the real frames' mean shape.
+    let mean_of = |dir: &Path| -> Vec<[f32; 2]> {
+        let lm = floats(&dir.join("landmarks.f32"));
+        let k = (lm.len() / 136) as f32;
+        let mut mean = vec![[0f32; 2]; 68];
+        for s in lm.chunks_exact(136) {
+            for i in 0..68 {
+                mean[i][0] += s[2 * i] / k;
+                mean[i][1] += s[2 * i + 1] / k;
+            }
         }
-    }
+        mean
+    };
+    let plain = env.path("ds-plain");
+    env.ok(&[
+        "synth",
+        "--out",
+        plain.to_str().unwrap(),
+        "--samples",
+        "600",
+        "--seed",
+        "2",
+        "--identities",
+        "off",
+    ]);
+    assert_eq!(manifest(&plain)["identity"]["kind"], "off");
     let mut real_mean = vec![[0f32; 2]; 68];
     for r in &records {
         for (i, p) in r.landmarks.iter().enumerate() {
@@ -324,7 +342,49 @@ fn real_footage_poses_drive_synth_and_synthetic_landmarks_look_real() {
             real_mean[i][1] += q[1] / records.len() as f32;
         }
     }
-    let d = mean_dist(&syn_mean, &real_mean);
+    let d = mean_dist(&mean_of(&plain), &real_mean);
     eprintln!("mean synthetic shape vs mean real shape: {d:.2} px");
     assert!(d < 3.0, "{d}");
+    // With identities (the default; spreads measured on this catalog's one
+    // actor) the set is what the solvers give the network: real frames
+    // minus the actor's neutral plus the character's. Its mean is near the
+    // real frames' mean carried that way, nearer than the plain set is to
+    // the raw real frames: the actor's own face shape is gone.
+    let id = &m["identity"];
+    assert_eq!(id["kind"], "drawn", "{id}");
+    let from = id["spreads"]["from"].as_str().unwrap();
+    assert!(
+        from.starts_with("measured on the catalog: the neutrals of 1 actor"),
+        "{from}"
+    );
+    let actor: Vec<[f32; 2]> =
+        serde_json::from_value(env.json(&["actor", "neutral", "ana"])["points"].clone()).unwrap();
+    let fitter = facereel::character::fit::Fitter::new(&g.character, &g.template).unwrap();
+    let carried: Vec<[f32; 2]> = real_mean
+        .iter()
+        .zip(&actor)
+        .zip(&fitter.neutral)
+        .map(|((r, a), c)| [r[0] - a[0] + c.0[0], r[1] - a[1] + c.0[1]])
+        .collect();
+    let d_id = mean_dist(&mean_of(&out), &carried);
+    eprintln!("with identities: mean synthetic input vs mean carried real frame: {d_id:.2} px");
+    assert!(d_id < d, "{d_id} vs {d}");
+    // Asked for and absent: refused with what to do.
+    let bare = Env::new();
+    let o = bare.run(&[
+        "synth",
+        "--out",
+        bare.path("x").to_str().unwrap(),
+        "--samples",
+        "10",
+        "--pose",
+        "default",
+        "--identities",
+        "catalog",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--identities default"),
+        "{err}"
+    );
 }
