@@ -544,10 +544,14 @@ fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
         "2",
         "--ratios",
         "0.8,0.1,0.1",
+        // The landmarks as they are, so the similarity recomputes below
+        // without a neutral.
+        "--neutral",
+        "off",
     ];
     let rows = env.json(&args);
     let rows = rows.as_array().unwrap();
-    assert_eq!(rows.len(), 4, "{rows:?}");
+    assert_eq!(rows.len(), 6, "{rows:?}");
 
     // The table's numbers, recomputed here from the data set's files and
     // the written models (test split: the last 600 of 6000 samples).
@@ -613,7 +617,33 @@ fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
         let real = real_mean(&per_face);
         let got = row["real_landmark_similarity"].as_f64().unwrap();
         assert!(close(got, real), "{v}: table {got}, recomputed {real}");
+        for k in [
+            "real_expression_similarity",
+            "share_similarity",
+            "share_expression",
+            "neutral_mean",
+            "neutral_max",
+            "jitter",
+        ] {
+            assert!(
+                row[k].as_f64().is_some_and(f64::is_finite),
+                "{v} {k}: {row}"
+            );
+        }
     }
+    // The floor and the ceiling: the per-frame fit, and zero weights (the
+    // character's neutral face, recomputed here).
+    let (fit, zero) = (&rows[4], &rows[5]);
+    assert_eq!(fit["share_expression"], 1.0);
+    let zero_real = real_mean(&vec![vec![0.0; n]; faces.len()]);
+    assert!(close(
+        zero["real_landmark_similarity"].as_f64().unwrap(),
+        zero_real
+    ));
+    assert!(
+        fit["real_landmark_similarity"].as_f64().unwrap() < zero_real,
+        "{fit} vs {zero_real}"
+    );
     // The reference row: each target's mean over the training split.
     let mean: Vec<f32> = (0..n)
         .map(|k| ((0..4800).map(|i| f64::from(wt[i * n + k])).sum::<f64>() / 4800.0) as f32)

@@ -64,6 +64,10 @@ pub struct AblationArgs {
     /// Train again even where a model of the folder is already there.
     #[arg(long)]
     pub retrain: bool,
+    /// What the networks' inputs are relative to on the real footage (as
+    /// `eval-retarget --neutral`).
+    #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
+    pub neutral: String,
     #[arg(long)]
     pub json: bool,
 }
@@ -90,24 +94,6 @@ fn load_for(path: &Path, character: &Character) -> Result<Landmarks2Weights> {
         }
     }
     Ok(net)
-}
-
-/// Score `faces` with the model at `path`; the model must be for `character`.
-fn score_model(
-    path: &Path,
-    character: &Character,
-    faces: &[eval::Face],
-) -> Result<Vec<eval::FrameScore>> {
-    let mut net = load_for(path, character)?;
-    let bar = Progress::new(faces.len() as u64, "faces");
-    bar.set_message("similarity".into());
-    let mut last = 0;
-    let scores = eval::score(&mut net, character, faces, 64, &mut |n| {
-        bar.inc(n - last);
-        last = n;
-    });
-    bar.finish();
-    scores
 }
 
 #[derive(Serialize)]
@@ -447,9 +433,46 @@ struct AblationRow {
     variant: String,
     model: String,
     parameters: Option<usize>,
-    test_weight_mse: f64,
+    test_weight_mse: Option<f64>,
     real_frames: u64,
+    /// The paper's landmark similarity on the real faces (px²).
     real_landmark_similarity: Option<f64>,
+    /// The same on deltas from each one's neutral (px²).
+    real_expression_similarity: Option<f64>,
+    /// The share of the per-frame fit's gain over zero weights, on both.
+    share_similarity: Option<f64>,
+    share_expression: Option<f64>,
+    /// Mean weight on the actors' neutral frames, and the largest per target.
+    neutral_mean: Option<f64>,
+    neutral_max: Option<f64>,
+    /// Mean absolute frame-to-frame change of a weight.
+    jitter: Option<f64>,
+}
+
+#[cfg(feature = "train")]
+impl AblationRow {
+    fn from_figures(
+        variant: String,
+        model: String,
+        parameters: Option<usize>,
+        mse: Option<f64>,
+        f: Option<&compare::Figures>,
+    ) -> AblationRow {
+        AblationRow {
+            variant,
+            model,
+            parameters,
+            test_weight_mse: mse,
+            real_frames: f.map_or(0, |f| f.frames),
+            real_landmark_similarity: f.and_then(|f| f.similarity_net),
+            real_expression_similarity: f.and_then(|f| f.expression_net),
+            share_similarity: f.and_then(|f| f.share_similarity),
+            share_expression: f.and_then(|f| f.share_expression),
+            neutral_mean: f.and_then(|f| f.neutral_mean_net),
+            neutral_max: f.and_then(|f| f.neutral_max_net),
+            jitter: f.and_then(|f| f.jitter_net),
+        }
+    }
 }
 
 /// The reference row: no network, every frame given each target's mean
@@ -491,16 +514,19 @@ fn mean_row(
         Some(sum / faces.len() as f64)
     };
     Ok(AblationRow {
-        variant: "per-target mean (no network)".into(),
-        model: String::new(),
-        parameters: None,
-        test_weight_mse: mse,
         real_frames: if real.is_some() {
             faces.len() as u64
         } else {
             0
         },
         real_landmark_similarity: real,
+        ..AblationRow::from_figures(
+            "per-target mean (no network)".into(),
+            String::new(),
+            None,
+            Some(mse),
+            None,
+        )
     })
 }
 
@@ -521,10 +547,14 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
     if character.hash() != set.character_hash {
         bail!("{} was made from another character than the default one; the ablation scores the default character", a.data.display());
     }
-    let faces = if db.exists() {
-        eval::catalog_faces(&Catalog::open_read(db)?, &a.clips)?
+    let neutral = Neutral::parse(&a.neutral)?;
+    let (faces, stored) = if db.exists() {
+        let cat = Catalog::open_read(db)?;
+        let faces = eval::catalog_faces(&cat, &a.clips)?;
+        let stored = stored_neutrals(&cat, &faces)?;
+        (faces, stored)
     } else {
-        Vec::new()
+        (Vec::new(), BTreeMap::new())
     };
     if faces.is_empty() {
         eprintln!("note: no usable face records in {}: the table has no real-footage column (decode py-feat clips first)", db.display());
@@ -536,6 +566,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
         bail!("the test split is empty: give --ratios with a test share");
     }
     let mut rows = Vec::new();
+    let mut fit: Option<compare::Figures> = None;
     for v in Variant::ALL {
         let out = a.out_dir.join(format!("l2w-{v}.onnx"));
         let config = L2wConfig {
@@ -586,18 +617,51 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
         let real = if faces.is_empty() {
             None
         } else {
-            Some(eval::summarise(&score_model(&out, &character, &faces)?))
+            let frames = compare_model(&out, &character, &faces, neutral, &stored)?;
+            Some(compare::summarise(neutral, &frames).overall)
         };
-        rows.push(AblationRow {
-            variant: v.title().into(),
-            model: out.display().to_string(),
+        if fit.is_none() {
+            fit = real.clone();
+        }
+        rows.push(AblationRow::from_figures(
+            v.title().into(),
+            out.display().to_string(),
             parameters,
-            test_weight_mse: mse,
-            real_frames: real.as_ref().map_or(0, |r| r.frames),
-            real_landmark_similarity: real.map(|r| r.mean),
-        });
+            Some(mse),
+            real.as_ref(),
+        ));
     }
     rows.push(mean_row(&set, &p.splits[0], &test, &character, &faces)?);
+    if let Some(f) = fit {
+        // The per-frame fit and zero weights on the same faces: the floor
+        // and the ceiling the shares are measured between.
+        rows.push(AblationRow {
+            real_landmark_similarity: Some(f.similarity_fit),
+            real_expression_similarity: Some(f.expression_fit),
+            share_similarity: Some(1.0),
+            share_expression: Some(1.0),
+            neutral_mean: f.neutral_mean_fit,
+            neutral_max: f.neutral_max_fit,
+            jitter: f.jitter_fit,
+            ..AblationRow::from_figures(
+                "per-frame fit (no network)".into(),
+                String::new(),
+                None,
+                None,
+                Some(&f),
+            )
+        });
+        rows.push(AblationRow {
+            real_landmark_similarity: Some(f.similarity_zero),
+            real_expression_similarity: Some(f.expression_zero),
+            share_similarity: Some(0.0),
+            share_expression: Some(0.0),
+            neutral_mean: Some(0.0),
+            neutral_max: Some(0.0),
+            jitter: Some(0.0),
+            ..AblationRow::from_figures("zero weights".into(), String::new(), None, None, Some(&f))
+        });
+    }
     if a.json {
         println!("{}", serde_json::to_string_pretty(&rows)?);
         return Ok(0);
@@ -607,23 +671,38 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
         "parameters",
         "synthetic test weight MSE",
         "real frames",
-        "real landmark similarity (px^2)",
+        "landmark similarity (px^2)",
+        "expression similarity (px^2)",
+        "share of the fit's gain (sim/expr)",
+        "neutral w mean (max)",
+        "jitter",
     ]);
+    let f = |v: Option<f64>, d: usize| v.map_or("-".into(), |v| format!("{v:.d$}"));
     for r in &rows {
         t.row(vec![
             r.variant.clone(),
             r.parameters.map_or("-".into(), |n| n.to_string()),
-            format!("{:.5}", r.test_weight_mse),
+            f(r.test_weight_mse, 5),
             r.real_frames.to_string(),
-            r.real_landmark_similarity
-                .map_or("-".into(), |v| format!("{v:.3}")),
+            f(r.real_landmark_similarity, 3),
+            f(r.real_expression_similarity, 3),
+            match (r.share_similarity, r.share_expression) {
+                (Some(a), Some(b)) => format!("{:.0}% / {:.0}%", 100.0 * a, 100.0 * b),
+                _ => "-".into(),
+            },
+            match (r.neutral_mean, r.neutral_max) {
+                (Some(m), Some(x)) => format!("{m:.3} ({x:.3})"),
+                _ => "-".into(),
+            },
+            f(r.jitter, 4),
         ]);
     }
     print!("{}", t.render());
     println!(
-        "synthetic: {} held-out samples of {}; real: the catalog's usable face records; lower is better in both",
+        "synthetic: {} held-out samples of {}; real: the catalog's usable face records, the networks' inputs relative to the neutral ({}); lower is better but for the share",
         test.len(),
-        a.data.display()
+        a.data.display(),
+        neutral.name()
     );
     Ok(0)
 }

@@ -25,6 +25,10 @@ pub struct SynthSet {
     /// SHA-256 of `manifest.json` (which holds the arrays' SHA-256s).
     pub dataset_hash: String,
     pub seed: u64,
+    /// Drawn from synthetic identities and written through the neutral
+    /// correction (`synth::identity`); sets written before identities
+    /// existed have none.
+    pub identities: bool,
     /// `[count, 68, 2]` aligned landmarks, template pixels.
     pub landmarks: Vec<f32>,
     /// `[count, targets]`.
@@ -112,6 +116,7 @@ impl SynthSet {
             character_hash: m["character"]["sha256"].as_str().unwrap_or("").to_string(),
             dataset_hash: crate::labels::hex(&Sha256::digest(&mbytes)),
             seed: m["seed"].as_u64().unwrap_or(0),
+            identities: m["identity"]["kind"] == "drawn",
             landmarks,
             weights,
         })

@@ -501,6 +501,11 @@ pub fn train_l2w(
                 "shape": [-1, 68, 2],
                 "layout": "the 68 iBUG landmarks aligned to the 128x128 template (models/template68.json) by the face stage's similarity, template pixels, x then y",
                 "dtype": "float32",
+                "relative_to": if p.set.identities {
+                    "trained on synthetic identities through the neutral correction: give it the aligned landmarks minus the actor's neutral plus the character's (facereel's --neutral actor or online)"
+                } else {
+                    "trained on the character's own face"
+                },
             })
             .to_string(),
         ),
