@@ -35,8 +35,15 @@ use super::Character;
 use crate::face::align::{Similarity, Template};
 use crate::face::{Point, TemplatePoint};
 
-/// The ridge term, relative to the mean diagonal of `E^T E`.
-pub const LAMBDA: f64 = 1e-3;
+/// The ridge term, relative to the mean diagonal of `E^T E`. Landmark
+/// noise of a fraction of a pixel turns targets that move the landmarks
+/// little fully on under a weak ridge: on a real resting face (its own
+/// frame as the neutral) 1e-3 gave a mean weight of 0.057 (0.22 the
+/// highest target) and 0.059 of change per frame; 0.1 gives 0.014 (0.04)
+/// and 0.016, with the same landmark similarity on the sample catalog
+/// (12.95 px² against 12.89) and a broad smile still at 0.98. Above it the
+/// fit starts to shrink real expressions (1.0: the smile at 0.57).
+pub const LAMBDA: f64 = 0.1;
 /// The penalty on a disallowed pair both on, relative to the same scale.
 pub const MU: f64 = 2.0;
 /// Coordinate-descent sweeps.
