@@ -369,8 +369,36 @@ fn real_footage_poses_drive_synth_and_synthetic_landmarks_look_real() {
     let d_id = mean_dist(&mean_of(&out), &carried);
     eprintln!("with identities: mean synthetic input vs mean carried real frame: {d_id:.2} px");
     assert!(d_id < d, "{d_id} vs {d}");
+    // Half the expressions come from the per-frame fit of this catalog's
+    // faces (the default with faces); with --identities off and
+    // --expressions paper the set is the paper's own.
+    let measured = m["expression"]["measured"]["faces"].as_u64().unwrap();
+    assert!(
+        measured > 50 && measured as usize <= records.len(),
+        "{measured}"
+    );
+    assert_eq!(
+        manifest(&plain)["expression"]["measured"]["faces"].as_u64(),
+        Some(measured)
+    );
     // Asked for and absent: refused with what to do.
     let bare = Env::new();
+    let o = bare.run(&[
+        "synth",
+        "--out",
+        bare.path("y").to_str().unwrap(),
+        "--samples",
+        "10",
+        "--pose",
+        "default",
+        "--expressions",
+        "mixed",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !o.status.success() && err.contains("--expressions paper"),
+        "{err}"
+    );
     let o = bare.run(&[
         "synth",
         "--out",

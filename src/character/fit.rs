@@ -59,6 +59,9 @@ pub struct Fitter {
     deltas: Vec<Vec<f64>>,
     /// `E^T E + LAMBDA s I + MU s P` (P: the disallowed pairs, halved each side).
     gram: Vec<Vec<f64>>,
+    /// The same with `RANK_LAMBDA`: the one [`Fitter::neutral_of`] ranks
+    /// frames with.
+    rank_gram: Vec<Vec<f64>>,
 }
 
 impl Fitter {
@@ -94,19 +97,24 @@ impl Fitter {
                 c.name
             );
         }
-        for (i, row) in gram.iter_mut().enumerate() {
-            row[i] += LAMBDA * scale;
-        }
         for [a, b] in &c.disallowed {
             if let (Some(i), Some(j)) = (c.index(a), c.index(b)) {
                 gram[i][j] += MU * scale / 2.0;
                 gram[j][i] += MU * scale / 2.0;
             }
         }
+        let ridged = |lambda: f64| {
+            let mut g = gram.clone();
+            for (i, row) in g.iter_mut().enumerate() {
+                row[i] += lambda * scale;
+            }
+            g
+        };
         Ok(Fitter {
             neutral,
             deltas,
-            gram,
+            gram: ridged(LAMBDA),
+            rank_gram: ridged(RANK_LAMBDA),
         })
     }
 
@@ -117,6 +125,10 @@ impl Fitter {
     /// The weights that best explain `residual` (68 template-frame
     /// offsets: the frame's aligned landmarks minus a neutral).
     pub fn solve(&self, residual: &[[f32; 2]]) -> Result<Vec<f32>> {
+        self.solve_with(&self.gram, residual)
+    }
+
+    fn solve_with(&self, gram: &[Vec<f64>], residual: &[[f32; 2]]) -> Result<Vec<f32>> {
         if residual.len() != self.neutral.len() {
             bail!(
                 "the fit needs {} landmarks, got {}",
@@ -141,7 +153,7 @@ impl Fitter {
         for _ in 0..SWEEPS {
             let mut moved = 0.0f64;
             for i in 0..n {
-                let g = &self.gram[i];
+                let g = &gram[i];
                 let mut rest = b[i];
                 for j in 0..n {
                     if j != i {
@@ -251,6 +263,13 @@ fn median_shape(frames: &[&Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
     )
 }
 
+/// The ridge the neutral's estimate ranks frames with. Ranking needs the
+/// fit to say how far a face is from the character's, identity included;
+/// under the solver's stronger ridge the shape of a face unlike the
+/// character's costs more weight than a broad smile on it (single_face's
+/// estimate then picked its smiling frames).
+pub const RANK_LAMBDA: f64 = 1e-3;
+
 /// The share of an actor's frames the neutral is the median of: those the
 /// fit explains with the least expression.
 pub const NEUTRAL_SHARE: f64 = 0.25;
@@ -276,7 +295,7 @@ impl Fitter {
                     .zip(&self.neutral)
                     .map(|(p, q)| [p.0[0] - q.0[0], p.0[1] - q.0[1]])
                     .collect();
-                let w = self.solve(&r).ok()?;
+                let w = self.solve_with(&self.rank_gram, &r).ok()?;
                 Some((w.iter().map(|x| *x as f64).sum(), f))
             })
             .collect();

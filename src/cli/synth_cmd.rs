@@ -39,6 +39,12 @@ pub struct SynthArgs {
     /// catalog (require them), default, or off (the character's own face).
     #[arg(long, default_value = "auto", value_parser = ["auto", "catalog", "default", "off"])]
     pub identities: String,
+    /// Expressions: auto (mixed where the catalog has usable faces, else
+    /// paper), paper (k <= 5 random targets, §3.3.2) or mixed (half of the
+    /// samples take the per-frame fit's weights of one of the catalog's real
+    /// faces, varied; the other half the paper's).
+    #[arg(long, default_value = "auto", value_parser = ["auto", "paper", "mixed"])]
+    pub expressions: String,
     /// Replace a non-empty --out, once the new set is complete.
     #[arg(long)]
     pub force: bool,
@@ -191,6 +197,41 @@ fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>
     Ok(out)
 }
 
+/// The per-frame fit's weights of every usable face of the catalog, each
+/// measured from its actor's neutral.
+fn catalog_expressions(db: &Path, character: &Character) -> Result<Vec<Vec<f32>>> {
+    use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
+    if !db.exists() {
+        bail!(
+            "--expressions mixed needs a catalog with decoded faces; {} does not exist",
+            db.display()
+        );
+    }
+    let cat = Catalog::open_read(db)?;
+    let faces = crate::l2w::eval::catalog_faces(&cat, &[])?;
+    if faces.is_empty() {
+        bail!("--expressions mixed: {} has no usable face to measure expressions on; decode clips first, or use --expressions paper", db.display());
+    }
+    let mut solver = ExpressionSolver::new(None, character, Solver::Fit, Neutral::Actor)?;
+    let names = character.names();
+    let mut out = Vec::with_capacity(faces.len());
+    let mut actor = None;
+    for f in &faces {
+        if actor.as_deref() != Some(f.actor.as_str()) {
+            actor = Some(f.actor.clone());
+            solver.start(catalog_neutral(&cat, &f.actor, solver.fitter())?);
+        }
+        let w = solver.weights(&f.record)?;
+        out.push(
+            names
+                .iter()
+                .map(|n| w.get(*n).copied().unwrap_or(0.0))
+                .collect(),
+        );
+    }
+    Ok(out)
+}
+
 /// The identities to draw, from `--identities`.
 fn identities_for(db: &Path, mode: &str, character: &Character) -> Result<Option<Identities>> {
     if mode == "off" {
@@ -264,16 +305,32 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
     };
     let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
     let identities = identities_for(db, &a.identities, &character)?;
-    let gen =
-        Generator::new(character, poses, Camera::default(), noise)?.with_identities(identities)?;
+    let pool = match a.expressions.as_str() {
+        "mixed" => Some(catalog_expressions(db, &character)?),
+        "auto" if db.exists() => {
+            let p = catalog_expressions(db, &character).ok();
+            if p.is_none() {
+                eprintln!(
+                    "note: no usable faces in {}; every expression is the paper's random one",
+                    db.display()
+                );
+            }
+            p
+        }
+        _ => None,
+    };
+    let gen = Generator::new(character, poses, Camera::default(), noise)?
+        .with_identities(identities)?
+        .with_expressions(pool)?;
     eprintln!(
-        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} ({noise_from}), identities: {}, into {}",
+        "synthesising {} samples of {} ({} targets), seed {}, poses from {pose_from}, landmark noise NME {:.4} ({noise_from}), identities: {}, expressions: {}, into {}",
         a.samples,
         gen.character.name,
         gen.character.blendshapes.len(),
         a.seed,
         gen.noise.nme,
         gen.identities.as_ref().map_or("off (the character's own face)", |i| i.from.as_str()),
+        gen.expressions.as_ref().map_or("the paper's (up to 5 random targets)".to_string(), |p| format!("half the paper's, half from the fit of {} real faces", p.len())),
         a.out.display()
     );
     let progress = Progress::new(a.samples, "samples");

@@ -39,6 +39,9 @@ use rng::Rng;
 /// Mixed into the seed for the identities' random stream.
 const IDENTITY_STREAM: u64 = 0x1DE7_1713_5EED_0001;
 
+/// Mixed into the seed for the measured expressions' random stream.
+const EXPRESSION_STREAM: u64 = 0xE7_9E55_10E5_0002;
+
 /// The most targets one sample has on (paper §3.3.2).
 pub const MAX_ACTIVE: usize = 5;
 
@@ -181,6 +184,9 @@ pub struct Generator {
     sigmas: Vec<f64>,
     /// Identities to draw each sample's face from, if any.
     pub identities: Option<identity::Identities>,
+    /// Expressions measured on real faces (the per-frame fit's weights),
+    /// which half the samples take instead of a random one, if any.
+    pub expressions: Option<Vec<Vec<f32>>>,
     /// The character's neutral, frontal and aligned: what the solvers add
     /// back after taking an actor's neutral away.
     character_aligned: Vec<crate::face::TemplatePoint>,
@@ -267,6 +273,7 @@ impl Generator {
             allowed,
             sigmas,
             identities: None,
+            expressions: None,
             character_aligned: Vec::new(),
         };
         g.pose_gain = g.measure_pose_gain()?;
@@ -288,6 +295,44 @@ impl Generator {
         }
         self.identities = identities;
         Ok(self)
+    }
+
+    /// Let half the samples take one of `pool`'s expressions (each weight
+    /// scaled by a factor in 0.8..1.2), the other half a random one.
+    pub fn with_expressions(mut self, pool: Option<Vec<Vec<f32>>>) -> Result<Generator> {
+        if let Some(p) = &pool {
+            let n = self.character.blendshapes.len();
+            if p.is_empty()
+                || p.iter()
+                    .any(|w| w.len() != n || w.iter().any(|v| !(0.0..=1.0).contains(v)))
+            {
+                bail!("measured expressions must be {n} weights in [0, 1] each");
+            }
+        }
+        self.expressions = pool;
+        Ok(self)
+    }
+
+    /// One of the measured expressions, varied, with the Reasonable-Array
+    /// enforced (of a disallowed pair both on, the weaker goes).
+    fn measured_expression(&self, pool: &[Vec<f32>], rng: &mut Rng) -> Vec<f32> {
+        let mut w: Vec<f32> = pool[rng.below(pool.len())]
+            .iter()
+            .map(|v| (v * (0.8 + 0.4 * rng.unit() as f32)).clamp(0.0, 1.0))
+            .collect();
+        let n = w.len();
+        for i in 0..n {
+            for j in i + 1..n {
+                if !self.allowed[i][j] && w[i] > 0.0 && w[j] > 0.0 {
+                    if w[i] < w[j] {
+                        w[i] = 0.0;
+                    } else {
+                        w[j] = 0.0;
+                    }
+                }
+            }
+        }
+        w
     }
 
     /// A template-frame offset as a change of the character's 3-D points
@@ -403,7 +448,14 @@ impl Generator {
     /// Sample `index` of the data set with seed `seed`.
     pub fn sample(&self, seed: u64, index: u64) -> Result<Sample> {
         let mut rng = Rng::for_sample(seed, index);
-        let weights = self.expression(&mut rng);
+        let mut weights = self.expression(&mut rng);
+        if let Some(pool) = &self.expressions {
+            // Its own stream too, so the rest of the sample is unchanged.
+            let mut erng = Rng::for_sample(seed ^ EXPRESSION_STREAM, index);
+            if erng.unit() < 0.5 {
+                weights = self.measured_expression(pool, &mut erng);
+            }
+        }
         let pose = self.poses.sample(&mut rng);
         let put = [0, 1, 2].map(|k| (pose[k] as f64 / self.pose_gain[k]) as f32);
         let cam = &self.camera;
@@ -614,6 +666,53 @@ mod tests {
         // Off, the samples are the plain ones, byte for byte.
         let off = generator(0.0).with_identities(None).unwrap();
         assert_eq!(off.sample(3, 7).unwrap(), plain.sample(3, 7).unwrap());
+    }
+
+    #[test]
+    fn synthetic_measured_expressions_fill_half_the_samples_within_the_reasonable_array() {
+        let plain = generator(0.0);
+        let n = plain.character.blendshapes.len();
+        let m = plain.character.allowed_matrix();
+        // A pool whose expressions break the Reasonable-Array on purpose:
+        // every target at 0.5.
+        let pool = vec![vec![0.5f32; n], {
+            let mut w = vec![0.0f32; n];
+            w[plain.character.index("jawOpen").unwrap()] = 0.9;
+            w
+        }];
+        let g = generator(0.0).with_expressions(Some(pool.clone())).unwrap();
+        let mut taken = 0;
+        for i in 0..400u64 {
+            let (s, p) = (g.sample(4, i).unwrap(), plain.sample(4, i).unwrap());
+            assert_eq!(s.pose, p.pose);
+            let on: Vec<usize> = (0..n).filter(|&j| s.weights[j] > 0.0).collect();
+            for (a, &x) in on.iter().enumerate() {
+                for &y in &on[a + 1..] {
+                    assert!(m[x][y], "sample {i}: a disallowed pair on");
+                }
+            }
+            if s.weights != p.weights {
+                taken += 1;
+                // From the pool, each weight scaled by 0.8..1.2 (or dropped
+                // for the Reasonable-Array).
+                assert!(
+                    pool.iter().any(|q| q.iter().zip(&s.weights).all(|(a, b)| {
+                        *b == 0.0 || (*b >= 0.8 * a - 1e-6 && *b <= 1.2 * a + 1e-6)
+                    })),
+                    "sample {i}: {:?}",
+                    s.weights
+                );
+            }
+        }
+        assert!((160..240).contains(&taken), "{taken} of 400");
+        for bad in [
+            vec![],
+            vec![vec![0.5; n - 1]],
+            vec![vec![1.5; n]],
+            vec![vec![f32::NAN; n]],
+        ] {
+            assert!(generator(0.0).with_expressions(Some(bad)).is_err());
+        }
     }
 
     #[test]

@@ -42,7 +42,9 @@ pub struct Outcome {
     pub targets: usize,
     pub pose_source: String,
     /// How many samples have 0, 1, ... 5 targets on.
-    pub active_counts: [u64; MAX_ACTIVE + 1],
+    /// Index k: samples with k targets on (0..=5 for the paper's
+    /// expressions; measured ones can have more).
+    pub active_counts: Vec<u64>,
     pub files: Vec<ArrayFile>,
 }
 
@@ -196,12 +198,12 @@ fn write_into(
     seed: u64,
     from: Sources,
     progress: &mut dyn FnMut(u64),
-) -> Result<(Vec<ArrayFile>, [u64; MAX_ACTIVE + 1])> {
+) -> Result<(Vec<ArrayFile>, Vec<u64>)> {
     let targets = gen.character.blendshapes.len() as u64;
     let mut lm = ArrayWriter::create(dir, "landmarks.f32")?;
     let mut wt = ArrayWriter::create(dir, "weights.f32")?;
     let mut ps = ArrayWriter::create(dir, "poses.f32")?;
-    let mut active = [0u64; MAX_ACTIVE + 1];
+    let mut active = vec![0u64; MAX_ACTIVE + 1];
     for i in 0..count {
         let s = gen.sample(seed, i)?;
         for p in &s.aligned {
@@ -214,7 +216,11 @@ fn write_into(
         for v in s.pose {
             ps.put(v)?;
         }
-        active[s.weights.iter().filter(|w| **w > 0.0).count()] += 1;
+        let on = s.weights.iter().filter(|w| **w > 0.0).count();
+        if active.len() <= on {
+            active.resize(on + 1, 0);
+        }
+        active[on] += 1;
         if (i + 1) % 256 == 0 || i + 1 == count {
             progress(i + 1);
         }
@@ -264,6 +270,14 @@ fn write_into(
             "weight": "uniform in (0, 1]",
             "reasonable_array": "every pair of active targets is allowed by the character's disallowed pairs",
             "active_counts": active,
+            "measured": match &gen.expressions {
+                Some(p) => serde_json::json!({
+                    "share": 0.5,
+                    "faces": p.len(),
+                    "model": "half the samples (their own random stream) take the per-frame fit's weights of one real face of the catalog, measured from its actor's neutral, each weight scaled by a factor uniform in 0.8..1.2; of a disallowed pair both on, the weaker is set to 0. max_active and the rules above hold for the other half",
+                }),
+                None => serde_json::Value::Null,
+            },
         },
         "pose": pose,
         "pose_gain": {
