@@ -45,7 +45,8 @@ echo
 "$BIN" eval --model "$OUT/blink.onnx" --split validation
 echo
 # The landmarks-to-weights network of the default character: synthetic aligned landmarks with
-# head poses drawn from the sample's own faces, then a short training run.
+# head poses, identities and half the expressions measured on the sample's own faces, seen
+# through the neutral correction, then a short training run.
 "$BIN" synth --out "$OUT/synth" --samples 30000 --seed 0 --force
 "$BIN" train l2w --data "$OUT/synth" --out "$OUT/l2w.onnx" --seed 0 --epochs 8 --restart
 echo
