@@ -934,9 +934,17 @@ fn real_footage_a_neutral_set_by_hand_is_stored_shown_and_what_the_weights_measu
     let mut p = facereel::tui::worker::Pictures::open(&cat, 1, faces).unwrap();
     let green = |img: &image::RgbImage| img.pixels().filter(|q| q.0 == [60, 230, 60]).count();
     let before = green(&p.render(20, (320, 180)).unwrap());
-    p.set_rest(
-        facereel::tui::worker::rest_of(&cat, 1, facereel::l2w::solver::Neutral::Actor).unwrap(),
+    // Nothing to draw without a solver the neutral is for.
+    let none = facereel::tui::TrackModels::default();
+    assert_eq!(
+        facereel::tui::worker::rest_of(&cat, 1, &none).unwrap(),
+        None
     );
+    let fit = facereel::tui::TrackModels {
+        solver: facereel::l2w::solver::Solver::Fit,
+        ..Default::default()
+    };
+    p.set_rest(facereel::tui::worker::rest_of(&cat, 1, &fit).unwrap());
     let after = green(&p.render(20, (320, 180)).unwrap());
     assert!(after >= 40 && before == 0, "{before} -> {after}");
     drop(cat);

@@ -202,9 +202,15 @@ pub fn loaded<'a>(
 }
 
 /// The neutral the player draws for `clip` with the marks: the actor's,
-/// where the weights are measured from it.
-pub fn rest_of(cat: &Catalog, clip: i64, mode: Neutral) -> Result<Option<Vec<TemplatePoint>>> {
-    if mode != Neutral::Actor {
+/// where the player's expression weights are measured from it (an l2w
+/// model or the fit, with `Neutral::Actor`).
+pub fn rest_of(
+    cat: &Catalog,
+    clip: i64,
+    models: &TrackModels,
+) -> Result<Option<Vec<TemplatePoint>>> {
+    let solving = models.l2w.is_some() || models.solver == Solver::Fit;
+    if !solving || models.neutral != Neutral::Actor {
         return Ok(None);
     }
     let actor = cat.clip(clip)?.actor;
@@ -522,7 +528,7 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                                 _ => clip_faces(cat, clip)?,
                             };
                             let mut p = Pictures::open(cat, clip, f.clone())?;
-                            p.set_rest(rest_of(cat, clip, models.neutral)?);
+                            p.set_rest(rest_of(cat, clip, models)?);
                             pictures = Some(p);
                             faces = Some((clip, f));
                         }
