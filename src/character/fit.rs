@@ -242,7 +242,9 @@ pub fn mean_sq(a: &[TemplatePoint], b: &[TemplatePoint]) -> f64 {
         / n as f64
 }
 
-fn median_shape(frames: &[&Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
+/// The per-point median of shapes of one length; `None` for none or for
+/// shapes of different lengths.
+pub fn median_shape(frames: &[&Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
     let n = frames.first()?.len();
     if frames.iter().any(|f| f.len() != n) {
         return None;

@@ -6,11 +6,11 @@ use std::path::Path;
 
 use super::commands::print_json;
 use crate::catalog::{Catalog, NeutralMethod, NewNeutral};
-use crate::character::fit::{mean_sq, Fitter};
+use crate::character::fit::{mean_sq, median_shape, Fitter};
 use crate::character::Character;
 use crate::face::align::Template;
 use crate::face::TemplatePoint;
-use crate::l2w::solver::{catalog_neutral, estimated_neutral, median_of, usable_faces};
+use crate::l2w::solver::{catalog_neutral, estimated_neutral, usable_faces};
 
 /// What `actor neutral` is asked to do.
 pub struct NeutralArgs {
@@ -129,7 +129,9 @@ pub fn run(db: &Path, a: NeutralArgs) -> Result<()> {
             }
             None => {
                 let shapes: Vec<Vec<TemplatePoint>> = faces.into_iter().map(|(_, p)| p).collect();
-                let Some(points) = median_of(&shapes) else {
+                // A take at rest has no expression to leave out: every
+                // frame counts.
+                let Some(points) = median_shape(&shapes.iter().collect::<Vec<_>>()) else {
                     bail!("clip {clip} has no usable face to take a neutral from");
                 };
                 if shapes.len() < FEW_FACES {

@@ -209,29 +209,6 @@ pub fn catalog_neutral(
     estimated_neutral(cat, actor, fitter)
 }
 
-/// The per-point median of shapes (a take at rest has no expression to
-/// leave out, so every frame counts).
-pub fn median_of(frames: &[Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>> {
-    let n = frames.first()?.len();
-    if frames.iter().any(|f| f.len() != n) {
-        return None;
-    }
-    let median = |mut v: Vec<f32>| {
-        v.sort_by(f32::total_cmp);
-        v[v.len() / 2]
-    };
-    Some(
-        (0..n)
-            .map(|k| {
-                TemplatePoint([
-                    median(frames.iter().map(|f| f[k].0[0]).collect()),
-                    median(frames.iter().map(|f| f[k].0[1]).collect()),
-                ])
-            })
-            .collect(),
-    )
-}
-
 /// Face records in, weights by target name out.
 pub struct ExpressionSolver {
     net: Option<Landmarks2Weights>,
