@@ -185,6 +185,8 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         .any(|s| matches!(s, Source::Clip { .. }))
         .then(|| Catalog::open_read(db))
         .transpose()?;
+    let mut neutrals: std::collections::BTreeMap<String, Option<crate::l2w::solver::ActorNeutral>> =
+        std::collections::BTreeMap::new();
     // Of the character's targets, those the output names (ARKit's): visemes stay out.
     let keep: std::collections::BTreeSet<String> = set.blendshapes.iter().cloned().collect();
     // A file is written beside its name and renamed at the end: a killed
@@ -233,9 +235,14 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         if let Some(solver) = l2w.as_mut() {
             // A clip is measured from its actor's neutral; a video file has
             // none and learns one online.
+            // One estimate per actor and run: it reads every face of theirs.
             let actor = match (src, solver.mode(), &cat_for_neutrals) {
                 (Source::Clip { actor, .. }, Neutral::Actor, Some(cat)) => {
-                    catalog_neutral(cat, actor, solver.fitter())?
+                    if !neutrals.contains_key(actor) {
+                        let n = catalog_neutral(cat, actor, solver.fitter())?;
+                        neutrals.insert(actor.clone(), n);
+                    }
+                    neutrals.get(actor).cloned().flatten()
                 }
                 _ => None,
             };
