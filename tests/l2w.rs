@@ -675,6 +675,26 @@ fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
     assert_eq!(["none", "conv", "full"].map(stamp).to_vec(), before);
 }
 
+/// A catalog with single_face.mp4 decoded as clip 1, an `open` take of
+/// actor bo: a man at rest for about half a second, then a broad smile to
+/// the end (looked at frame by frame).
+fn single_face_catalog() -> (Env, PathBuf) {
+    let env = Env::new();
+    let s = real("single_face.mp4");
+    env.ok(&[
+        "import",
+        s.to_str().unwrap(),
+        "--actor",
+        "bo",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    env.ok(&["decode", "--workers", "2"]);
+    (env, s)
+}
+
 /// Mean of the non-eye weights of frames `from..to` of jsonl retarget rows.
 fn mean_weight(rows: &[Value], from: u64, to: u64, only: Option<&str>) -> f64 {
     let mut v = Vec::new();
@@ -699,19 +719,7 @@ fn real_footage_the_neutral_correction_and_the_fit_read_a_resting_face_as_rest()
     // single_face.mp4: a man at rest for about half a second, then a broad
     // smile to the end (looked at frame by frame).
     let t = trained();
-    let env = Env::new();
-    let s = real("single_face.mp4");
-    env.ok(&[
-        "import",
-        s.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
-    env.ok(&["decode", "--workers", "2"]);
+    let (env, s) = single_face_catalog();
     let rows = |extra: &[&str]| -> Vec<Value> {
         let mut args = vec!["retarget", "1", "--ema", "1"];
         args.extend_from_slice(extra);
@@ -847,19 +855,7 @@ fn real_footage_the_neutral_correction_and_the_fit_read_a_resting_face_as_rest()
 fn real_footage_a_neutral_set_by_hand_is_stored_shown_and_what_the_weights_measure_from() {
     // single_face.mp4 (72 frames): a man at rest for about half a second,
     // then a broad smile to the end. No network: the fit needs no model.
-    let env = Env::new();
-    let s = real("single_face.mp4");
-    env.ok(&[
-        "import",
-        s.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
-    env.ok(&["decode", "--workers", "2"]);
+    let (env, _) = single_face_catalog();
     let shown = env.json(&["actor", "neutral", "bo"]);
     assert_eq!(shown["stored"], false, "{shown}");
     assert_eq!(shown["faces"], 72, "{shown}");
@@ -937,14 +933,14 @@ fn real_footage_a_neutral_set_by_hand_is_stored_shown_and_what_the_weights_measu
     // Nothing to draw without a solver the neutral is for.
     let none = facereel::tui::TrackModels::default();
     assert_eq!(
-        facereel::tui::worker::rest_of(&cat, 1, &none).unwrap(),
+        facereel::tui::worker::rest_of(&cat, 1, &none, None).unwrap(),
         None
     );
     let fit = facereel::tui::TrackModels {
         solver: facereel::l2w::solver::Solver::Fit,
         ..Default::default()
     };
-    p.set_rest(facereel::tui::worker::rest_of(&cat, 1, &fit).unwrap());
+    p.set_rest(facereel::tui::worker::rest_of(&cat, 1, &fit, None).unwrap());
     let after = green(&p.render(20, (320, 180)).unwrap());
     assert!(after >= 40 && before == 0, "{before} -> {after}");
     drop(cat);

@@ -369,7 +369,7 @@ fn inline(
                 if pictures.as_ref().map(|p| p.clip) != Some(clip) {
                     let faces = worker::clip_faces(cat, clip)?;
                     let mut p = Pictures::open(cat, clip, faces)?;
-                    p.set_rest(worker::rest_of(cat, clip, models)?);
+                    p.set_rest(worker::rest_of(cat, clip, models, loaded.as_ref())?);
                     *pictures = Some(p);
                 }
                 let p = pictures

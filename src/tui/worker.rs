@@ -80,6 +80,9 @@ pub struct LoadedModels {
     l2w: Option<ExpressionSolver>,
     /// ARKit's names: the l2w targets the player shows.
     keep: std::collections::BTreeSet<String>,
+    /// The neutral of each actor as the last track of one of their clips
+    /// found it, which the pictures draw without estimating it again.
+    neutrals: HashMap<String, Option<crate::l2w::solver::ActorNeutral>>,
 }
 
 impl LoadedModels {
@@ -117,6 +120,7 @@ impl LoadedModels {
             classifiers,
             l2w,
             keep,
+            neutrals: HashMap::new(),
         })
     }
 }
@@ -141,6 +145,7 @@ pub fn track(
             Neutral::Actor => catalog_neutral(cat, &actor, solver.fitter())?,
             _ => None,
         };
+        models.neutrals.insert(actor.clone(), n.clone());
         let what = match (solver.mode(), &n) {
             (Neutral::Off, _) => "off".to_string(),
             (Neutral::Actor, Some(a)) if a.stored => format!("{actor}, stored"),
@@ -208,12 +213,16 @@ pub fn rest_of(
     cat: &Catalog,
     clip: i64,
     models: &TrackModels,
+    loaded: Option<&LoadedModels>,
 ) -> Result<Option<Vec<TemplatePoint>>> {
     let solving = models.l2w.is_some() || models.solver == Solver::Fit;
     if !solving || models.neutral != Neutral::Actor {
         return Ok(None);
     }
     let actor = cat.clip(clip)?.actor;
+    if let Some(n) = loaded.and_then(|m| m.neutrals.get(&actor)) {
+        return Ok(n.as_ref().map(|n| n.points.clone()));
+    }
     let character = crate::character::Character::default_character()?;
     let fitter = crate::character::fit::Fitter::new(
         &character,
@@ -528,7 +537,7 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                                 _ => clip_faces(cat, clip)?,
                             };
                             let mut p = Pictures::open(cat, clip, f.clone())?;
-                            p.set_rest(rest_of(cat, clip, models)?);
+                            p.set_rest(rest_of(cat, clip, models, loaded_models.as_ref())?);
                             pictures = Some(p);
                             faces = Some((clip, f));
                         }

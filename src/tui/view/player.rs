@@ -92,10 +92,11 @@ pub fn draw(f: &mut Frame, app: &mut App, area: Rect) {
         .track
         .as_ref()
         .and_then(|t| t.neutral.as_deref())
-        .map(|n| format!("· neutral: {n} "))
+        .map(|n| format!("· neutral: {n} ·"))
         .unwrap_or_default();
+    // The neutral before the legend: a narrow panel cuts the title's end.
     let bars_block =
-        Block::bordered().title(format!(" weights  █ smoothed │ raw ◆ label {neutral}"));
+        Block::bordered().title(format!(" weights {neutral} █ smoothed │ raw ◆ label "));
     let bars_inner = bars_block.inner(layout.bars);
     f.render_widget(bars_block, layout.bars);
     match frame_w {
