@@ -158,27 +158,49 @@ fn noise_for(footage: Option<&Footage>, asked: Option<f64>) -> Result<(Noise, St
 const SPLIT_RUN: usize = 30;
 const SPLIT_MIN_FACES: usize = 120;
 
-/// Every actor's neutral (stored or estimated) and two estimates from
-/// alternate seconds of their faces.
-fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>> {
-    use crate::l2w::solver::{catalog_neutral, usable_faces};
-    let cat = Catalog::open_read(db)?;
-    let fitter = crate::character::fit::Fitter::new(
-        character,
-        &crate::face::align::Template::default_template()?,
-    )?;
+/// The catalog's actors and their neutrals (stored or estimated), read
+/// once for both the identities and the measured expressions.
+struct Known {
+    cat: Catalog,
+    fitter: crate::character::fit::Fitter,
+    neutrals: std::collections::BTreeMap<String, crate::l2w::solver::ActorNeutral>,
+}
+
+impl Known {
+    fn read(db: &Path, character: &Character) -> Result<Known> {
+        let cat = Catalog::open_read(db)?;
+        let fitter = crate::character::fit::Fitter::new(
+            character,
+            &crate::face::align::Template::default_template()?,
+        )?;
+        let mut neutrals = std::collections::BTreeMap::new();
+        for actor in cat.actors()? {
+            if let Some(n) = crate::l2w::solver::catalog_neutral(&cat, &actor.name, &fitter)? {
+                neutrals.insert(actor.name, n);
+            }
+        }
+        Ok(Known {
+            cat,
+            fitter,
+            neutrals,
+        })
+    }
+}
+
+/// Every actor's neutral and two estimates from alternate seconds of their
+/// faces.
+fn catalog_actors(known: &Known) -> Result<Vec<MeasuredActor>> {
+    use crate::l2w::solver::usable_faces;
+    let (cat, fitter) = (&known.cat, &known.fitter);
     let mut out = Vec::new();
-    for actor in cat.actors()? {
-        let Some(n) = catalog_neutral(&cat, &actor.name, &fitter)? else {
-            continue;
-        };
+    for (actor, n) in &known.neutrals {
         let mut faces = Vec::new();
         for c in cat.clips(&ClipFilter {
-            actor: Some(actor.name.clone()),
+            actor: Some(actor.clone()),
             status: Some("decoded".into()),
             ..Default::default()
         })? {
-            faces.extend(usable_faces(&cat, c.id)?.into_iter().map(|(_, f)| f));
+            faces.extend(usable_faces(cat, c.id)?.into_iter().map(|(_, f)| f));
         }
         let halves = (faces.len() >= SPLIT_MIN_FACES)
             .then(|| {
@@ -190,7 +212,7 @@ fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>
             })
             .flatten();
         out.push(MeasuredActor {
-            neutral: n.points,
+            neutral: n.points.clone(),
             halves,
         });
     }
@@ -199,16 +221,19 @@ fn catalog_actors(db: &Path, character: &Character) -> Result<Vec<MeasuredActor>
 
 /// The per-frame fit's weights of every usable face of the catalog, each
 /// measured from its actor's neutral.
-fn catalog_expressions(db: &Path, character: &Character) -> Result<Vec<Vec<f32>>> {
-    use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
-    if !db.exists() {
+fn catalog_expressions(
+    db: &Path,
+    known: Option<&Known>,
+    character: &Character,
+) -> Result<Vec<Vec<f32>>> {
+    use crate::l2w::solver::{ExpressionSolver, Neutral, Solver};
+    let Some(known) = known else {
         bail!(
             "--expressions mixed needs a catalog with decoded faces; {} does not exist",
             db.display()
         );
-    }
-    let cat = Catalog::open_read(db)?;
-    let faces = crate::l2w::eval::catalog_faces(&cat, &[])?;
+    };
+    let faces = crate::l2w::eval::catalog_faces(&known.cat, &[])?;
     if faces.is_empty() {
         bail!("--expressions mixed: {} has no usable face to measure expressions on; decode clips first, or use --expressions paper", db.display());
     }
@@ -219,7 +244,7 @@ fn catalog_expressions(db: &Path, character: &Character) -> Result<Vec<Vec<f32>>
     for f in &faces {
         if actor.as_deref() != Some(f.actor.as_str()) {
             actor = Some(f.actor.clone());
-            solver.start(catalog_neutral(&cat, &f.actor, solver.fitter())?);
+            solver.start(known.neutrals.get(&f.actor).cloned());
         }
         let w = solver.weights(&f.record)?;
         out.push(
@@ -233,20 +258,25 @@ fn catalog_expressions(db: &Path, character: &Character) -> Result<Vec<Vec<f32>>
 }
 
 /// The identities to draw, from `--identities`.
-fn identities_for(db: &Path, mode: &str, character: &Character) -> Result<Option<Identities>> {
+fn identities_for(
+    db: &Path,
+    known: Option<&Known>,
+    mode: &str,
+    character: &Character,
+) -> Result<Option<Identities>> {
     if mode == "off" {
         return Ok(None);
     }
     if mode == "default" {
         return Ok(Some(default_identities()));
     }
-    let measured = if db.exists() {
+    let measured = if let Some(known) = known {
         let n = character.blendshapes.len();
         let neutral = crate::character::similarity::aligned(
             &crate::character::similarity::character_landmarks(character, &vec![0.0; n])?,
             &crate::face::align::Template::default_template()?,
         )?;
-        Identities::measure(&catalog_actors(db, character)?, &neutral)?
+        Identities::measure(&catalog_actors(known)?, &neutral)?
     } else {
         None
     };
@@ -254,14 +284,16 @@ fn identities_for(db: &Path, mode: &str, character: &Character) -> Result<Option
         Some(m) => {
             m.check().map_err(|e| {
                 e.context(format!(
-                    "the neutrals of the actors in {} do not look like faces; check their face                      records (`facereel actor neutral ACTOR`), or use --identities default",
+                    "the neutrals of the actors in {} do not look like faces; check their face \
+                     records (`facereel actor neutral ACTOR`), or use --identities default",
                     db.display()
                 ))
             })?;
             Ok(Some(m))
         }
         None if mode == "catalog" => bail!(
-            "the catalog {} has no actor with usable faces to measure identities on: decode              clips with the face stage (`facereel decode`), or use --identities default",
+            "the catalog {} has no actor with usable faces to measure identities on: decode \
+             clips with the face stage (`facereel decode`), or use --identities default",
             db.display()
         ),
         None => Ok(Some(default_identities())),
@@ -304,11 +336,17 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         }
     };
     let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
-    let identities = identities_for(db, &a.identities, &character)?;
+    let measures = !matches!(a.identities.as_str(), "off" | "default") || a.expressions != "paper";
+    let known = if db.exists() && measures {
+        Some(Known::read(db, &character)?)
+    } else {
+        None
+    };
+    let identities = identities_for(db, known.as_ref(), &a.identities, &character)?;
     let pool = match a.expressions.as_str() {
-        "mixed" => Some(catalog_expressions(db, &character)?),
-        "auto" if db.exists() => {
-            let p = catalog_expressions(db, &character).ok();
+        "mixed" => Some(catalog_expressions(db, known.as_ref(), &character)?),
+        "auto" if known.is_some() => {
+            let p = catalog_expressions(db, known.as_ref(), &character).ok();
             if p.is_none() {
                 eprintln!(
                     "note: no usable faces in {}; every expression is the paper's random one",
@@ -356,11 +394,20 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&outcome)?);
     } else {
+        // Measured expressions can have many targets on: only the counts
+        // that occur are listed.
+        let counts: Vec<String> = outcome
+            .active_counts
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| **n > 0)
+            .map(|(k, n)| format!("{k}: {n}"))
+            .collect();
         println!(
-            "wrote {} samples to {} (manifest.json, landmarks.f32, weights.f32, poses.f32); targets on per sample 0-5: {:?}",
+            "wrote {} samples to {} (manifest.json, landmarks.f32, weights.f32, poses.f32); samples by targets on: {}",
             outcome.samples,
             outcome.out.display(),
-            outcome.active_counts
+            counts.join(", ")
         );
     }
     Ok(0)
