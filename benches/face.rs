@@ -173,17 +173,31 @@ fn main() {
             "open",
         ]);
     }
-    // The goal's pipeline (decode + detect + landmarks + alignment; crops are
+    // The stage without iris (decode + detect + landmarks + alignment; crops are
     // rebuilt on demand, not in this pass: their cost is in the table above),
-    // then the whole stage with the iris model; clip 2 is the 30 fps one.
-    for (what, clip_id, extra) in [
-        ("without iris", "1", &["--no-iris"][..]),
-        ("whole stage, with iris", "1", &[][..]),
-        ("without iris, 30 fps source", "2", &["--no-iris"][..]),
-        ("whole stage, 30 fps source", "2", &[][..]),
+    // then the whole stage with the iris model; clip 2 is the 30 fps one. Each
+    // beside detection on every frame, the stage before tracking, in the same run.
+    let every = ["--detect", "every-frame"];
+    let mut rates: Vec<f64> = Vec::new();
+    for (what, clip_id, iris, detect, goal) in [
+        ("without iris", "1", false, &every[..], 100.0),
+        ("without iris, tracked", "1", false, &[][..], 100.0),
+        ("whole stage", "1", true, &every[..], 150.0),
+        ("whole stage, tracked", "1", true, &[][..], 150.0),
+        ("whole stage, 30 fps source", "2", true, &every[..], 150.0),
+        (
+            "whole stage, 30 fps source, tracked",
+            "2",
+            true,
+            &[][..],
+            150.0,
+        ),
     ] {
         let mut args = vec!["decode", clip_id, "--force"];
-        args.extend_from_slice(extra);
+        if !iris {
+            args.push("--no-iris");
+        }
+        args.extend_from_slice(detect);
         let t = Instant::now();
         let out = run(&args);
         let secs = t.elapsed().as_secs_f64();
@@ -195,10 +209,19 @@ fn main() {
             .and_then(|(n, _)| n.parse().ok())
             .unwrap_or(f64::NAN);
         let fps = n / secs;
+        let against = if detect.is_empty() {
+            format!(
+                ", {:.2}x detection on every frame",
+                fps / rates.last().copied().unwrap_or(f64::NAN)
+            )
+        } else {
+            String::new()
+        };
+        rates.push(fps);
         println!(
             "facereel decode + face stage {what}, 2 workers: {n} frames in {secs:.2} s = {fps:.0} frames/s \
-             (goal >= 100: {:.2}x; includes loading the models)",
-            fps / 100.0
+             (goal >= {goal}: {:.2}x{against}; includes loading the models)",
+            fps / goal
         );
     }
 

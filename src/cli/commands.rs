@@ -798,6 +798,10 @@ pub(super) fn stage_options(a: &super::StageArgs) -> StageOptions {
         },
         far: a.far,
         iris: !a.no_iris,
+        detect: match a.detect {
+            super::DetectArg::Track => crate::face::track::DetectMode::Track,
+            super::DetectArg::EveryFrame => crate::face::track::DetectMode::EveryFrame,
+        },
     }
 }
 

@@ -16,7 +16,7 @@ mod synth_cmd;
 mod table;
 mod train_cmd;
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
@@ -347,6 +347,18 @@ pub struct StageArgs {
     /// Skip the iris model (over half of the stage's time); records are flagged NO_IRIS.
     #[arg(long)]
     pub no_iris: bool,
+    /// How each frame's face is found: `track` detects every 10th frame and
+    /// when tracking may be lost, following the landmarks in between;
+    /// `every-frame` runs the detector on every frame.
+    #[arg(long, value_enum, default_value_t = DetectArg::Track)]
+    pub detect: DetectArg,
+}
+
+/// `--detect`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum DetectArg {
+    Track,
+    EveryFrame,
 }
 
 #[derive(Subcommand, Debug)]

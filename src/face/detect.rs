@@ -43,7 +43,7 @@ pub const KEYPOINT_NAMES: [&str; 6] = [
 ];
 
 /// One face.
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Detection {
     /// Box in image pixels; not clipped to the image (a face at the border
     /// keeps its full extent).

@@ -17,6 +17,7 @@ pub mod ort_env;
 pub mod pipeline;
 pub mod pose;
 pub mod record;
+pub mod track;
 
 use serde::{Deserialize, Serialize};
 
@@ -53,6 +54,21 @@ pub struct TemplatePoint(pub [f32; 2]);
 pub trait Analyzer: Send {
     /// `Ok(None)` when the frame shows no face.
     fn analyze(&mut self, img: &image::RgbImage) -> anyhow::Result<Option<record::FaceRecord>>;
+    /// The next frame of a run; `follows` says it comes right after the last
+    /// frame this analyzer saw, so the face found there may be followed.
+    fn analyze_next(
+        &mut self,
+        img: &image::RgbImage,
+        follows: bool,
+    ) -> anyhow::Result<Option<record::FaceRecord>> {
+        let _ = follows;
+        self.analyze(img)
+    }
+    /// How many consecutive frames one analyzer should get at a time: the
+    /// first of each run starts afresh (the tracker's check).
+    fn run_length(&self) -> u32 {
+        1
+    }
     /// Which models produce the records (stored on the clip).
     fn models_id(&self) -> String;
 }

@@ -12,7 +12,8 @@ use super::iris::IrisModel;
 use super::landmarks::{DlibRect, ShapePredictor};
 use super::pose::head_pose;
 use super::record::{flags, FaceRecord};
-use super::TemplatePoint;
+use super::track::{self, Anchor, DetectMode, Gate, RelBox, Track};
+use super::{Point, TemplatePoint};
 
 /// How a BlazeFace detection becomes the box dlib's landmark model was
 /// trained on (dlib's HOG detector boxes), from the detection's keypoints.
@@ -79,6 +80,8 @@ pub struct StageOptions {
     pub far: bool,
     /// Run the iris model (over half of the stage's time); without it records carry NO_IRIS.
     pub iris: bool,
+    /// Detect on every frame, or follow the face between checks.
+    pub detect: DetectMode,
 }
 
 impl Default for StageOptions {
@@ -87,6 +90,35 @@ impl Default for StageOptions {
             pick: Pick::Confident,
             far: false,
             iris: true,
+            detect: DetectMode::Track,
+        }
+    }
+}
+
+/// The landmarks found in a box and their alignment to the template.
+struct Fit {
+    landmarks: Vec<Point>,
+    transform: Similarity,
+    rms: f32,
+}
+
+/// Frames a stage followed, and the frames where a gate sent it back to the detector.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct GateCounts {
+    pub tracked: u64,
+    pub border: u64,
+    pub fit: u64,
+    pub moved: u64,
+    pub changed: u64,
+}
+
+impl GateCounts {
+    fn note(&mut self, g: Gate) {
+        match g {
+            Gate::Border => self.border += 1,
+            Gate::Fit => self.fit += 1,
+            Gate::Moved => self.moved += 1,
+            Gate::Changed => self.changed += 1,
         }
     }
 }
@@ -99,6 +131,9 @@ pub struct FaceStage {
     mapping: BoxMapping,
     pick: Pick,
     models_id: String,
+    detect: DetectMode,
+    track: Option<Track>,
+    gates: GateCounts,
 }
 
 impl FaceStage {
@@ -146,6 +181,9 @@ impl FaceStage {
             mapping,
             pick: opts.pick,
             models_id,
+            detect: opts.detect,
+            track: None,
+            gates: GateCounts::default(),
         })
     }
 
@@ -161,8 +199,21 @@ impl FaceStage {
         &self.models_id
     }
 
-    /// Analyse one upright frame; `None` when no face is found.
+    /// Analyse one upright frame on its own; `None` when no face is found.
     pub fn analyze(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
+        self.analyze_next(img, false)
+    }
+
+    /// Analyse the next frame of a run: `follows` says it comes right after
+    /// the frame this stage saw last, so the face found there may be followed
+    /// instead of detected (see [`super::track`]).
+    pub fn analyze_next(&mut self, img: &RgbImage, follows: bool) -> Result<Option<FaceRecord>> {
+        if follows && self.detect == DetectMode::Track {
+            if let Some(rec) = self.follow(img)? {
+                return Ok(Some(rec));
+            }
+        }
+        self.track = None;
         let dets = self.detector.detect(img)?;
         let area = |d: &&Detection| d.bbox.width() * d.bbox.height();
         let best = match self.pick {
@@ -177,19 +228,67 @@ impl FaceStage {
         if dets.len() > 1 {
             fl |= flags::SEVERAL_FACES;
         }
-        self.describe(img, best, fl).map(Some)
+        let rect = self.mapping.apply(best);
+        let fit = self.fit(img, rect)?;
+        if self.detect == DetectMode::Track {
+            if let Some(anchor) = Anchor::of(&fit.landmarks) {
+                self.track = Some(Track {
+                    rel: RelBox::measure(rect, &anchor),
+                    detection: *best,
+                    detection_anchor: anchor,
+                    several: dets.len() > 1,
+                    last: anchor,
+                    thumb: track::thumbnail(img, rect),
+                });
+            }
+        }
+        self.describe(img, best, rect, fit, fl).map(Some)
     }
 
-    fn describe(&mut self, img: &RgbImage, det: &Detection, mut fl: u32) -> Result<FaceRecord> {
-        let rect = self.mapping.apply(det);
-        let (w, h) = (img.width() as i64, img.height() as i64);
-        if rect.left < 0 || rect.top < 0 || rect.right >= w || rect.bottom >= h {
-            fl |= flags::AT_BORDER;
+    /// The tracked face of this frame, or `None` when a gate sends it to the detector.
+    fn follow(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
+        let Some(t) = self.track.as_ref() else {
+            return Ok(None);
+        };
+        let rect = t.rel.place(&t.last);
+        if !track::inside(rect, img.width(), img.height()) {
+            self.gates.note(Gate::Border);
+            return Ok(None);
         }
+        let fit = self.fit(img, rect)?;
+        let Some(found) = Anchor::of(&fit.landmarks) else {
+            self.gates.note(Gate::Fit);
+            return Ok(None);
+        };
+        let thumb = track::thumbnail(img, rect);
+        if let Some(g) = t.gate(rect, &found, fit.rms, &thumb) {
+            self.gates.note(g);
+            return Ok(None);
+        }
+        let det = t.carried(&found);
+        let mut fl = flags::TRACKED;
+        if t.several {
+            fl |= flags::SEVERAL_FACES;
+        }
+        if let Some(t) = self.track.as_mut() {
+            t.last = found;
+            t.thumb = thumb;
+        }
+        self.gates.tracked += 1;
+        self.describe(img, &det, rect, fit, fl).map(Some)
+    }
+
+    /// How often tracking kept the face and why it went back to the detector.
+    pub fn gate_counts(&self) -> GateCounts {
+        self.gates
+    }
+
+    /// The 68 landmarks in `rect` and their alignment.
+    fn fit(&self, img: &RgbImage, rect: DlibRect) -> Result<Fit> {
         // Sub-pixel points: openness, the alignment and the crops all read them.
         let landmarks = self.predictor.predict_rgb_unrounded(img, rect);
         let transform = Similarity::fit(&landmarks, &self.template)?;
-        let fit_rms = {
+        let rms = {
             let s: f32 = landmarks
                 .iter()
                 .zip(&self.template)
@@ -200,6 +299,30 @@ impl FaceStage {
                 .sum();
             (s / landmarks.len() as f32).sqrt()
         };
+        Ok(Fit {
+            landmarks,
+            transform,
+            rms,
+        })
+    }
+
+    fn describe(
+        &mut self,
+        img: &RgbImage,
+        det: &Detection,
+        rect: DlibRect,
+        fit: Fit,
+        mut fl: u32,
+    ) -> Result<FaceRecord> {
+        let (w, h) = (img.width() as i64, img.height() as i64);
+        if rect.left < 0 || rect.top < 0 || rect.right >= w || rect.bottom >= h {
+            fl |= flags::AT_BORDER;
+        }
+        let Fit {
+            landmarks,
+            transform,
+            rms: fit_rms,
+        } = fit;
         // Beyond about 6 template px the points no longer look like a face.
         if fit_rms > 6.0 {
             fl |= flags::POOR_FIT;
@@ -251,6 +374,17 @@ impl FaceStage {
 impl super::Analyzer for FaceStage {
     fn analyze(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
         FaceStage::analyze(self, img)
+    }
+
+    fn analyze_next(&mut self, img: &RgbImage, follows: bool) -> Result<Option<FaceRecord>> {
+        FaceStage::analyze_next(self, img, follows)
+    }
+
+    fn run_length(&self) -> u32 {
+        match self.detect {
+            DetectMode::Track => track::CHECK_EVERY,
+            DetectMode::EveryFrame => 1,
+        }
     }
 
     fn models_id(&self) -> String {

@@ -16,6 +16,10 @@ pub mod flags {
     pub const POOR_FIT: u32 = 4;
     /// No iris model was available; iris points are absent.
     pub const NO_IRIS: u32 = 8;
+    /// The box came from the previous frame's landmarks, not from the
+    /// detector; score, box and keypoints are the last detection's, carried
+    /// along with the face.
+    pub const TRACKED: u32 = 16;
 }
 
 /// The face of one frame: everything later stages read, in image pixels

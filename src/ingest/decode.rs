@@ -140,27 +140,25 @@ fn decode_inner(
         // A 30 fps frame that repeats the previous frame's source picture (every
         // fourth frame of a 24 fps file) is the same pixels, so it gets a copy of
         // that frame's record instead of a second, identical analysis.
-        type Job = (u32, ffmpeg_next::frame::Video, u32);
+        //
+        // Each analyzer gets runs of consecutive pictures (`Runs`) on a queue of
+        // its own, so that it can follow the face from one picture to the next.
+        type Job = (u32, ffmpeg_next::frame::Video, u32, bool);
         type Done = (u32, Result<Option<FaceRecord>>);
-        let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<Job>(4);
-        let job_rx = std::sync::Mutex::new(job_rx);
+        let mut runs = crate::face::track::Runs::new(analyzers[0].run_length(), analyzers.len());
         let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
         std::thread::scope(|s| -> Result<()> {
+            let mut job_txs = Vec::with_capacity(analyzers.len());
             for a in analyzers.iter_mut() {
-                let (job_rx, res_tx) = (&job_rx, res_tx.clone());
+                let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<Job>(runs.queue());
+                job_txs.push(job_tx);
+                let res_tx = res_tx.clone();
                 s.spawn(move || {
                     let mut rgb = RgbConverter::new();
-                    loop {
-                        let job = match job_rx.lock() {
-                            Ok(rx) => rx.recv(),
-                            Err(_) => return,
-                        };
-                        let Ok((idx, frame, rotation)) = job else {
-                            return;
-                        };
+                    while let Ok((idx, frame, rotation, follows)) = job_rx.recv() {
                         let face = rgb.convert(&frame, rotation).and_then(|f| {
                             let img = f.into_image();
-                            let face = a.analyze(&img);
+                            let face = a.analyze_next(&img, follows);
                             rgb.recycle(img.into_raw());
                             face
                         });
@@ -216,8 +214,9 @@ fn decode_inner(
                     match repeats.frame(idx, f.src_index) {
                         Repeat::New => {
                             let frame = crate::media::share_frame(f.frame)?;
-                            job_tx
-                                .send((idx, frame, f.rotation))
+                            let (w, follows) = runs.next_frame();
+                            job_txs[w]
+                                .send((idx, frame, f.rotation, follows))
                                 .map_err(|_| anyhow!("the face stage stopped"))?;
                         }
                         Repeat::Waiting => {}
@@ -235,7 +234,7 @@ fn decode_inner(
                 }
                 Ok(())
             })();
-            drop(job_tx);
+            drop(job_txs);
             // Wait for the workers to finish what is queued, even after an error.
             let rest = drain(&mut writer, &mut repeats, &mut found, true);
             result.and(rest)

@@ -13,9 +13,9 @@ use crate::face::Analyzer;
 use crate::media::{Fps30Decoder, RgbConverter, Window};
 use crate::retarget::classifiers::{crops_of, FrameCrops};
 
-/// Frames waiting for an earlier one before they can be handed on; bounds
-/// the reorder buffer (the job queue holds a few more).
-const QUEUE: usize = 8;
+/// RGB frames queued for one analyzer at most: a run of the tracker
+/// (converted pictures are large, so the queue is kept short).
+const QUEUE: usize = 10;
 
 /// Run the face stage on every 30 fps frame of `path`; `on_face` gets them
 /// in order. Returns the number of frames.
@@ -29,29 +29,37 @@ pub fn faces_in_order(
 ) -> Result<u32> {
     let name = path.display().to_string();
     let mut dec = Fps30Decoder::open(path, Window::whole()).with_context(|| name.clone())?;
-    let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage)>(QUEUE);
-    let job_rx = std::sync::Mutex::new(job_rx);
+    // Each analyzer gets runs of consecutive frames on a queue of its own, so
+    // that it can follow the face from one frame to the next.
+    let Some(first) = analyzers.first() else {
+        anyhow::bail!("no face stage to run");
+    };
+    let mut runs = crate::face::track::Runs::new(first.run_length(), analyzers.len());
     type Done = (u32, Result<Option<FaceRecord>>, FrameCrops);
     let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
     let mut n = 0u32;
     let mut next = 0u32;
     let mut waiting: BTreeMap<u32, (Option<FaceRecord>, FrameCrops)> = BTreeMap::new();
     std::thread::scope(|s| -> Result<()> {
+        let mut job_txs = Vec::with_capacity(analyzers.len());
         for a in analyzers.iter_mut() {
-            let (job_rx, res_tx) = (&job_rx, res_tx.clone());
-            s.spawn(move || loop {
-                let job = match job_rx.lock() {
-                    Ok(rx) => rx.recv(),
-                    Err(_) => return,
-                };
-                let Ok((idx, img)) = job else { return };
-                let face = a.analyze(&img);
-                let cut = match (&face, crops) {
-                    (Ok(Some(rec)), Some((t, eyes, face))) => crops_of(&img, rec, t, eyes, face),
-                    _ => FrameCrops::default(),
-                };
-                if res_tx.send((idx, face, cut)).is_err() {
-                    return;
+            let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage, bool)>(
+                runs.queue().min(QUEUE),
+            );
+            job_txs.push(job_tx);
+            let res_tx = res_tx.clone();
+            s.spawn(move || {
+                while let Ok((idx, img, follows)) = job_rx.recv() {
+                    let face = a.analyze_next(&img, follows);
+                    let cut = match (&face, crops) {
+                        (Ok(Some(rec)), Some((t, eyes, face))) => {
+                            crops_of(&img, rec, t, eyes, face)
+                        }
+                        _ => FrameCrops::default(),
+                    };
+                    if res_tx.send((idx, face, cut)).is_err() {
+                        return;
+                    }
                 }
             });
         }
@@ -70,8 +78,9 @@ pub fn faces_in_order(
             let mut rgb = RgbConverter::new();
             while let Some(f) = dec.next_frame().with_context(|| name.clone())? {
                 let img = rgb.convert(f.frame, f.rotation)?.into_image();
-                job_tx
-                    .send((f.slot.0, img))
+                let (w, follows) = runs.next_frame();
+                job_txs[w]
+                    .send((f.slot.0, img, follows))
                     .map_err(|_| anyhow!("the face stage stopped"))?;
                 n += 1;
                 while let Ok(got) = res_rx.try_recv() {
@@ -80,7 +89,7 @@ pub fn faces_in_order(
             }
             Ok(())
         })();
-        drop(job_tx);
+        drop(job_txs);
         // Let the workers finish what is queued, even after an error.
         let mut rest = Ok(());
         for got in res_rx.iter() {
