@@ -262,7 +262,10 @@ impl Runs {
     pub fn next_frame(&mut self) -> (usize, bool) {
         let s = self.seq;
         self.seq += 1;
-        (((s / self.run) % self.workers) as usize, !s.is_multiple_of(self.run))
+        (
+            ((s / self.run) % self.workers) as usize,
+            !s.is_multiple_of(self.run),
+        )
     }
 
     /// How many frames each analyzer's queue should hold: a whole run, so the
