@@ -14,7 +14,7 @@
 
 use facereel::face::align::{eye_crop, face_crop, Similarity, Template};
 use facereel::face::detect::{Detector, DetectorConfig};
-use facereel::face::iris::IrisModel;
+use facereel::face::iris::{IrisModel, IrisPrecision};
 use facereel::face::landmarks::{rgb_to_gray_like_dlib, DlibRect, ShapePredictor};
 use facereel::face::pose::head_pose;
 use facereel::media::{Fps30Decoder, RgbConverter, Window};
@@ -70,6 +70,13 @@ fn main() {
     let mut detector =
         Detector::load(&Detector::default_path(), DetectorConfig::default()).unwrap();
     let mut iris = IrisModel::load(&IrisModel::default_path()).unwrap();
+    let mut iris_batch = IrisModel::load(&IrisModel::path_for(IrisPrecision::Float)).unwrap();
+    let mut iris_int8 = IrisModel::load(&IrisModel::path_for(IrisPrecision::Int8)).unwrap();
+    assert!(
+        iris_batch.batched(),
+        "run scripts/setup.sh: the batch iris model is missing"
+    );
+    let (mut t_batch, mut t_int8) = (0.0, 0.0);
     let template = Template::default_template().unwrap();
     let tpts = template.points();
     let mapping = facereel::face::pipeline::BoxMapping::default_mapping().unwrap();
@@ -114,6 +121,16 @@ fn main() {
         iris.predict(&img, (lm[42], lm[45]), true).unwrap();
         t_iris += t.elapsed().as_secs_f64();
         let t = Instant::now();
+        iris_batch
+            .predict_pair(&img, (lm[36], lm[39]), (lm[42], lm[45]))
+            .unwrap();
+        t_batch += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        iris_int8
+            .predict_pair(&img, (lm[36], lm[39]), (lm[42], lm[45]))
+            .unwrap();
+        t_int8 += t.elapsed().as_secs_f64();
+        let t = Instant::now();
         head_pose(&lm, img.width(), img.height());
         t_pose += t.elapsed().as_secs_f64();
         if boxes.len() < 4 && frames % 100 == 1 {
@@ -135,6 +152,16 @@ fn main() {
     );
     println!("  align + crops    {:7.2}", ms(t_align, faces));
     println!("  iris (2 eyes)    {:7.2}", ms(t_iris, faces));
+    println!(
+        "    one batch      {:7.2}  ({:.2}x the two inferences)",
+        ms(t_batch, faces),
+        t_batch / t_iris
+    );
+    println!(
+        "    int8, batch    {:7.2}  ({:.2}x the two float inferences)",
+        ms(t_int8, faces),
+        t_int8 / t_iris
+    );
     println!("  pose             {:7.2}", ms(t_pose, faces));
     let total = ms(t_dec + t_det, frames) + ms(t_lm + t_align + t_iris + t_pose, faces);
     println!(
@@ -175,21 +202,30 @@ fn main() {
     }
     // The stage without iris (decode + detect + landmarks + alignment; crops are
     // rebuilt on demand, not in this pass: their cost is in the table above),
-    // then the whole stage with the iris model; clip 2 is the 30 fps one. Each
-    // beside detection on every frame, the stage before tracking, in the same run.
-    let every = ["--detect", "every-frame"];
+    // then the whole stage with the iris model; clip 2 is the 30 fps one. Tracking
+    // beside detection on every frame (the default) in the same run.
+    let every: [&str; 0] = [];
+    let track = ["--detect", "track"];
+    let int8 = ["--detect", "track", "--iris", "int8"];
     let mut rates: Vec<f64> = Vec::new();
     for (what, clip_id, iris, detect, goal) in [
         ("without iris", "1", false, &every[..], 100.0),
-        ("without iris, tracked", "1", false, &[][..], 100.0),
+        ("without iris, tracked", "1", false, &track[..], 100.0),
         ("whole stage", "1", true, &every[..], 150.0),
-        ("whole stage, tracked", "1", true, &[][..], 150.0),
+        ("whole stage, tracked", "1", true, &track[..], 150.0),
         ("whole stage, 30 fps source", "2", true, &every[..], 150.0),
         (
             "whole stage, 30 fps source, tracked",
             "2",
             true,
-            &[][..],
+            &track[..],
+            150.0,
+        ),
+        (
+            "whole stage, 30 fps source, tracked, int8 iris",
+            "2",
+            true,
+            &int8[..],
             150.0,
         ),
     ] {
@@ -209,7 +245,13 @@ fn main() {
             .and_then(|(n, _)| n.parse().ok())
             .unwrap_or(f64::NAN);
         let fps = n / secs;
-        let against = if detect.is_empty() {
+        let against = if detect == int8 {
+            format!(
+                ", {:.2}x the float iris, {:.2}x detection on every frame with it",
+                fps / rates.last().copied().unwrap_or(f64::NAN),
+                fps / rates[rates.len().saturating_sub(2)]
+            )
+        } else if detect == track {
             format!(
                 ", {:.2}x detection on every frame",
                 fps / rates.last().copied().unwrap_or(f64::NAN)

@@ -401,3 +401,91 @@ fn missing_runtime_library_is_an_error() {
     assert!(out.status.success(), "{text}");
     assert!(text.contains("1 passed"), "{text}");
 }
+
+/// A frame, and the corners of its face's right and left eye.
+type EyeFrame = (RgbImage, (Point, Point), (Point, Point));
+
+/// Eye corners of the faces of `video` (every `every`-th frame), from the face
+/// stage without iris, with their frames.
+fn eyes_of(video: &Path, every: usize) -> Vec<EyeFrame> {
+    use facereel::face::pipeline::{FaceStage, StageOptions};
+    let mut stage = FaceStage::load_with(
+        FaceStage::load_predictor().unwrap(),
+        StageOptions {
+            iris: false,
+            ..StageOptions::default()
+        },
+    )
+    .unwrap();
+    let mut dec = Fps30Decoder::open(video, Window::whole()).unwrap();
+    let mut rgb = RgbConverter::new();
+    let mut out = Vec::new();
+    let mut n = 0;
+    while let Some(f) = dec.next_frame().unwrap() {
+        n += 1;
+        if n % every != 0 {
+            continue;
+        }
+        let img = rgb.convert(f.frame, f.rotation).unwrap().into_image();
+        if let Some(r) = stage.analyze(&img).unwrap() {
+            let l = &r.landmarks;
+            out.push((img, (l[36], l[39]), (l[42], l[45])));
+        }
+    }
+    out
+}
+
+/// Real footage (py-feat's man of face_noface.mov and the crying woman of
+/// WolfgangLanger_Pexels.mp4, frames the int8 model was not calibrated on
+/// as well as some it was): the batch variant setup makes gives the float
+/// model's points with both eyes in one inference, and the int8 model's iris
+/// centres stay within a third of a pixel of the float model's on average,
+/// and within a pixel and a half on every eye.
+#[test]
+fn real_footage_iris_batch_and_int8_models_against_the_float_model() {
+    use facereel::face::iris::{IrisPrecision, IRIS_BATCH_MODEL};
+    let dir = IrisModel::default_path().parent().unwrap().to_path_buf();
+    let mut single = IrisModel::load(&model(IrisModel::default_path())).unwrap();
+    let mut batch = IrisModel::load(&model(dir.join(IRIS_BATCH_MODEL))).unwrap();
+    let mut int8 = IrisModel::load(&model(IrisModel::path_for(IrisPrecision::Int8))).unwrap();
+    assert!(!single.batched() && batch.batched() && int8.batched());
+    let mut faces = eyes_of(&data("py-feat", "face_noface.mov"), 3);
+    faces.extend(eyes_of(&data("py-feat", "WolfgangLanger_Pexels.mp4"), 7));
+    assert!(faces.len() >= 80, "{} faces", faces.len());
+    let (mut worst_batch, mut d8) = (0.0f32, vec![]);
+    for (img, right, left) in &faces {
+        let r = single.predict(img, *right, false).unwrap();
+        let l = single.predict(img, *left, true).unwrap();
+        let (br, bl) = batch.predict_pair(img, *right, *left).unwrap();
+        for (a, b) in [(&r, &br), (&l, &bl)] {
+            for (p, q) in a
+                .iris
+                .iter()
+                .chain(&a.contour)
+                .zip(b.iris.iter().chain(&b.contour))
+            {
+                worst_batch = worst_batch.max(dist(*p, *q));
+            }
+        }
+        let (qr, ql) = int8.predict_pair(img, *right, *left).unwrap();
+        d8.push(dist(r.iris[0], qr.iris[0]));
+        d8.push(dist(l.iris[0], ql.iris[0]));
+    }
+    assert!(
+        worst_batch < 0.01,
+        "batch model differs by {worst_batch} px"
+    );
+    d8.sort_by(|a, b| a.total_cmp(b));
+    let mean = d8.iter().sum::<f32>() / d8.len() as f32;
+    let p95 = d8[(d8.len() - 1) * 95 / 100];
+    let max = d8[d8.len() - 1];
+    eprintln!(
+        "int8 iris centres over {} eyes: mean {mean:.3} px, p95 {p95:.3}, max {max:.3} from the float model's",
+        d8.len()
+    );
+    // Measured: mean 0.26 px, p95 0.57, max 0.89 (eyes 30-60 px wide).
+    assert!(
+        mean <= 0.35 && max <= 1.5,
+        "int8 iris centres: mean {mean:.3} px, max {max:.3}"
+    );
+}

@@ -288,3 +288,62 @@ fn a_clip_without_face_records_is_a_clear_error() {
     assert!(!o.status.success());
     assert!(String::from_utf8_lossy(&o.stderr).contains("facereel faces 1"));
 }
+
+/// Real footage (py-feat's WolfgangLanger_Pexels.mp4: eyes closed while
+/// crying, then open, a blink, a downward look): the int8 iris model leaves
+/// the eye weights where the float model puts them. Blink and gaze weights
+/// move by little on average, and blink on or off (above 0.5) agrees on
+/// nearly every frame.
+#[test]
+fn real_footage_int8_iris_keeps_the_blink_and_gaze_weights() {
+    let env = Env::new();
+    let v = real("WolfgangLanger_Pexels.mp4");
+    let run = |iris: &str| rows_of(&env.ok(&["retarget", v.to_str().unwrap(), "--iris", iris]));
+    let (float, int8) = (run("float"), run("int8"));
+    assert_eq!(float.len(), int8.len());
+    let keys = [
+        "eyeBlinkLeft",
+        "eyeBlinkRight",
+        "eyeLookInLeft",
+        "eyeLookOutLeft",
+        "eyeLookUpLeft",
+        "eyeLookDownLeft",
+        "eyeLookInRight",
+        "eyeLookOutRight",
+        "eyeLookUpRight",
+        "eyeLookDownRight",
+    ];
+    let (mut sum, mut n, mut worst) = (0.0, 0, (0.0f64, ""));
+    let (mut agree, mut frames) = (0, 0);
+    for (a, b) in float.iter().zip(&int8) {
+        assert_eq!(a["face"], b["face"]);
+        for k in keys {
+            if let (Some(x), Some(y)) = (a["weights"][k].as_f64(), b["weights"][k].as_f64()) {
+                let d = (x - y).abs();
+                sum += d;
+                n += 1;
+                if d > worst.0 {
+                    worst = (d, k);
+                }
+            }
+        }
+        if let (Some(x), Some(y)) = (
+            a["weights"]["eyeBlinkLeft"].as_f64(),
+            b["weights"]["eyeBlinkLeft"].as_f64(),
+        ) {
+            frames += 1;
+            agree += usize::from((x > 0.5) == (y > 0.5));
+        }
+    }
+    let mean = sum / n.max(1) as f64;
+    eprintln!(
+        "int8 vs float iris: eye weights {mean:.4} apart on average (largest {:.3}, {}), blink agrees on {agree} of {frames} frames",
+        worst.0, worst.1
+    );
+    assert!(n > 4000, "{n} weights compared");
+    assert!(mean < 0.02, "eye weights move by {mean:.4} on average");
+    assert!(
+        agree as f64 >= 0.98 * frames as f64,
+        "blink agrees on {agree} of {frames}"
+    );
+}

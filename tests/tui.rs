@@ -100,6 +100,34 @@ fn label_of(db: &Path, clip: i64) -> (String, Option<String>) {
     (c.label, c.side.map(|s| s.to_string()))
 }
 
+/// The screen with the int8 iris model's checksum masked: setup quantises it
+/// on each machine, and its calibration runs the float model, whose last bits
+/// depend on the CPU (every other model's bytes are pinned by setup).
+fn machine_independent(s: String) -> String {
+    let mask = |line: &str| -> String {
+        line.split(' ')
+            .map(|w| {
+                if w.len() == 12 && w.bytes().all(|b| b.is_ascii_hexdigit()) {
+                    "<int8-sha256>".chars().take(12).collect()
+                } else {
+                    w.to_string()
+                }
+            })
+            .collect::<Vec<_>>()
+            .join(" ")
+    };
+    s.lines()
+        .map(|l| {
+            if l.contains("iris_landmark_int8") {
+                mask(l)
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
 #[test]
 fn real_footage_every_view_at_40x12_80x24_and_160x48() {
     let (_dir, db) = copy();
@@ -130,9 +158,11 @@ fn real_footage_every_view_at_40x12_80x24_and_160x48() {
         }
         insta::assert_snapshot!(format!("player_{w}x{h}"), s);
         key(&mut d, KeyCode::Char('4'));
-        insta::assert_snapshot!(format!("models_{w}x{h}"), screen(&mut d, w, h));
+        let s = machine_independent(screen(&mut d, w, h));
+        insta::assert_snapshot!(format!("models_{w}x{h}"), s);
         key(&mut d, KeyCode::Char('?'));
-        insta::assert_snapshot!(format!("help_{w}x{h}"), screen(&mut d, w, h));
+        let s = machine_independent(screen(&mut d, w, h));
+        insta::assert_snapshot!(format!("help_{w}x{h}"), s);
     }
 }
 

@@ -802,6 +802,10 @@ pub(super) fn stage_options(a: &super::StageArgs) -> StageOptions {
             super::DetectArg::Track => crate::face::track::DetectMode::Track,
             super::DetectArg::EveryFrame => crate::face::track::DetectMode::EveryFrame,
         },
+        iris_precision: match a.iris {
+            super::IrisArg::Float => crate::face::iris::IrisPrecision::Float,
+            super::IrisArg::Int8 => crate::face::iris::IrisPrecision::Int8,
+        },
     }
 }
 

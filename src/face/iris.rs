@@ -19,6 +19,7 @@ use anyhow::{bail, Context, Result};
 use image::RgbImage;
 use ort::session::Session;
 use ort::value::TensorRef;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 
 use super::ort_env::{self, ModelSpec, TensorSpec};
@@ -26,6 +27,10 @@ use super::Point;
 
 /// File name of the converted model in the models folder.
 pub const IRIS_MODEL: &str = "iris_landmark.onnx";
+/// The same model taking a batch of crops (both eyes in one inference), made by setup.
+pub const IRIS_BATCH_MODEL: &str = "iris_landmark_batch.onnx";
+/// The batch model quantised to int8 by setup, on calibration crops of the sample footage.
+pub const IRIS_INT8_MODEL: &str = "iris_landmark_int8.onnx";
 /// Side of the model's input crop, in pixels.
 pub const CROP: usize = 64;
 /// Crop side over eye-corner distance (MediaPipe's `scale_x`/`scale_y`).
@@ -143,12 +148,42 @@ impl EyeCrop {
 pub struct IrisModel {
     session: Session,
     channels_first: bool,
+    batched: bool,
     input: Vec<f32>,
 }
 
+/// Which iris model the face stage runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IrisPrecision {
+    /// The float model (its batch variant when setup made it).
+    #[default]
+    Float,
+    /// The int8 model setup quantises from it (`scripts/iris_variants.py`).
+    Int8,
+}
+
 impl IrisModel {
+    /// The converted float model, one crop per inference.
     pub fn default_path() -> PathBuf {
         super::models::dir().join(IRIS_MODEL)
+    }
+
+    /// The model file of a precision: for float, the batch variant where
+    /// setup made it (the same weights), else the converted model.
+    pub fn path_for(p: IrisPrecision) -> PathBuf {
+        let dir = super::models::dir();
+        match p {
+            IrisPrecision::Float => {
+                let batch = dir.join(IRIS_BATCH_MODEL);
+                if batch.is_file() {
+                    batch
+                } else {
+                    dir.join(IRIS_MODEL)
+                }
+            }
+            IrisPrecision::Int8 => dir.join(IRIS_INT8_MODEL),
+        }
     }
 
     /// Load the converted model; any other file is refused with an error
@@ -164,9 +199,15 @@ impl IrisModel {
                 false
             }
         };
+        // A dynamic first dimension takes both eyes at once.
+        let batched = matches!(
+            session.inputs().first().map(|i| i.dtype()),
+            Some(ort::value::ValueType::Tensor { shape, .. }) if shape.first().is_some_and(|d| *d < 0)
+        );
         Ok(IrisModel {
             session,
             channels_first,
+            batched,
             input: vec![0.0; 3 * CROP * CROP],
         })
     }
@@ -192,15 +233,60 @@ impl IrisModel {
         corners: (Point, Point),
         mirror: bool,
     ) -> Result<(IrisResult, EyeCrop)> {
+        let crops = [self.crop(img, corners, mirror)?];
+        let mut out = self.run(img, &crops)?;
+        Ok((out.remove(0), crops[0]))
+    }
+
+    /// Both eyes of a face: the person's right eye (dlib 36/39, the image's
+    /// left) as is and their left eye (dlib 42/45) mirrored, in one inference
+    /// when the model takes a batch ([`IrisModel::batched`]), else in two.
+    pub fn predict_pair(
+        &mut self,
+        img: &RgbImage,
+        right: (Point, Point),
+        left: (Point, Point),
+    ) -> Result<(IrisResult, IrisResult)> {
+        let crops = [self.crop(img, right, false)?, self.crop(img, left, true)?];
+        let mut out = if self.batched {
+            self.run(img, &crops)?
+        } else {
+            let mut a = self.run(img, &crops[..1])?;
+            a.extend(self.run(img, &crops[1..])?);
+            a
+        };
+        let l = out.pop();
+        let r = out.pop();
+        match (r, l) {
+            (Some(r), Some(l)) => Ok((r, l)),
+            _ => bail!("iris landmark model returned fewer than two eyes"),
+        }
+    }
+
+    /// Whether the model takes several crops in one inference.
+    pub fn batched(&self) -> bool {
+        self.batched
+    }
+
+    fn crop(&self, img: &RgbImage, corners: (Point, Point), mirror: bool) -> Result<EyeCrop> {
         if img.width() == 0 || img.height() == 0 {
             bail!("cannot find an iris in an empty image");
         }
-        let crop = EyeCrop::from_corners(corners.0, corners.1, mirror)?;
-        fill_crop(img, &crop, self.channels_first, &mut self.input);
+        EyeCrop::from_corners(corners.0, corners.1, mirror)
+    }
+
+    /// One inference over `crops` (more than one only for a batched model).
+    fn run(&mut self, img: &RgbImage, crops: &[EyeCrop]) -> Result<Vec<IrisResult>> {
+        let one = 3 * CROP * CROP;
+        let n = crops.len();
+        self.input.resize(n * one, 0.0);
+        for (crop, buf) in crops.iter().zip(self.input.chunks_exact_mut(one)) {
+            fill_crop(img, crop, self.channels_first, buf);
+        }
         let shape: [usize; 4] = if self.channels_first {
-            [1, 3, CROP, CROP]
+            [n, 3, CROP, CROP]
         } else {
-            [1, CROP, CROP, 3]
+            [n, CROP, CROP, 3]
         };
         let outputs = self
             .session
@@ -221,12 +307,13 @@ impl IrisModel {
         let (_, iris_raw) = outputs[1]
             .try_extract_tensor::<f32>()
             .context("iris model iris output")?;
-        if contour_raw.len() != CONTOUR_POINTS * 3 || iris_raw.len() != 15 {
+        if contour_raw.len() != n * CONTOUR_POINTS * 3 || iris_raw.len() != n * 15 {
             bail!(
-                "iris landmark model returned {} contour and {} iris values, expected {} and 15",
+                "iris landmark model returned {} contour and {} iris values, expected {} and {}",
                 contour_raw.len(),
                 iris_raw.len(),
-                CONTOUR_POINTS * 3
+                n * CONTOUR_POINTS * 3,
+                n * 15
             );
         }
         if contour_raw
@@ -236,23 +323,25 @@ impl IrisModel {
         {
             bail!("iris landmark model returned non-finite coordinates");
         }
-        let contour: Vec<Point> = contour_raw
-            .chunks_exact(3)
-            .map(|p| crop.to_image(p[0], p[1]))
-            .collect();
-        let mut iris = [[0.0f32; 2]; 5];
-        for (o, p) in iris.iter_mut().zip(iris_raw.chunks_exact(3)) {
-            *o = crop.to_image(p[0], p[1]);
-        }
-        Ok((IrisResult { iris, contour }, crop))
+        Ok(crops
+            .iter()
+            .zip(contour_raw.chunks_exact(CONTOUR_POINTS * 3))
+            .zip(iris_raw.chunks_exact(15))
+            .map(|((crop, contour), iris_out)| {
+                let contour: Vec<Point> = contour
+                    .chunks_exact(3)
+                    .map(|p| crop.to_image(p[0], p[1]))
+                    .collect();
+                let mut iris = [[0.0f32; 2]; 5];
+                for (o, p) in iris.iter_mut().zip(iris_out.chunks_exact(3)) {
+                    *o = crop.to_image(p[0], p[1]);
+                }
+                IrisResult { iris, contour }
+            })
+            .collect())
     }
 }
 
-/// Sample the crop into `out` in [0, 1]. Each crop pixel averages a grid of
-/// bilinear samples over its footprint (one sample when the crop is not
-/// smaller than the eye region; more when a large eye is shrunk to 64x64, so
-/// that it does not alias). Outside the image the edge pixel is repeated, as
-/// MediaPipe's BORDER_REPLICATE does.
 fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f32]) {
     let (w, h) = (img.width() as usize, img.height() as usize);
     let raw = img.as_raw();

@@ -1,14 +1,14 @@
 //! The face stage for one frame: detect, map the box to the landmark model's
 //! convention, 68 landmarks, sRT alignment, iris, openness, head pose.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 use super::align::{Similarity, Template};
 use super::detect::{Detection, Detector, DetectorConfig};
-use super::iris::IrisModel;
+use super::iris::{IrisModel, IrisPrecision};
 use super::landmarks::{DlibRect, ShapePredictor};
 use super::pose::head_pose;
 use super::record::{flags, FaceRecord};
@@ -82,6 +82,8 @@ pub struct StageOptions {
     pub iris: bool,
     /// Detect on every frame, or follow the face between checks.
     pub detect: DetectMode,
+    /// The float iris model or its int8 quantisation.
+    pub iris_precision: IrisPrecision,
 }
 
 impl Default for StageOptions {
@@ -90,7 +92,8 @@ impl Default for StageOptions {
             pick: Pick::Confident,
             far: false,
             iris: true,
-            detect: DetectMode::Track,
+            detect: DetectMode::EveryFrame,
+            iris_precision: IrisPrecision::Float,
         }
     }
 }
@@ -150,8 +153,17 @@ impl FaceStage {
             (Detector::default_path(), DetectorConfig::default())
         };
         let detector = Detector::load(&det_path, cfg)?;
-        let iris_path = IrisModel::default_path();
-        let iris = if opts.iris && iris_path.is_file() {
+        let iris_path = IrisModel::path_for(opts.iris_precision);
+        let iris = if opts.iris && opts.iris_precision == IrisPrecision::Int8 {
+            // Asked for by name: missing is an error, not a stage without iris.
+            if !iris_path.is_file() {
+                bail!(
+                    "{} is missing: run scripts/setup.sh, which makes it from the float iris model",
+                    iris_path.display()
+                );
+            }
+            Some(IrisModel::load(&iris_path)?)
+        } else if opts.iris && iris_path.is_file() {
             Some(IrisModel::load(&iris_path)?)
         } else {
             None
@@ -255,10 +267,25 @@ impl FaceStage {
             self.gates.note(Gate::Border);
             return Ok(None);
         }
-        let fit = self.fit(img, rect)?;
-        let Some(found) = Anchor::of(&fit.landmarks) else {
-            self.gates.note(Gate::Fit);
-            return Ok(None);
+        let mut rect = rect;
+        let mut fit = self.fit(img, rect)?;
+        let mut passes = 0;
+        let found = loop {
+            let Some(found) = Anchor::of(&fit.landmarks) else {
+                self.gates.note(Gate::Fit);
+                return Ok(None);
+            };
+            let own = t.rel.place(&found);
+            let (shift, scale) = track::moved(rect, own);
+            if passes == track::REFINE_PASSES
+                || (shift <= track::REFINE_SHIFT && scale <= track::REFINE_SHIFT)
+                || !track::inside(own, img.width(), img.height())
+            {
+                break found;
+            }
+            rect = own;
+            fit = self.fit(img, rect)?;
+            passes += 1;
         };
         let thumb = track::thumbnail(img, rect);
         if let Some(g) = t.gate(rect, &found, fit.rms, &thumb) {
@@ -330,8 +357,11 @@ impl FaceStage {
         let (iris_right, iris_left, lids_right, lids_left) = match self.iris.as_mut() {
             Some(m) => {
                 // The model reads the image-left eye as is; the other is mirrored (see iris.rs).
-                let r = m.predict(img, (landmarks[36], landmarks[39]), false)?;
-                let l = m.predict(img, (landmarks[42], landmarks[45]), true)?;
+                let (r, l) = m.predict_pair(
+                    img,
+                    (landmarks[36], landmarks[39]),
+                    (landmarks[42], landmarks[45]),
+                )?;
                 (
                     Some(r.iris.to_vec()),
                     Some(l.iris.to_vec()),

@@ -39,10 +39,11 @@ use super::Point;
 #[serde(rename_all = "kebab-case")]
 pub enum DetectMode {
     /// Detect on the first frame of each run and after a gate; follow the
-    /// landmarks in between (the default).
-    #[default]
+    /// landmarks in between.
     Track,
-    /// Run the detector on every frame.
+    /// Run the detector on every frame (the default: see docs/pipeline.md
+    /// for what tracking changes downstream).
+    #[default]
     EveryFrame,
 }
 
@@ -57,6 +58,13 @@ pub const MAX_FIT_RMS: f32 = 5.0;
 pub const MAX_SHIFT: f32 = 0.08;
 /// How much (a share) the landmarks may change the box's size in one frame.
 pub const MAX_SCALE: f32 = 0.08;
+/// When the landmarks found place their own box this far (a share of the
+/// side) from the one they were found in, the face moved: they are found
+/// again in their own box, up to [`REFINE_PASSES`] times. The landmark
+/// model corrects only part of a shift of its box, so one pass lags a
+/// moving face.
+pub const REFINE_SHIFT: f32 = 0.015;
+pub const REFINE_PASSES: usize = 2;
 /// Mean absolute difference, in grey levels, of the box's thumbnail between frames.
 pub const MAX_CHANGE: f32 = 40.0;
 
@@ -135,6 +143,16 @@ impl RelBox {
     }
 }
 
+/// How far box `b` lies from box `a`: the centre's shift and the change of
+/// side, both as shares of `a`'s side.
+pub fn moved(a: DlibRect, b: DlibRect) -> (f32, f32) {
+    let side = (a.right - a.left + 1).max(1) as f32;
+    let b_side = (b.right - b.left + 1) as f32;
+    let shift = ((b.left + b.right - a.left - a.right) as f32 / 2.0)
+        .hypot((b.top + b.bottom - a.top - a.bottom) as f32 / 2.0);
+    (shift / side, (b_side / side - 1.0).abs())
+}
+
 /// Whether a box lies wholly inside a `w` x `h` frame.
 pub fn inside(r: DlibRect, w: u32, h: u32) -> bool {
     r.left >= 0 && r.top >= 0 && r.right < w as i64 && r.bottom < h as i64
@@ -194,12 +212,8 @@ impl Track {
         if fit_rms.is_nan() || fit_rms > MAX_FIT_RMS {
             return Some(Gate::Fit);
         }
-        let own = self.rel.place(found);
-        let side = (used.right - used.left + 1) as f32;
-        let own_side = (own.right - own.left + 1) as f32;
-        let shift = ((own.left + own.right - used.left - used.right) as f32 / 2.0)
-            .hypot((own.top + own.bottom - used.top - used.bottom) as f32 / 2.0);
-        if shift > MAX_SHIFT * side || (own_side / side - 1.0).abs() > MAX_SCALE {
+        let (shift, scale) = moved(used, self.rel.place(found));
+        if shift > MAX_SHIFT || scale > MAX_SCALE {
             return Some(Gate::Moved);
         }
         if thumb_change(&self.thumb, thumb) > MAX_CHANGE {
