@@ -62,7 +62,8 @@ fn build(bench: &Path, name: &str, clips: i64, actors: i64) -> PathBuf {
     run(&tmp, &["init"]);
     run(&tmp, &["session", "add", "bench"]);
     run(&tmp, &["actor", "add", "actor000"]);
-    let to = format!("{:.4}", FRAMES_PER_CLIP as f64 / 30.0);
+    // Frames start at 0 s, 1/30 s apart: half a frame before the 501st.
+    let to = format!("{:.4}", (FRAMES_PER_CLIP as f64 - 0.5) / 30.0);
     run(
         &tmp,
         &[
@@ -101,14 +102,16 @@ fn build(bench: &Path, name: &str, clips: i64, actors: i64) -> PathBuf {
     for k in 1..clips {
         let label = LABELS[k as usize % LABELS.len()];
         let side = (label == "wink").then_some("left");
-        // A segment of its own (clips are unique by file and segment).
+        // A segment of its own (clips are unique by file and segment): an end
+        // a few microseconds later, which keeps the same 500 frames.
         tx.execute(
             "INSERT INTO clips (file_id, actor_id, session_id, label, side, take, seg_from, seg_to,
-                                status, frame_count, face_models)
-             SELECT file_id, ?1, session_id, ?2, ?3, ?4, seg_from + ?5, seg_to, status,
-                    frame_count, face_models
+                                status, frame_count, face_models, usable_frames, face_frames,
+                                faces_found)
+             SELECT file_id, ?1, session_id, ?2, ?3, ?4, seg_from, seg_to + ?5, status,
+                    frame_count, face_models, usable_frames, face_frames, faces_found
              FROM clips WHERE id = 1",
-            rusqlite::params![k % actors + 1, label, side, k.to_string(), k as f64 * 1e-4],
+            rusqlite::params![k % actors + 1, label, side, k.to_string(), k as f64 * 1e-6],
         )
         .unwrap();
     }

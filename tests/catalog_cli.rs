@@ -469,3 +469,59 @@ fn migration_from_schema_v1_keeps_data() {
     assert_eq!(cat.clip(1).unwrap().usable_frames, 1);
     assert_eq!(cat.audit_log(Some(1), 10).unwrap().len(), 1);
 }
+
+/// Real footage (py-feat's single_face.mp4, 72 frames): the per-clip counts
+/// the clip list reads from the clip's row (usable frames, face records,
+/// faces found) equal the counts of the frame and face rows after every kind
+/// of write: a decode with the face stage, a trim, an exclusion added and
+/// removed, the face stage again, a forced decode without faces, a reset.
+#[test]
+fn real_footage_clip_counts_follow_every_write() {
+    let env = Env::new();
+    let v = real("single_face.mp4");
+    env.ok(&[
+        "import",
+        v.to_str().unwrap(),
+        "--actor",
+        "bo",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    let check = |step: &str| {
+        let conn = rusqlite::Connection::open(env.db()).unwrap();
+        let (stored, counted): ((i64, i64, i64), (i64, i64, i64)) = conn
+            .query_row(
+                "SELECT usable_frames, face_frames, faces_found,
+                        (SELECT count(*) FROM frames WHERE clip_id = 1 AND in_trim = 1 AND excluded = 0),
+                        (SELECT count(*) FROM faces WHERE clip_id = 1),
+                        (SELECT count(*) FROM faces WHERE clip_id = 1 AND found = 1)
+                 FROM clips WHERE id = 1",
+                [],
+                |r| Ok(((r.get(0)?, r.get(1)?, r.get(2)?), (r.get(3)?, r.get(4)?, r.get(5)?))),
+            )
+            .unwrap();
+        assert_eq!(stored, counted, "after {step}");
+        let listed = env.json(&["clips"]);
+        assert_eq!(listed[0]["usable_frames"], counted.0, "after {step}");
+        assert_eq!(listed[0]["face_frames"], counted.1, "after {step}");
+        stored
+    };
+    assert_eq!(check("import"), (0, 0, 0));
+    env.ok(&["decode", "--no-iris", "--workers", "2"]);
+    assert_eq!(check("decode"), (72, 72, 72));
+    env.ok(&["trim", "1", "--in", "10", "--out", "49"]);
+    assert_eq!(check("trim").0, 40);
+    env.ok(&["exclude", "1", "20", "29", "--reason", "blink"]);
+    assert_eq!(check("exclude").0, 30);
+    let id = env.json(&["exclude", "1", "--list"])[0]["id"]
+        .as_i64()
+        .unwrap();
+    env.ok(&["exclude", "--remove", &id.to_string()]);
+    assert_eq!(check("exclusion removed").0, 40);
+    env.ok(&["faces", "1", "--no-iris", "--detect", "track"]);
+    assert_eq!(check("faces").1, 72);
+    env.ok(&["decode", "1", "--force", "--no-faces"]);
+    assert_eq!(check("forced decode without faces"), (40, 0, 0));
+}

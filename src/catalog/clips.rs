@@ -107,10 +107,10 @@ pub struct AuditRow {
 const CLIP_SELECT: &str = "
     SELECT c.id, c.file_id, f.path, f.sha256, a.name, s.name, c.label, c.side, c.take,
            c.seg_from, c.seg_to, c.trim_in, c.trim_out, c.status, c.error, c.frame_count,
-           (SELECT count(*) FROM frames fr WHERE fr.clip_id = c.id AND fr.in_trim = 1 AND fr.excluded = 0),
+           c.usable_frames,
            f.probe,
-           (SELECT count(*) FROM faces fa WHERE fa.clip_id = c.id),
-           (SELECT count(*) FROM faces fa WHERE fa.clip_id = c.id AND fa.found = 1),
+           c.face_frames,
+           c.faces_found,
            c.face_models
     FROM clips c
     JOIN media_files f ON f.id = c.file_id
@@ -564,6 +564,7 @@ impl Catalog {
                 "UPDATE clips SET status = 'pending', error = NULL, frame_count = 0 WHERE id = ?1",
                 [clip],
             )?;
+            refresh_counts(tx, clip)?;
             audit(tx, who, Some(clip), "status", Some(&old), Some("pending"))
         })
     }
@@ -621,6 +622,7 @@ impl Catalog {
                 "UPDATE clips SET status = 'failed', error = ?1, frame_count = 0, claimed_by = NULL WHERE id = ?2",
                 params![error, clip],
             )?;
+            refresh_counts(tx, clip)?;
             audit(tx, &who, Some(clip), "status", None, Some("failed"))
         })
     }
@@ -677,6 +679,22 @@ pub(super) fn propagate_trim(tx: &rusqlite::Transaction<'_>, clip: i64) -> Resul
          WHERE clip_id = ?1",
         [clip],
     )?;
+    refresh_counts(tx, clip)
+}
+
+/// Take a clip's counts again (usable frames, face records, faces found) in
+/// the transaction that changed its frames or faces; the clip list reads them
+/// from the clip's row.
+pub(super) fn refresh_counts(tx: &rusqlite::Transaction<'_>, clip: i64) -> Result<()> {
+    tx.execute(
+        "UPDATE clips SET
+             usable_frames = (SELECT count(*) FROM frames f
+                              WHERE f.clip_id = ?1 AND f.in_trim = 1 AND f.excluded = 0),
+             face_frames = (SELECT count(*) FROM faces fa WHERE fa.clip_id = ?1),
+             faces_found = (SELECT count(*) FROM faces fa WHERE fa.clip_id = ?1 AND fa.found = 1)
+         WHERE id = ?1",
+        [clip],
+    )?;
     Ok(())
 }
 
@@ -687,5 +705,5 @@ pub(super) fn propagate_exclusions(tx: &rusqlite::Transaction<'_>, clip: i64) ->
          WHERE clip_id = ?1",
         [clip],
     )?;
-    Ok(())
+    refresh_counts(tx, clip)
 }

@@ -326,7 +326,7 @@ impl FrameWriter<'_> {
                     params![face_models, clip],
                 )?;
             }
-            Ok(())
+            clips::refresh_counts(tx, clip)
         })?;
         self.cat.conn.execute_batch(
             "DROP TABLE IF EXISTS temp.staged_frames; DROP TABLE IF EXISTS temp.staged_faces",

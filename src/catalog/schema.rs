@@ -154,6 +154,23 @@ pub const MIGRATIONS: &[&str] = &[
         set_at   TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ', 'now'))
     );
     "#,
+    // 7: the per-clip counts the clip list, `status` and the TUI read (usable
+    // frames, frames with a face record, faces found), kept on the clip by
+    // every write that changes them (`clips::refresh_counts`), so that listing
+    // a million-frame catalog reads 2,000 rows and not the face records (99%
+    // of its bytes); the indexes let one clip's counts be taken again cheaply.
+    r#"
+    CREATE INDEX faces_found ON faces(clip_id, found);
+    CREATE INDEX frames_usable ON frames(clip_id, in_trim, excluded);
+    ALTER TABLE clips ADD COLUMN usable_frames INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE clips ADD COLUMN face_frames INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE clips ADD COLUMN faces_found INTEGER NOT NULL DEFAULT 0;
+    UPDATE clips SET
+        usable_frames = (SELECT count(*) FROM frames f
+                         WHERE f.clip_id = clips.id AND f.in_trim = 1 AND f.excluded = 0),
+        face_frames = (SELECT count(*) FROM faces fa WHERE fa.clip_id = clips.id),
+        faces_found = (SELECT count(*) FROM faces fa WHERE fa.clip_id = clips.id AND fa.found = 1);
+    "#,
 ];
 
 pub const CURRENT: u32 = MIGRATIONS.len() as u32;

@@ -43,6 +43,18 @@ pub struct Status {
 impl Catalog {
     /// Coverage of every actor x label, for one session or all of them.
     pub fn status(&self, session: Option<&str>, min_takes: Option<u32>) -> Result<Status> {
+        let clips = self.clips(&Default::default())?;
+        self.status_of(&clips, session, min_takes)
+    }
+
+    /// [`Catalog::status`] from the clip list the caller has already read
+    /// (every clip, unfiltered), so that it is not read twice.
+    pub fn status_of(
+        &self,
+        clips: &[super::Clip],
+        session: Option<&str>,
+        min_takes: Option<u32>,
+    ) -> Result<Status> {
         let session_plan = match session {
             Some(s) => {
                 let id = self.session_id(s)?;
@@ -73,7 +85,7 @@ impl Catalog {
             .collect();
         let (mut pending, mut decoded, mut failed, mut frames) = (0, 0, 0, 0u64);
         let (mut face_frames, mut faces_found, mut decoded_frames) = (0u64, 0u64, 0u64);
-        for c in self.clips(&Default::default())? {
+        for c in clips {
             if session.is_some_and(|s| s != c.session) {
                 continue;
             }

@@ -84,7 +84,7 @@ pub fn load(cat: &Catalog, model_dirs: &[PathBuf]) -> Result<Snapshot> {
     Ok(Snapshot {
         aspects,
         catalog: cat.path().display().to_string(),
-        status: cat.status(None, None)?,
+        status: cat.status_of(&clips, None, None)?,
         actors: cat.actors()?.into_iter().map(|a| a.name).collect(),
         clips,
         exclusions,
