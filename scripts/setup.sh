@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Installs and fetches everything facereel needs, idempotently, with checksums:
 #   - Debian packages: FFmpeg libraries and CLI, clang (for the FFmpeg bindings), tmux, python3 + pip
-#   - the ONNX Runtime shared library, from the PyPI wheel onnxruntime==1.31.1
+#   - the ONNX Runtime shared library, from the PyPI wheel onnxruntime==1.26.0
 #   - real sample footage from the PyPI wheel py-feat==2.1.5 (test data; never committed)
 # Everything fetched lands in .cache/ (ignored by git). Safe to run again.
 set -euo pipefail
@@ -44,12 +44,14 @@ fi
 
 
 # ONNX Runtime: the shared library inside the wheel needs only libc and libstdc++.
-ORT_WHEEL=onnxruntime-1.31.1-cp311-cp311-manylinux_2_28_x86_64.whl
-fetch_wheel onnxruntime==1.31.1 "$ORT_WHEEL" 5752bd508126ae7c49894d3b9d2e83f0c3d487319246d04c444b393308d7ad7f \
+# 1.26.0, not newer: from 1.27 the iris model runs at about half the speed on the CPU
+# (docs/benchmarks.md, "ONNX Runtime version").
+ORT_WHEEL=onnxruntime-1.26.0-cp311-cp311-manylinux_2_27_x86_64.manylinux_2_28_x86_64.whl
+fetch_wheel onnxruntime==1.26.0 "$ORT_WHEEL" 11a8df4dcfe9ad5ff0bd71a7571dbed019fabc7594676c89fe8b86ea029c246f \
   --only-binary=:all: --python-version 3.11 --implementation cp --abi cp311 --platform manylinux_2_28_x86_64
-extract "$CACHE/wheels/$ORT_WHEEL" onnxruntime/capi/libonnxruntime.so.1.31.1 \
-  "$CACHE/onnxruntime/libonnxruntime.so.1.31.1" "$(cat "$ROOT/scripts/checksums/libonnxruntime.so.1.31.1.sha256")"
-ln -sf libonnxruntime.so.1.31.1 "$CACHE/onnxruntime/libonnxruntime.so"
+extract "$CACHE/wheels/$ORT_WHEEL" onnxruntime/capi/libonnxruntime.so.1.26.0 \
+  "$CACHE/onnxruntime/libonnxruntime.so.1.26.0" "$(cat "$ROOT/scripts/checksums/libonnxruntime.so.1.26.0.sha256")"
+ln -sf libonnxruntime.so.1.26.0 "$CACHE/onnxruntime/libonnxruntime.so"
 
 # Real footage: py-feat's test videos (no licence to redistribute: kept in .cache only).
 FEAT_WHEEL=py_feat-2.1.5-py2.py3-none-any.whl

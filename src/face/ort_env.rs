@@ -55,7 +55,7 @@ pub fn dylib_path() -> Result<PathBuf> {
     }
     bail!(
         "ONNX Runtime library not found (looked at {}): run `bash scripts/setup.sh`, \
-         or set ORT_DYLIB_PATH to a libonnxruntime.so of version 1.31 or newer",
+         or set ORT_DYLIB_PATH to a libonnxruntime.so of version 1.26 or newer",
         tried.join(", ")
     )
 }
