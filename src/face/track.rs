@@ -226,6 +226,10 @@ impl Track {
 /// A 16x16 grey thumbnail of the box (nearest samples, clamped to the frame).
 pub fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
     let (w, h) = (img.width() as i64, img.height() as i64);
+    if w == 0 || h == 0 {
+        // Nothing to compare: the change gate reads an empty thumbnail as a cut.
+        return Vec::new();
+    }
     let side = (r.right - r.left + 1).max(1);
     let mut out = Vec::with_capacity(THUMB * THUMB);
     for j in 0..THUMB as i64 {
@@ -371,5 +375,14 @@ mod tests {
         assert_eq!(thumb_change(&a, &thumbnail(&img, r)), 0.0);
         assert!(thumb_change(&a, &b) > MAX_CHANGE);
         assert_eq!(thumb_change(&a, &[]), f32::INFINITY);
+        // An empty picture has no thumbnail, and a box far outside the frame repeats its edge.
+        assert!(thumbnail(&RgbImage::new(0, 0), r).is_empty());
+        let far = DlibRect {
+            left: 1000,
+            top: -500,
+            right: 1100,
+            bottom: -400,
+        };
+        assert_eq!(thumbnail(&img, far).len(), 256);
     }
 }
