@@ -47,17 +47,7 @@ impl BoxMapping {
         let dv = (m[0] - e[0]).hypot(m[1] - e[1]);
         let cx = e[0] + self.cx[0] * (n[0] - e[0]) + self.cx[1] * (m[0] - e[0]) + self.cx[2] * dv;
         let cy = e[1] + self.cy[0] * (n[1] - e[1]) + self.cy[1] * (m[1] - e[1]) + self.cy[2] * dv;
-        let side = (self.side[0] * de + self.side[1] * dv).max(1.0);
-        let left = (cx - side / 2.0).round() as i64;
-        let top = (cy - side / 2.0).round() as i64;
-        let s = side.round() as i64;
-        // dlib rectangles are inclusive: right = left + width - 1.
-        DlibRect {
-            left,
-            top,
-            right: left + s - 1,
-            bottom: top + s - 1,
-        }
+        DlibRect::square(cx, cy, self.side[0] * de + self.side[1] * dv)
     }
 }
 

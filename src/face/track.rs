@@ -128,18 +128,11 @@ impl RelBox {
 
     /// The box at anchor `a`, rounded the way the box mapping rounds its boxes.
     pub fn place(&self, a: &Anchor) -> DlibRect {
-        let side = (self.side * a.size).max(1.0);
-        let cx = a.centre[0] + self.dx * a.size;
-        let cy = a.centre[1] + self.dy * a.size;
-        let left = (cx - side / 2.0).round() as i64;
-        let top = (cy - side / 2.0).round() as i64;
-        let s = side.round() as i64;
-        DlibRect {
-            left,
-            top,
-            right: left + s - 1,
-            bottom: top + s - 1,
-        }
+        DlibRect::square(
+            a.centre[0] + self.dx * a.size,
+            a.centre[1] + self.dy * a.size,
+            self.side * a.size,
+        )
     }
 }
 

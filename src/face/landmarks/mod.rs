@@ -37,6 +37,24 @@ pub struct DlibRect {
     pub bottom: i64,
 }
 
+impl DlibRect {
+    /// The square of side `side` (at least 1) centred on (`cx`, `cy`), its
+    /// corner and side rounded to whole pixels.
+    pub fn square(cx: f32, cy: f32, side: f32) -> DlibRect {
+        let side = side.max(1.0);
+        let left = (cx - side / 2.0).round() as i64;
+        let top = (cy - side / 2.0).round() as i64;
+        let s = side.round() as i64;
+        // Inclusive: right = left + width - 1.
+        DlibRect {
+            left,
+            top,
+            right: left + s - 1,
+            bottom: top + s - 1,
+        }
+    }
+}
+
 /// A trained dlib shape predictor (e.g. the 68-point iBUG face model), ready to run.
 #[derive(Debug)]
 pub struct ShapePredictor {
