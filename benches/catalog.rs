@@ -18,32 +18,18 @@
 //!   clips): crops per second, goal >= 500.
 
 use facereel::tui::update::Msg;
-use facereel::tui::{view, Driver};
-use ratatui::backend::CrosstermBackend;
-use ratatui::layout::Rect;
-use ratatui::{Terminal, TerminalOptions, Viewport};
+use facereel::tui::Driver;
 use ratatui_image::picker::Picker;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Instant;
 
-const BIN: &str = env!("CARGO_BIN_EXE_facereel");
+mod common;
+
+use common::run;
+use common::screen::{draw, terminal};
+
 const FRAMES_PER_CLIP: i64 = 500;
 const LABELS: [&str; 6] = ["closed", "open", "wink", "partial", "puff", "sneer"];
-
-fn run(db: &Path, args: &[&str]) -> String {
-    let o = Command::new(BIN)
-        .args(args)
-        .env("FACEREEL_DB", db)
-        .output()
-        .expect("the facereel binary runs");
-    assert!(
-        o.status.success(),
-        "facereel {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-    String::from_utf8_lossy(&o.stdout).into_owned()
-}
 
 /// A catalog of `clips` clips of 500 real frames with faces, over `actors` actors.
 fn build(bench: &Path, name: &str, clips: i64, actors: i64) -> PathBuf {
@@ -143,34 +129,6 @@ fn time_ms(f: &mut dyn FnMut()) -> f64 {
     let t = Instant::now();
     f();
     t.elapsed().as_secs_f64() * 1000.0
-}
-
-struct Sink;
-impl std::io::Write for Sink {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-type Term = Terminal<CrosstermBackend<Sink>>;
-
-fn terminal() -> Term {
-    Terminal::with_options(
-        CrosstermBackend::new(Sink),
-        TerminalOptions {
-            viewport: Viewport::Fixed(Rect::new(0, 0, 160, 48)),
-        },
-    )
-    .unwrap()
-}
-
-fn draw(t: &mut Term, d: &mut Driver) {
-    t.draw(|f| view::draw(f, &mut d.app)).unwrap();
-    d.after_draw();
-    // The picture arrives in after_draw (inline worker): draw it.
-    t.draw(|f| view::draw(f, &mut d.app)).unwrap();
 }
 
 fn key(d: &mut Driver, code: crossterm::event::KeyCode) {

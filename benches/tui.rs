@@ -17,29 +17,16 @@
 //! into .cache/bench.
 
 use facereel::tui::update::Msg;
-use facereel::tui::{view, Driver};
-use ratatui::backend::CrosstermBackend;
-use ratatui::layout::Rect;
-use ratatui::{Terminal, TerminalOptions, Viewport};
+use facereel::tui::Driver;
 use ratatui_image::picker::Picker;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-const BIN: &str = env!("CARGO_BIN_EXE_facereel");
+mod common;
 
-fn run(db: &Path, args: &[&str]) {
-    let o = Command::new(BIN)
-        .args(args)
-        .env("FACEREEL_DB", db)
-        .output()
-        .expect("the facereel binary runs");
-    assert!(
-        o.status.success(),
-        "facereel {args:?}: {}",
-        String::from_utf8_lossy(&o.stderr)
-    );
-}
+use common::run;
+use common::screen::{draw, terminal, Term};
 
 fn ffmpeg(args: &[&str]) {
     let ok = Command::new("ffmpeg")
@@ -49,40 +36,6 @@ fn ffmpeg(args: &[&str]) {
         .expect("ffmpeg CLI (scripts/setup.sh installs it)")
         .success();
     assert!(ok, "ffmpeg {args:?} failed");
-}
-
-/// Counts the bytes a draw would send to the terminal, and drops them.
-#[derive(Default)]
-struct Wire(u64);
-
-impl std::io::Write for Wire {
-    fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
-        self.0 += b.len() as u64;
-        Ok(b.len())
-    }
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
-    }
-}
-
-/// A 160x48 terminal that encodes every draw to ANSI bytes, as over SSH.
-type Term = Terminal<CrosstermBackend<Wire>>;
-
-fn terminal() -> Term {
-    Terminal::with_options(
-        CrosstermBackend::new(Wire::default()),
-        TerminalOptions {
-            viewport: Viewport::Fixed(Rect::new(0, 0, 160, 48)),
-        },
-    )
-    .unwrap()
-}
-
-fn draw(t: &mut Term, d: &mut Driver) {
-    t.draw(|f| view::draw(f, &mut d.app)).unwrap();
-    d.after_draw();
-    // The picture arrives in after_draw (inline worker): draw it.
-    t.draw(|f| view::draw(f, &mut d.app)).unwrap();
 }
 
 fn pct(mut v: Vec<f64>, p: f64) -> f64 {

@@ -9,8 +9,10 @@ use std::process::Command;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_facereel");
 
-/// Run `facereel ARGS` on the catalog `db`, requiring success.
-pub fn run(db: &Path, args: &[&str]) {
+pub mod screen;
+
+/// Run `facereel ARGS` on the catalog `db`, requiring success; its standard output.
+pub fn run(db: &Path, args: &[&str]) -> String {
     let o = Command::new(BIN)
         .args(args)
         .env("FACEREEL_DB", db)
@@ -21,6 +23,7 @@ pub fn run(db: &Path, args: &[&str]) {
         "facereel {args:?}: {}",
         String::from_utf8_lossy(&o.stderr)
     );
+    String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
 /// Make the sample catalog at `dir/facereel.db` and, unless `decode` is
