@@ -9,7 +9,7 @@
 //! decode of every clip once, crops, PNG encoding, hashes, manifest, rename.
 
 use facereel::catalog::Catalog;
-use facereel::export::{self, Options};
+use facereel::dataset::{self, Options};
 use std::time::Instant;
 
 mod common;
@@ -31,8 +31,8 @@ fn main() {
     for i in 0..3 {
         let out = dir.path().join(format!("export{i}"));
         let t = Instant::now();
-        let plan = export::plan(&cat, &options).unwrap();
-        let outcome = export::write(&cat, &plan, &out, false, &mut |_| {}).unwrap();
+        let plan = dataset::plan(&cat, &options).unwrap();
+        let outcome = dataset::write(&cat, &plan, &out, false, &mut |_| {}).unwrap();
         best = best.min(t.elapsed().as_secs_f64());
         files = outcome.files;
         frames = plan.clips.iter().map(|c| c.frames.len()).sum::<usize>();
@@ -58,5 +58,5 @@ fn main() {
 }
 
 fn plan_samples(cat: &Catalog, options: &Options) -> u64 {
-    export::plan(cat, options).unwrap().total_files()
+    dataset::plan(cat, options).unwrap().total_files()
 }

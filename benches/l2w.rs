@@ -8,8 +8,8 @@
 use facereel::character::Character;
 use facereel::l2w::data::SynthSet;
 use facereel::l2w::grouping::Grouping;
-use facereel::l2w::infer::Landmarks2Weights;
 use facereel::l2w::{Aligned, Variant};
+use facereel::models::l2w::Landmarks2Weights;
 use facereel::synth::write::{write, Sources};
 use facereel::synth::{Camera, Generator, Noise, PoseSource};
 use facereel::train::l2w::net::L2wNet;

@@ -17,9 +17,9 @@ use facereel::catalog::Catalog;
 use facereel::character::Character;
 use facereel::l2w::eval::catalog_faces;
 use facereel::l2w::grouping::Grouping;
-use facereel::l2w::infer::Landmarks2Weights;
 use facereel::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use facereel::l2w::Variant;
+use facereel::models::l2w::Landmarks2Weights;
 use std::time::Instant;
 
 mod common;

@@ -1,4 +1,4 @@
-"""The classifier network of src/train/net.rs in PyTorch, timed on the CPU.
+"""The classifier network of crates/train/src/net.rs in PyTorch, timed on the CPU.
 
 Run by `cargo bench --bench train` so that burn's training rate is printed
 beside PyTorch's, measured in the same run on the same machine. The network

@@ -10,10 +10,10 @@
 //! makes once: about 5 GB from PyPI; `FACEREEL_BENCH_NO_TORCH=1` skips it).
 
 use facereel::catalog::Catalog;
-use facereel::export::memory::{from_catalog, Selection};
-use facereel::export::Options;
+use facereel::dataset::kind::ModelKind;
+use facereel::dataset::memory::{from_catalog, Selection};
+use facereel::dataset::Options;
 use facereel::models::infer::{Classifier, KIND_KEY};
-use facereel::models::kind::ModelKind;
 use facereel::train::fit::{throughput, TrainConfig};
 use facereel::train::net::{BlinkPair, NetShape, ResNet18};
 use facereel::train::onnx::{export_as, Exportable, Form};

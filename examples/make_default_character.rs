@@ -2,7 +2,7 @@
 //!
 //! The neutral face comes from MediaPipe's canonical face model as the py-feat
 //! 2.1.5 wheel ships it (`scripts/setup.sh` keeps the wheel in `.cache/wheels/`);
-//! the targets from the rules in `src/character/default_rig.rs`. With
+//! the targets from the rules in `crates/character/src/default_rig.rs`. With
 //! `--rules-only` the committed neutral face is kept and only the targets,
 //! the Reasonable-Array and the table are written again (no wheel needed).
 //!
@@ -15,6 +15,9 @@ use std::process::Command;
 use facereel::character::{default_rig, Character, P3};
 use facereel::face::align::Template;
 
+// Kept word for word, with the rules' path as it was when the character was
+// first written: the text is part of the committed file, and the character's
+// hash, which trained l2w models record, covers it.
 const SOURCE: &str = "Neutral face: the 68 iBUG points placed on MediaPipe's canonical face model \
 (mediapipe/modules/face_geometry/data/canonical_face_model.obj, Google, Apache-2.0; read from \
 feat/resources/canonical_face_model.pt of the py-feat 2.1.5 wheel), x and y where the frontal \

@@ -4,12 +4,14 @@
   crops at once (the batch dimension named N, the two output reshapes keeping
   it), so that both eyes of a frame go in one inference;
 - iris_landmark_int8.onnx: that model quantised by ONNX Runtime's static
-  quantisation tool (QDQ, int8 weights per channel, uint8 activations, MinMax
-  calibration; the last four convolutions, the two output heads and the
+  quantisation tool (QDQ, int8 weights per channel in the reduced 7-bit range,
+  uint8 activations, MinMax calibration; the full 8-bit range saturates the
+  uint8 x int8 multiply-add that ONNX Runtime uses on CPUs with AVX2 and no
+  VNNI, which moved iris centres by up to 2 px on such a CPU; the last four convolutions, the two output heads and the
   layers that feed them, stay float: quantised, they move the iris centre by
   a third more for no speed) on calibration crops of the sample footage: every 6th frame of
   py-feat's WolfgangLanger_Pexels.mp4 and every 3rd of single_face.mp4, both
-  eyes, cut the way facereel cuts them (src/face/iris.rs: a square of 2.3 eye
+  eyes, cut the way facereel cuts them (crates/face/src/iris.rs: a square of 2.3 eye
   widths centred between the corners, turned level, the person's left eye
   mirrored, box-filtered bilinear samples, border replicated), with dlib's
   HOG detector and 68-point model placing the corners.
@@ -75,7 +77,7 @@ def frames(path, every):
 
 
 def crop(img, a, b, mirror):
-    """One 3x64x64 crop in [0, 1], as fill_crop in src/face/iris.rs makes it."""
+    """One 3x64x64 crop in [0, 1], as fill_crop in crates/face/src/iris.rs makes it."""
     h, w = img.shape[:2]
     dx, dy = b[0] - a[0], b[1] - a[1]
     dist = float(np.hypot(dx, dy))
@@ -157,7 +159,7 @@ def main():
         quantize_static(pre, q, Crops(crops, model.graph.input[0].name),
                         quant_format=QuantFormat.QDQ, per_channel=True,
                         activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                        nodes_to_exclude=kept_float)
+                        reduce_range=True, nodes_to_exclude=kept_float)
         int8 = onnx.load(q)
     meta = {
         "made_from": os.path.basename(float_model),
@@ -166,7 +168,7 @@ def main():
         "calibration_footage": {os.path.basename(v): f"1 frame in {EVERY[os.path.basename(v)]}"
                                 for v in videos},
         "tool": f"onnxruntime {onnxruntime.__version__} quantize_static: QDQ, per-channel int8 "
-                "weights, uint8 activations, MinMax",
+                "weights in the reduced range, uint8 activations, MinMax",
         "kept_float": kept_float,
     }
     entry = int8.metadata_props.add()

@@ -5,5 +5,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo fmt --check
-cargo clippy --all-targets --quiet -- -D warnings
-cargo test --lib --bins --tests
+cargo clippy --workspace --all-targets --quiet -- -D warnings
+cargo test --workspace --lib --bins --tests

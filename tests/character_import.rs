@@ -447,3 +447,24 @@ fn validate_and_show_on_the_default_and_broken_files() {
             && String::from_utf8_lossy(&o.stderr).contains("cannot read character file")
     );
 }
+
+/// Synthetic: the default character against the retargeting stage's own data
+/// files, read through `retarget`'s loaders (the character crate reads the
+/// same JSON itself, so this checks the two readings agree).
+#[test]
+fn the_default_character_names_arkit_in_order_and_keeps_the_reasonable_array() {
+    let c = facereel::character::Character::default_character().unwrap();
+    let arkit = facereel::retarget::BlendshapeSet::arkit52().unwrap();
+    assert_eq!(
+        &c.names()[..52],
+        &arkit
+            .blendshapes
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>()[..]
+    );
+    let ra = facereel::retarget::ReasonableArray::default_array().unwrap();
+    for p in &ra.disallowed {
+        assert!(c.disallowed.contains(p), "{p:?}");
+    }
+}

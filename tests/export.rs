@@ -588,7 +588,7 @@ fn real_footage_hostile_names_never_write_outside_the_export() {
 
 #[test]
 fn sanitiser_turns_hostile_names_into_single_plain_components() {
-    use facereel::export::sanitize::{checked_relative, component};
+    use facereel::dataset::sanitize::{checked_relative, component};
     for name in [
         "..",
         "../x",

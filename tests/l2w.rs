@@ -9,8 +9,8 @@
 mod common;
 
 use common::{real, Env};
-use facereel::l2w::infer::Landmarks2Weights;
 use facereel::l2w::Aligned;
+use facereel::models::l2w::Landmarks2Weights;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -172,7 +172,7 @@ fn the_onnx_export_agrees_with_burn_and_carries_its_metadata() {
 /// A blink-shaped classifier, with or without its kind in the metadata.
 fn blink_model(path: &Path, labelled: &str) {
     use burn::module::Module;
-    use facereel::models::kind::ModelKind;
+    use facereel::dataset::kind::ModelKind;
     use facereel::train::net::{BlinkPair, NetShape, ResNet18};
     use facereel::train::onnx::{export, Exportable};
     let eye = ResNet18::new(
@@ -198,8 +198,8 @@ fn blink_model(path: &Path, labelled: &str) {
 
 #[test]
 fn model_kinds_refuse_each_other() {
+    use facereel::dataset::kind::ModelKind;
     use facereel::models::infer::Classifier;
-    use facereel::models::kind::ModelKind;
     let t = trained();
     // A classifier given as an l2w model: by its metadata, and by its shapes alone.
     for label in ["blink", ""] {

@@ -6,8 +6,8 @@
 mod common;
 
 use common::*;
+use facereel::dataset::kind::ModelKind;
 use facereel::models::infer::Classifier;
-use facereel::models::kind::ModelKind;
 use std::path::Path;
 
 fn blink_model(path: &Path) {

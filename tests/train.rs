@@ -297,9 +297,9 @@ fn real_footage_eval_numbers_recompute_from_stored_predictions() {
 
 #[test]
 fn real_footage_burn_and_onnx_runtime_agree_on_the_same_crops() {
-    use facereel::export::memory::{from_catalog, Selection};
+    use facereel::dataset::kind::ModelKind;
+    use facereel::dataset::memory::{from_catalog, Selection};
     use facereel::models::infer::Classifier;
-    use facereel::models::kind::ModelKind;
     let env = catalog();
     let (model, _) = trained();
     let ckpt = PathBuf::from(format!("{}.ckpt", model.display()));
@@ -310,7 +310,7 @@ fn real_footage_burn_and_onnx_runtime_agree_on_the_same_crops() {
     let set = from_catalog(
         &cat,
         ModelKind::Blink,
-        &facereel::export::Options::default(),
+        &facereel::dataset::Options::default(),
         &Selection {
             splits: vec![1, 2],
             clip: None,
@@ -463,7 +463,7 @@ fn bad_models_are_refused_with_expected_and_found() {
 /// A puff/sneer-shaped network (3x128x128 input) whose metadata says blink.
 fn facereel_wrong_shape_model(path: &Path) {
     use burn::module::Module;
-    use facereel::models::kind::ModelKind;
+    use facereel::dataset::kind::ModelKind;
     use facereel::train::net::{NetShape, ResNet18};
     use facereel::train::onnx::{export, Exportable};
     let net = ResNet18::new(
@@ -529,9 +529,9 @@ fn real_footage_trains_and_evaluates_from_an_export_folder() {
     assert_eq!(eval["dataset"]["dataset_hash"], want.as_str());
     // The manifest-only count (which picks train's closing hint) agrees with the frames
     // an evaluation of each split reads from the PNGs.
-    let per_split = facereel::export::memory::export_frames_per_split(
+    let per_split = facereel::dataset::memory::export_frames_per_split(
         &ds,
-        facereel::models::kind::ModelKind::Blink,
+        facereel::dataset::kind::ModelKind::Blink,
     )
     .unwrap();
     for (i, split) in ["train", "validation", "test"].iter().enumerate() {

@@ -23,8 +23,9 @@ VENV=$CACHE/venv-quant
 INT8_META="$MODELS/iris_landmark_int8.json"
 PREDICTOR=/usr/share/dlib/shape_predictor_68_face_landmarks.dat
 
+# A model made by an earlier recipe (full-range weights) is made again.
 if ok "$MODELS/iris_landmark_batch.onnx" "$BATCH_SHA" && [ -s "$MODELS/iris_landmark_int8.onnx" ] \
-  && [ -s "$INT8_META" ]; then
+  && grep -q 'reduced range' "$INT8_META" 2>/dev/null; then
   exit 0
 fi
 

@@ -206,11 +206,7 @@ pub fn run(cmd: CharacterCmd) -> Result<i32> {
             };
             let c = gltf::import(&mesh, &idx, &opts)?;
             // Written beside the target and renamed: a failed write leaves the old file.
-            let tmp = out.with_extension("json.part");
-            std::fs::write(&tmp, c.to_pretty_json())
-                .with_context(|| format!("cannot write {}", tmp.display()))?;
-            std::fs::rename(&tmp, &out)
-                .with_context(|| format!("cannot rename {} to {}", tmp.display(), out.display()))?;
+            crate::atomic::write(&out, c.to_pretty_json().as_bytes())?;
             let s = summary(&c);
             if json {
                 println!("{}", serde_json::to_string_pretty(&s)?);

@@ -1123,7 +1123,7 @@ fn relink_cmd(db: &Path, folders: Vec<PathBuf>, follow_links: bool, json: bool) 
             }) {
                 continue;
             }
-            let (sha, _) = ingest::hash_file(&p).with_context(|| p.display().to_string())?;
+            let (sha, _) = crate::hash::sha256_file(&p).with_context(|| p.display().to_string())?;
             if let Some(f) = lost.iter().find(|f| f.sha256 == sha) {
                 let new = std::fs::canonicalize(&p)
                     .unwrap_or(p.clone())

@@ -302,7 +302,7 @@ fn store(
     let cat = Catalog::open(db)?;
     let (model_sha256, model_path) = match &args.blink_model {
         Some(p) => (
-            crate::eval::file_sha256(p)?,
+            crate::hash::sha256_file(p)?.0,
             std::fs::canonicalize(p)
                 .unwrap_or_else(|_| p.clone())
                 .display()
@@ -342,7 +342,7 @@ fn store(
             model_sha256,
             model_path,
             kind: "blink-eval".to_string(),
-            dataset: crate::eval::file_sha256(&args.truth)?,
+            dataset: crate::hash::sha256_file(&args.truth)?.0,
             dataset_source: format!("truth {}", args.truth.display()),
             split,
             threshold: f64::from(args.threshold),

@@ -9,11 +9,11 @@ use std::path::{Path, PathBuf};
 use super::progress::Progress;
 use super::table::Table;
 use crate::catalog::Catalog;
+use crate::dataset::kind::ModelKind;
+use crate::dataset::memory::{self, split_index, Provenance, Selection};
+use crate::dataset::{self, Options, SplitBy};
 use crate::eval::{self, metrics::Metrics};
-use crate::export::memory::{self, split_index, Provenance, Selection};
-use crate::export::{self, Options, SplitBy};
 use crate::models::infer::{self, Classifier};
-use crate::models::kind::ModelKind;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
@@ -89,7 +89,7 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
     let mut model = Classifier::load(&a.model, kind, threads)?;
     let kind = model.kind;
     let meta = infer::metadata(&infer::open_session(&a.model, 1)?)?;
-    let sha = eval::file_sha256(&a.model)?;
+    let sha = crate::hash::sha256_file(&a.model)?.0;
     let (sel, split_name) = match a.clip {
         Some(c) => (
             Selection {
@@ -134,11 +134,11 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
                 },
             };
             let ratios = match &a.ratios {
-                Some(r) => export::parse_ratios(r)?,
+                Some(r) => dataset::parse_ratios(r)?,
                 None => match trained.as_ref().and_then(|t| t["ratios"].as_array()) {
                     Some(r) if r.len() == 3 => {
                         let v: Vec<f64> = r.iter().filter_map(|x| x.as_f64()).collect();
-                        export::parse_ratios(
+                        dataset::parse_ratios(
                             &v.iter()
                                 .map(|x| x.to_string())
                                 .collect::<Vec<_>>()

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
 use crate::catalog::Catalog;
-use crate::export::{self, Kind, Options, SplitBy, SPLITS};
+use crate::dataset::{self, Kind, Options, SplitBy, SPLITS};
 
 #[derive(Args, Debug)]
 pub struct ExportArgs {
@@ -39,12 +39,12 @@ pub fn run(db: &Path, a: ExportArgs) -> Result<i32> {
     let options = Options {
         kind: Kind::parse(&a.kind)?,
         split_by: SplitBy::parse(&a.split_by)?,
-        ratios: export::parse_ratios(&a.ratios)?,
+        ratios: dataset::parse_ratios(&a.ratios)?,
         seed: a.seed,
         include_excluded: a.include_excluded,
     };
     let cat = Catalog::open_read(db)?;
-    let plan = export::plan(&cat, &options)?;
+    let plan = dataset::plan(&cat, &options)?;
     for w in &plan.warnings {
         eprintln!("warning: {w}");
     }
@@ -57,7 +57,7 @@ pub fn run(db: &Path, a: ExportArgs) -> Result<i32> {
     let progress = Progress::new(total, "files");
     progress.set_message("export".to_string());
     let mut last = 0u64;
-    let outcome = export::write(&cat, &plan, &a.out, a.force, &mut |n| {
+    let outcome = dataset::write(&cat, &plan, &a.out, a.force, &mut |n| {
         progress.inc(n.saturating_sub(last));
         last = n;
     });

@@ -17,7 +17,7 @@ use crate::character::Character;
 use crate::face::TemplatePoint;
 use crate::l2w::compare::{self, Comparison, Neutral};
 use crate::l2w::eval::{self, Summary};
-use crate::l2w::infer::Landmarks2Weights;
+use crate::models::l2w::Landmarks2Weights;
 
 #[derive(Args, Debug)]
 pub struct EvalRetargetArgs {
@@ -234,7 +234,7 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     }
     let summary = eval::summarise(&scores);
     let comparison = compare::summarise(neutral, &frames);
-    let sha = crate::eval::file_sha256(&a.l2w_model)?;
+    let sha = crate::hash::sha256_file(&a.l2w_model)?.0;
     let scope = if a.all {
         "all".to_string()
     } else {
@@ -376,7 +376,7 @@ pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
         weight_decay: a.weight_decay,
         seed: a.seed,
         patience: a.patience,
-        ratios: crate::export::parse_ratios(&a.ratios)?,
+        ratios: crate::dataset::parse_ratios(&a.ratios)?,
         ..L2wConfig::new(variant)
     };
     let p = Prepared::new(&set, &grouping, config.ratios)?;
@@ -541,7 +541,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
 
     let set = SynthSet::load(&a.data)?;
     let grouping = Grouping::default_grouping()?;
-    let ratios = crate::export::parse_ratios(&a.ratios)?;
+    let ratios = crate::dataset::parse_ratios(&a.ratios)?;
     let p = Prepared::new(&set, &grouping, ratios)?;
     let character = Character::default_character()?;
     if character.hash() != set.character_hash {

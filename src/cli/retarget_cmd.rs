@@ -10,8 +10,8 @@ use super::progress::Progress;
 use crate::catalog::Catalog;
 use crate::face::record::FaceRecord;
 use crate::face::Analyzer;
-use crate::l2w::infer::Landmarks2Weights;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
+use crate::models::l2w::Landmarks2Weights;
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
 use crate::retarget::eyes::{EyeSummary, EyesFrame};
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
@@ -278,7 +278,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     sink.flush()?;
     drop(sink);
     if let (Some(tmp), Some(dst)) = (&tmp, &opts.out) {
-        std::fs::rename(tmp, dst).with_context(|| format!("cannot write {}", dst.display()))?;
+        crate::atomic::replace_file(tmp, dst)?;
     }
     // The summary goes to standard output when the weights went to a file,
     // else to standard error, after them.

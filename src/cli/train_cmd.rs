@@ -104,9 +104,9 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
     use super::progress::Progress;
     use super::table::Table;
     use crate::catalog::Catalog;
-    use crate::export::memory::{self, Selection};
-    use crate::export::{self, Options, SplitBy};
-    use crate::models::kind::ModelKind;
+    use crate::dataset::kind::ModelKind;
+    use crate::dataset::memory::{self, Selection};
+    use crate::dataset::{self, Options, SplitBy};
     use crate::train::fit::{default_checkpoint_dir, TrainConfig};
     use crate::train::run::train_model;
     use anyhow::Context;
@@ -151,11 +151,11 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
             let options = Options {
                 kind: kind.export_kind(),
                 split_by: SplitBy::parse(&a.split_by)?,
-                ratios: export::parse_ratios(&a.ratios)?,
+                ratios: dataset::parse_ratios(&a.ratios)?,
                 seed: a.split_seed,
                 include_excluded: false,
             };
-            let plan = export::plan(&cat, &options)?;
+            let plan = dataset::plan(&cat, &options)?;
             for w in &plan.warnings {
                 eprintln!("warning: {w}");
             }

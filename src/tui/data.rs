@@ -196,20 +196,11 @@ pub fn model_facts(path: &str) -> Option<super::state::ModelFacts> {
     }
     Some(super::state::ModelFacts {
         path: path.to_string(),
-        sha256: sha256_file(p).ok()?,
+        sha256: crate::hash::sha256_file(p).ok()?.0,
         kind: None,
         error: None,
         metadata: Vec::new(),
     })
-}
-
-/// SHA-256 of a file, streamed.
-pub fn sha256_file(path: &Path) -> Result<String> {
-    use sha2::{Digest, Sha256};
-    let mut f = std::fs::File::open(path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    let mut h = Sha256::new();
-    std::io::copy(&mut f, &mut h)?;
-    Ok(crate::labels::hex(&h.finalize()))
 }
 
 /// One change to the catalog, as the TUI makes it.

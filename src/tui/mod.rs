@@ -511,7 +511,7 @@ pub fn player_character(path: Option<&Path>, l2w: Option<&Path>) -> Result<Chara
         None => Character::default_character()?,
     };
     if let Some(m) = l2w {
-        let net = crate::l2w::infer::Landmarks2Weights::load(m)
+        let net = crate::models::l2w::Landmarks2Weights::load(m)
             .with_context(|| format!("--l2w-model {}", m.display()))?;
         if let Some(h) = net.character_hash().filter(|h| *h != c.hash()) {
             bail!(

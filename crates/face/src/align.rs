@@ -1,0 +1,312 @@
+//! sRT alignment: the least-squares similarity (scale, rotation, translation)
+//! from a face's 68 landmarks to a frontal template in a 128x128 frame
+//! (Umeyama's method; in 2-D without reflection it has the closed form used
+//! here), and the aligned crops read through it:
+//! - the face, 128x128 RGB;
+//! - each eye, 16x40 (height x width) grey. The subject's right eye (iBUG
+//!   points 36-41, on the image's left) is mirrored left-right so it looks
+//!   like a left eye: one eye network then serves both eyes, and its output
+//!   for a mirrored crop is read as the right eye's.
+//!
+//! The transform is stored per frame, so crops can be rebuilt from the video.
+
+use anyhow::{bail, Result};
+use image::{GrayImage, Luma, Rgb, RgbImage};
+use serde::{Deserialize, Serialize};
+
+use super::{Point, TemplatePoint};
+
+pub const FACE_SIZE: u32 = 128;
+pub const EYE_W: u32 = 40;
+pub const EYE_H: u32 = 16;
+
+/// The similarity `t = [a -b; b a] p + (tx, ty)` from image pixels to template pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Similarity {
+    pub a: f64,
+    pub b: f64,
+    pub tx: f64,
+    pub ty: f64,
+}
+
+impl Similarity {
+    pub fn scale(&self) -> f64 {
+        self.a.hypot(self.b)
+    }
+
+    /// Rotation in degrees (counter-clockwise in image axes, y down).
+    pub fn rotation_deg(&self) -> f64 {
+        self.b.atan2(self.a).to_degrees()
+    }
+
+    pub fn apply(&self, p: Point) -> TemplatePoint {
+        let (x, y) = (p[0] as f64, p[1] as f64);
+        TemplatePoint([
+            (self.a * x - self.b * y + self.tx) as f32,
+            (self.b * x + self.a * y + self.ty) as f32,
+        ])
+    }
+
+    /// From template pixels back to image pixels.
+    pub fn invert(&self, t: TemplatePoint) -> Point {
+        let d = self.a * self.a + self.b * self.b;
+        let (x, y) = (t.0[0] as f64 - self.tx, t.0[1] as f64 - self.ty);
+        [
+            ((self.a * x + self.b * y) / d) as f32,
+            ((-self.b * x + self.a * y) / d) as f32,
+        ]
+    }
+
+    /// Least-squares similarity taking `src` onto `dst`.
+    pub fn fit(src: &[Point], dst: &[TemplatePoint]) -> Result<Similarity> {
+        if src.len() != dst.len() || src.len() < 2 {
+            bail!(
+                "alignment needs two equal sets of at least 2 points ({} and {})",
+                src.len(),
+                dst.len()
+            );
+        }
+        let n = src.len() as f64;
+        let (mut msx, mut msy, mut mdx, mut mdy) = (0.0, 0.0, 0.0, 0.0);
+        for (s, d) in src.iter().zip(dst) {
+            msx += s[0] as f64;
+            msy += s[1] as f64;
+            mdx += d.0[0] as f64;
+            mdy += d.0[1] as f64;
+        }
+        let (msx, msy, mdx, mdy) = (msx / n, msy / n, mdx / n, mdy / n);
+        let (mut num_a, mut num_b, mut den) = (0.0, 0.0, 0.0);
+        for (s, d) in src.iter().zip(dst) {
+            let (px, py) = (s[0] as f64 - msx, s[1] as f64 - msy);
+            let (qx, qy) = (d.0[0] as f64 - mdx, d.0[1] as f64 - mdy);
+            num_a += px * qx + py * qy;
+            num_b += px * qy - py * qx;
+            den += px * px + py * py;
+        }
+        if den <= f64::EPSILON {
+            bail!("alignment: the landmarks are all at one point");
+        }
+        let (a, b) = (num_a / den, num_b / den);
+        Ok(Similarity {
+            a,
+            b,
+            tx: mdx - (a * msx - b * msy),
+            ty: mdy - (b * msx + a * msy),
+        })
+    }
+}
+
+/// The frontal template: where the 68 landmarks sit in the 128x128 aligned frame.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Template {
+    pub points: Vec<[f32; 2]>,
+}
+
+impl Template {
+    /// The template shipped in `models/template68.json`.
+    pub fn default_template() -> Result<Template> {
+        let t: Template = serde_json::from_str(include_str!("../../../models/template68.json"))?;
+        if t.points.len() != 68 {
+            bail!(
+                "models/template68.json must hold 68 points, it holds {}",
+                t.points.len()
+            );
+        }
+        Ok(t)
+    }
+
+    pub fn points(&self) -> Vec<TemplatePoint> {
+        self.points.iter().map(|p| TemplatePoint(*p)).collect()
+    }
+
+    /// Centre and width of an eye in the template (right: points 36-41, left: 42-47).
+    fn eye(&self, right: bool) -> ([f64; 2], f64) {
+        let r = if right { 36..42 } else { 42..48 };
+        let pts = &self.points[r];
+        let cx = pts.iter().map(|p| p[0] as f64).sum::<f64>() / 6.0;
+        let cy = pts.iter().map(|p| p[1] as f64).sum::<f64>() / 6.0;
+        let w = (pts[3][0] as f64 - pts[0][0] as f64).hypot(pts[3][1] as f64 - pts[0][1] as f64);
+        ([cx, cy], w)
+    }
+}
+
+/// Bilinear sample of an RGB image at a sub-pixel point (pixel centres at integers); black outside.
+fn sample_rgb(img: &RgbImage, p: Point) -> [f32; 3] {
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    let (x, y) = (p[0] as f64, p[1] as f64);
+    let (x0, y0) = (x.floor() as i64, y.floor() as i64);
+    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
+    let mut out = [0f32; 3];
+    for (dx, dy, wgt) in [
+        (0, 0, (1.0 - fx) * (1.0 - fy)),
+        (1, 0, fx * (1.0 - fy)),
+        (0, 1, (1.0 - fx) * fy),
+        (1, 1, fx * fy),
+    ] {
+        let (xx, yy) = (x0 + dx, y0 + dy);
+        if wgt == 0.0 || xx < 0 || yy < 0 || xx >= w || yy >= h {
+            continue;
+        }
+        let px = img.get_pixel(xx as u32, yy as u32);
+        for c in 0..3 {
+            out[c] += wgt * px[c] as f32;
+        }
+    }
+    out
+}
+
+/// The aligned 128x128 RGB face crop.
+pub fn face_crop(img: &RgbImage, t: &Similarity) -> RgbImage {
+    let mut out = RgbImage::new(FACE_SIZE, FACE_SIZE);
+    for y in 0..FACE_SIZE {
+        for x in 0..FACE_SIZE {
+            let p = t.invert(TemplatePoint([x as f32, y as f32]));
+            let v = sample_rgb(img, p);
+            out.put_pixel(
+                x,
+                y,
+                Rgb([v[0].round() as u8, v[1].round() as u8, v[2].round() as u8]),
+            );
+        }
+    }
+    out
+}
+
+/// The aligned 16x40 grey crop of one eye. The window is fixed in the
+/// template (twice the template's eye width, centred on its eye), so how
+/// open the eye is shows in the crop rather than being normalised away.
+/// `right` = the subject's right eye, which is mirrored.
+pub fn eye_crop(img: &RgbImage, t: &Similarity, template: &Template, right: bool) -> GrayImage {
+    let (c, eye_w) = template.eye(right);
+    let win_w = 2.0 * eye_w;
+    let step = win_w / EYE_W as f64;
+    let mut out = GrayImage::new(EYE_W, EYE_H);
+    for y in 0..EYE_H {
+        for x in 0..EYE_W {
+            // Mirror by reading columns right to left.
+            let col = if right { EYE_W - 1 - x } else { x };
+            let tx = c[0] + (col as f64 + 0.5 - EYE_W as f64 / 2.0) * step;
+            let ty = c[1] + (y as f64 + 0.5 - EYE_H as f64 / 2.0) * step;
+            let v = sample_rgb(img, t.invert(TemplatePoint([tx as f32, ty as f32])));
+            // ITU-R BT.601 luma, as FFmpeg's grey conversion.
+            let g = 0.299 * v[0] + 0.587 * v[1] + 0.114 * v[2];
+            out.put_pixel(x, y, Luma([g.round().clamp(0.0, 255.0) as u8]));
+        }
+    }
+    out
+}
+
+/// Eyelid openness of one eye from its six landmarks: the mean distance
+/// between the upper and lower lid over the eye's width (the eye aspect
+/// ratio). Right eye: points 36-41; left: 42-47. About 0.25-0.35 open, below 0.15 closed.
+pub fn openness(landmarks: &[Point], right: bool) -> f32 {
+    let o = if right { 36 } else { 42 };
+    let d = |i: usize, j: usize| {
+        let (p, q) = (landmarks[o + i], landmarks[o + j]);
+        (p[0] - q[0]).hypot(p[1] - q[1])
+    };
+    let width = d(0, 3);
+    if width <= f32::EPSILON {
+        return 0.0;
+    }
+    (d(1, 5) + d(2, 4)) / (2.0 * width)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fit_recovers_a_known_similarity() {
+        let truth = Similarity {
+            a: 0.8,
+            b: -0.3,
+            tx: 12.0,
+            ty: -4.0,
+        };
+        let src: Vec<Point> = (0..20)
+            .map(|i| [(i * 7 % 13) as f32 * 10.0, (i * 5 % 11) as f32 * 9.0])
+            .collect();
+        let dst: Vec<TemplatePoint> = src.iter().map(|p| truth.apply(*p)).collect();
+        let fit = Similarity::fit(&src, &dst).unwrap();
+        assert!((fit.a - truth.a).abs() < 1e-6 && (fit.b - truth.b).abs() < 1e-6);
+        assert!((fit.tx - truth.tx).abs() < 1e-4 && (fit.ty - truth.ty).abs() < 1e-4);
+        let back = fit.invert(fit.apply([33.0, 44.0]));
+        assert!((back[0] - 33.0).abs() < 1e-3 && (back[1] - 44.0).abs() < 1e-3);
+        assert!(Similarity::fit(&src[..1], &dst[..1]).is_err());
+    }
+
+    #[test]
+    fn template_is_frontal_and_inside_the_frame() {
+        let t = Template::default_template().unwrap();
+        assert!(t
+            .points
+            .iter()
+            .all(|p| p[0] > 0.0 && p[0] < 128.0 && p[1] > 0.0 && p[1] < 128.0));
+        // The subject's right eye is on the image's left; eyes level; nose tip on the midline.
+        let (r, _) = t.eye(true);
+        let (l, _) = t.eye(false);
+        assert!(r[0] < l[0] && (r[1] - l[1]).abs() < 1.0);
+        assert!((t.points[30][0] as f64 - (r[0] + l[0]) / 2.0).abs() < 2.0);
+    }
+
+    #[test]
+    fn crops_follow_the_transform() {
+        // A picture whose left half is dark and right half bright: an identity-like
+        // transform keeps that, a half turn swaps it.
+        let mut img = RgbImage::new(128, 128);
+        for (x, _, p) in img.enumerate_pixels_mut() {
+            *p = if x < 64 {
+                Rgb([20, 20, 20])
+            } else {
+                Rgb([220, 220, 220])
+            };
+        }
+        let id = Similarity {
+            a: 1.0,
+            b: 0.0,
+            tx: 0.0,
+            ty: 0.0,
+        };
+        let c = face_crop(&img, &id);
+        assert_eq!(c.get_pixel(10, 64)[0], 20);
+        assert_eq!(c.get_pixel(118, 64)[0], 220);
+        let half = Similarity {
+            a: -1.0,
+            b: 0.0,
+            tx: 127.0,
+            ty: 127.0,
+        };
+        let c = face_crop(&img, &half);
+        assert_eq!(c.get_pixel(10, 64)[0], 220);
+        // On a left-to-right ramp the left eye's crop gets brighter to the
+        // right; the right eye's crop is mirrored, so it gets darker.
+        let mut ramp = RgbImage::new(128, 128);
+        for (x, _, p) in ramp.enumerate_pixels_mut() {
+            *p = Rgb([(x * 2) as u8; 3]);
+        }
+        let t = Template::default_template().unwrap();
+        let le = eye_crop(&ramp, &id, &t, false);
+        let re = eye_crop(&ramp, &id, &t, true);
+        assert_eq!((le.width(), le.height()), (EYE_W, EYE_H));
+        assert!(le.get_pixel(0, 8)[0] + 10 < le.get_pixel(39, 8)[0]);
+        assert!(re.get_pixel(0, 8)[0] > re.get_pixel(39, 8)[0] + 10);
+    }
+
+    #[test]
+    fn openness_of_open_and_closed_eyes() {
+        let mut lm = vec![[0.0f32, 0.0]; 68];
+        let eye = |lm: &mut Vec<Point>, o: usize, h: f32| {
+            lm[o] = [0.0, 0.0];
+            lm[o + 3] = [30.0, 0.0];
+            lm[o + 1] = [10.0, -h];
+            lm[o + 2] = [20.0, -h];
+            lm[o + 4] = [20.0, h];
+            lm[o + 5] = [10.0, h];
+        };
+        eye(&mut lm, 36, 5.0);
+        eye(&mut lm, 42, 0.5);
+        assert!((openness(&lm, true) - 10.0 / 30.0).abs() < 1e-6);
+        assert!(openness(&lm, false) < 0.05);
+    }
+}

@@ -1,0 +1,73 @@
+//! Face stage: detection, 68 landmarks, iris, sRT alignment, aligned crops,
+//! eyelid openness and head pose, per decoded frame.
+//!
+//! Conventions shared by every submodule:
+//! - images are `image::RgbImage` / `image::GrayImage`, upright (rotation applied);
+//! - a [`Point`] is `[x, y]` in image pixels, x to the right, y down, pixel
+//!   centres at integer coordinates (dlib's convention);
+//! - points in the aligned 128x128 template frame are [`TemplatePoint`]s, never mixed with image points.
+
+pub mod align;
+pub mod detect;
+pub mod draw;
+pub mod iris;
+pub mod landmarks;
+pub mod models;
+pub mod pipeline;
+pub mod pose;
+pub mod record;
+pub mod track;
+
+use serde::{Deserialize, Serialize};
+
+/// A point in image pixels.
+pub type Point = [f32; 2];
+
+/// An axis-aligned box in image pixels.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BoxPx {
+    pub x0: f32,
+    pub y0: f32,
+    pub x1: f32,
+    pub y1: f32,
+}
+
+impl BoxPx {
+    pub fn width(&self) -> f32 {
+        self.x1 - self.x0
+    }
+    pub fn height(&self) -> f32 {
+        self.y1 - self.y0
+    }
+    pub fn center(&self) -> Point {
+        [(self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0]
+    }
+}
+
+/// A point in the aligned 128x128 template frame.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TemplatePoint(pub [f32; 2]);
+
+/// Anything that turns an upright frame into a face record: the face stage,
+/// or several copies of it, one per worker thread.
+pub trait Analyzer: Send {
+    /// `Ok(None)` when the frame shows no face.
+    fn analyze(&mut self, img: &image::RgbImage) -> anyhow::Result<Option<record::FaceRecord>>;
+    /// The next frame of a run; `follows` says it comes right after the last
+    /// frame this analyzer saw, so the face found there may be followed.
+    fn analyze_next(
+        &mut self,
+        img: &image::RgbImage,
+        follows: bool,
+    ) -> anyhow::Result<Option<record::FaceRecord>> {
+        let _ = follows;
+        self.analyze(img)
+    }
+    /// How many consecutive frames one analyzer should get at a time: the
+    /// first of each run starts afresh (the tracker's check).
+    fn run_length(&self) -> u32 {
+        1
+    }
+    /// Which models produce the records (stored on the clip).
+    fn models_id(&self) -> String;
+}

@@ -1,0 +1,211 @@
+//! The complementary classifiers in the retargeting pipeline (paper §3.5.1,
+//! §3.5.3): the blink model on both aligned eye crops of a frame and the
+//! puff/sneer model on its aligned face crop, through ONNX Runtime. The
+//! crops are cut exactly as the export and training cut them: a catalogued
+//! clip goes through the export's own crop pass, a video file's frames are
+//! cropped by the face-stage workers as they go.
+
+use anyhow::{Context, Result};
+use image::RgbImage;
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use facereel_catalog::{Catalog, ClipFilter};
+use facereel_core::labels::Side;
+use facereel_dataset::crops::{visit_clip, Crop};
+use facereel_dataset::kind::ModelKind;
+use facereel_dataset::{PlannedClip, PlannedFrame, Sample};
+use facereel_face::align::{eye_crop, face_crop, Template, EYE_H, EYE_W};
+use facereel_face::record::FaceRecord;
+use facereel_models::infer::Classifier;
+
+/// What the models said about one frame: `[blink_left, blink_right]` and `[puff, sneer]`.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ModelOutputs {
+    pub blink: Option<[f32; 2]>,
+    pub special: Option<[f32; 2]>,
+}
+
+/// One frame's crops laid out as the models take them: the two eyes as two
+/// 16x40 grey planes (the subject's left, then the right mirrored), the face
+/// as three 128x128 planes (R, G, B).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct FrameCrops {
+    pub eyes: Option<Vec<u8>>,
+    pub face: Option<Vec<u8>>,
+}
+
+pub struct Classifiers {
+    blink: Option<Classifier>,
+    special: Option<Classifier>,
+    template: Template,
+}
+
+impl Classifiers {
+    /// Load the given models, each checked against its kind.
+    pub fn load(blink: Option<&Path>, special: Option<&Path>) -> Result<Classifiers> {
+        let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
+            p.map(|p| {
+                Classifier::load(p, Some(kind), 1)
+                    .with_context(|| format!("--{flag} {}", p.display()))
+            })
+            .transpose()
+        };
+        Ok(Classifiers {
+            blink: load(blink, ModelKind::Blink, "blink-model")?,
+            special: load(special, ModelKind::Special, "special-model")?,
+            template: Template::default_template()?,
+        })
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.blink.is_none() && self.special.is_none()
+    }
+
+    /// Which crops the loaded models need.
+    pub fn wants(&self) -> (bool, bool) {
+        (self.blink.is_some(), self.special.is_some())
+    }
+
+    pub fn template(&self) -> &Template {
+        &self.template
+    }
+
+    /// Run the models on one frame's crops.
+    pub fn predict(&mut self, crops: &FrameCrops) -> Result<ModelOutputs> {
+        let mut out = ModelOutputs::default();
+        if let (Some(m), Some(px)) = (self.blink.as_mut(), crops.eyes.as_ref()) {
+            out.blink = m.predict(px, 1)?.first().copied();
+        }
+        if let (Some(m), Some(px)) = (self.special.as_mut(), crops.face.as_ref()) {
+            out.special = m.predict(px, 1)?.first().copied();
+        }
+        Ok(out)
+    }
+
+    /// The models' outputs for every frame of a catalogued clip that has a
+    /// face, from one decode of the clip.
+    pub fn clip_outputs(
+        &mut self,
+        cat: &Catalog,
+        clip: i64,
+    ) -> Result<BTreeMap<u32, ModelOutputs>> {
+        let (eyes, face) = self.wants();
+        let mut out = BTreeMap::new();
+        if !eyes && !face {
+            return Ok(out);
+        }
+        let c = cat
+            .clips(&ClipFilter {
+                ids: vec![clip],
+                ..Default::default()
+            })?
+            .into_iter()
+            .next()
+            .with_context(|| format!("no clip {clip}"))?;
+        let frames = cat.frames(clip, 0, u32::MAX)?;
+        let mut records: BTreeMap<u32, FaceRecord> = cat
+            .faces(clip, 0, u32::MAX)?
+            .into_iter()
+            .filter(|f| f.found)
+            .filter_map(|f| f.record.map(|r| (f.idx, r)))
+            .collect();
+        let sample = |kind: &'static str, eye: Option<Side>| Sample {
+            kind,
+            eye,
+            class: String::new(),
+        };
+        let mut samples = Vec::new();
+        if eyes {
+            samples.push(sample("blink", Some(Side::Left)));
+            samples.push(sample("blink", Some(Side::Right)));
+        }
+        if face {
+            samples.push(sample("special", None));
+        }
+        let planned: Vec<PlannedFrame> = frames
+            .into_iter()
+            .filter_map(|f| {
+                records.remove(&f.idx).map(|record| PlannedFrame {
+                    idx: f.idx,
+                    src_pts: f.src_pts,
+                    src_time: f.src_time,
+                    in_trim: f.in_trim,
+                    excluded: f.excluded,
+                    record,
+                    samples: samples.clone(),
+                })
+            })
+            .collect();
+        if planned.is_empty() {
+            return Ok(out);
+        }
+        let pc = PlannedClip {
+            clip: c,
+            group: String::new(),
+            split: 0,
+            targets: BTreeMap::new(),
+            frames: planned,
+        };
+        let template = self.template.clone();
+        let plane = (EYE_W * EYE_H) as usize;
+        let mut current: Option<(u32, FrameCrops)> = None;
+        let mut pending: Vec<(u32, FrameCrops)> = Vec::new();
+        visit_clip(cat, &pc, &template, &mut |pf, s, crop| {
+            if current.as_ref().map(|c| c.0) != Some(pf.idx) {
+                if let Some(done) = current.take() {
+                    pending.push(done);
+                }
+                current = Some((pf.idx, FrameCrops::default()));
+            }
+            let Some((_, crops)) = current.as_mut() else {
+                return Ok(());
+            };
+            match crop {
+                Crop::Eye(img) => {
+                    let eyes = crops.eyes.get_or_insert_with(|| vec![0; 2 * plane]);
+                    let ch = usize::from(s.eye == Some(Side::Right));
+                    eyes[ch * plane..(ch + 1) * plane].copy_from_slice(img.as_raw());
+                }
+                Crop::Face(img) => crops.face = Some(planes(&img)),
+            }
+            Ok(())
+        })?;
+        pending.extend(current.take());
+        for (idx, crops) in pending {
+            out.insert(idx, self.predict(&crops)?);
+        }
+        Ok(out)
+    }
+}
+
+/// An RGB picture as three planes, R then G then B.
+fn planes(img: &RgbImage) -> Vec<u8> {
+    let n = (img.width() * img.height()) as usize;
+    let mut out = vec![0; 3 * n];
+    for (i, px) in img.as_raw().chunks_exact(3).enumerate() {
+        for (ch, v) in px.iter().enumerate() {
+            out[ch * n + i] = *v;
+        }
+    }
+    out
+}
+
+/// The crops of one frame for the models that want them.
+pub fn crops_of(
+    img: &RgbImage,
+    rec: &FaceRecord,
+    template: &Template,
+    eyes: bool,
+    face: bool,
+) -> FrameCrops {
+    let t = &rec.transform;
+    FrameCrops {
+        eyes: eyes.then(|| {
+            let mut v = eye_crop(img, t, template, false).into_raw();
+            v.extend(eye_crop(img, t, template, true).into_raw());
+            v
+        }),
+        face: face.then(|| planes(&face_crop(img, t))),
+    }
+}

@@ -1,0 +1,112 @@
+//! The face stage over any video file, outside the catalog: frames at 30 fps
+//! through one analyzer per worker thread, handed back in frame order (for
+//! `facereel retarget VIDEO`, which needs them in order for its calibration
+//! and smoothing).
+
+use anyhow::{anyhow, Context, Result};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use crate::classifiers::{crops_of, FrameCrops};
+use facereel_face::align::Template;
+use facereel_face::record::FaceRecord;
+use facereel_face::Analyzer;
+use facereel_media::{Fps30Decoder, RgbConverter, Window};
+
+/// RGB frames queued for one analyzer at most: a run of the tracker
+/// (converted pictures are large, so the queue is kept short).
+const QUEUE: usize = 10;
+
+/// Run the face stage on every 30 fps frame of `path`; `on_face` gets them
+/// in order. Returns the number of frames.
+/// `crops` (the template, eyes?, face?) has the workers also cut the
+/// classifiers' crops of each frame with a face.
+pub fn faces_in_order(
+    path: &Path,
+    analyzers: &mut [Box<dyn Analyzer>],
+    crops: Option<(&Template, bool, bool)>,
+    on_face: &mut dyn FnMut(u32, Option<FaceRecord>, FrameCrops) -> Result<()>,
+) -> Result<u32> {
+    let name = path.display().to_string();
+    let mut dec = Fps30Decoder::open(path, Window::whole()).with_context(|| name.clone())?;
+    // Each analyzer gets runs of consecutive frames on a queue of its own, so
+    // that it can follow the face from one frame to the next.
+    let Some(first) = analyzers.first() else {
+        anyhow::bail!("no face stage to run");
+    };
+    let mut runs = facereel_face::track::Runs::new(first.run_length(), analyzers.len());
+    type Done = (u32, Result<Option<FaceRecord>>, FrameCrops);
+    let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
+    let mut n = 0u32;
+    let mut next = 0u32;
+    let mut waiting: BTreeMap<u32, (Option<FaceRecord>, FrameCrops)> = BTreeMap::new();
+    std::thread::scope(|s| -> Result<()> {
+        let mut job_txs = Vec::with_capacity(analyzers.len());
+        for a in analyzers.iter_mut() {
+            let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage, bool)>(
+                runs.queue().min(QUEUE),
+            );
+            job_txs.push(job_tx);
+            let res_tx = res_tx.clone();
+            s.spawn(move || {
+                while let Ok((idx, img, follows)) = job_rx.recv() {
+                    let face = a.analyze_next(&img, follows);
+                    let cut = match (&face, crops) {
+                        (Ok(Some(rec)), Some((t, eyes, face))) => {
+                            crops_of(&img, rec, t, eyes, face)
+                        }
+                        _ => FrameCrops::default(),
+                    };
+                    if res_tx.send((idx, face, cut)).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(res_tx);
+        let mut take = |got: Done| -> Result<()> {
+            let (idx, face, cut) = got;
+            let face = face.with_context(|| format!("face stage on frame {idx}"))?;
+            waiting.insert(idx, (face, cut));
+            while let Some((face, cut)) = waiting.remove(&next) {
+                on_face(next, face, cut)?;
+                next += 1;
+            }
+            Ok(())
+        };
+        let result = (|| -> Result<()> {
+            let mut rgb = RgbConverter::new();
+            while let Some(f) = dec.next_frame().with_context(|| name.clone())? {
+                let img = rgb.convert(f.frame, f.rotation)?.into_image();
+                let (w, follows) = runs.next_frame();
+                job_txs[w]
+                    .send((f.slot.0, img, follows))
+                    .map_err(|_| anyhow!("the face stage stopped"))?;
+                n += 1;
+                while let Ok(got) = res_rx.try_recv() {
+                    take(got)?;
+                }
+            }
+            Ok(())
+        })();
+        drop(job_txs);
+        // Let the workers finish what is queued, even after an error.
+        let mut rest = Ok(());
+        for got in res_rx.iter() {
+            if rest.is_ok() {
+                rest = take(got);
+            }
+        }
+        result.and(rest)
+    })?;
+    if dec.stats().corrupt > 0 {
+        anyhow::bail!(
+            "{name}: {} damaged packets or pictures; the file is corrupt",
+            dec.stats().corrupt
+        );
+    }
+    if n == 0 {
+        anyhow::bail!("{name}: no video frames");
+    }
+    Ok(n)
+}

@@ -1,0 +1,598 @@
+//! The training loop: Adam as §4.2 sets it, the learning rate halved every
+//! few epochs, validation after every epoch, the best epoch kept, early
+//! stopping, and a checkpoint after every epoch so a killed run resumes
+//! where its last finished epoch left off.
+//!
+//! Reproducible: the initial weights come from the seeded device, and the
+//! order and augmentation of every epoch from a generator derived from
+//! (seed, epoch), so a resumed run draws exactly what the uninterrupted one
+//! would have.
+
+use anyhow::{anyhow, bail, Result};
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use super::adam::FusedAdam;
+use super::augment::{augment, Rng};
+use super::checkpoint::{self, read_state, Progress, RunState};
+pub use super::checkpoint::{read_record, save_module, EpochReport};
+use super::net::{BlinkPair, NetShape, ResNet18};
+use facereel_dataset::kind::ModelKind;
+use facereel_dataset::memory::{CropSet, FrameSample};
+use facereel_eval::metrics::{self, FramePrediction};
+
+/// Every setting of a run. Defaults are §4.2's.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TrainConfig {
+    pub kind: ModelKind,
+    /// Channels of the first stage; 64 is ResNet-18.
+    pub width: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub lr: f64,
+    /// The learning rate is halved every this many epochs (0: never).
+    pub lr_halve_every: usize,
+    pub beta1: f32,
+    pub beta2: f32,
+    pub eps: f32,
+    pub weight_decay: f32,
+    pub seed: u64,
+    /// Stop after this many epochs without a better validation loss (0: never).
+    pub patience: usize,
+    pub augment: bool,
+}
+
+impl TrainConfig {
+    pub fn paper(kind: ModelKind) -> TrainConfig {
+        TrainConfig {
+            kind,
+            width: 64,
+            epochs: 30,
+            batch: 16,
+            lr: 5e-5,
+            lr_halve_every: 3,
+            beta1: 0.5,
+            beta2: 0.999,
+            eps: 1e-10,
+            weight_decay: 1e-7,
+            seed: 0,
+            patience: 5,
+            augment: true,
+        }
+    }
+
+    pub fn lr_at(&self, epoch: usize) -> f64 {
+        lr_at(self.lr, self.lr_halve_every, epoch)
+    }
+
+    fn shape(&self) -> NetShape {
+        match self.kind {
+            ModelKind::Blink => NetShape {
+                channels: 1,
+                outputs: 1,
+                width: self.width,
+            },
+            ModelKind::Special => NetShape {
+                channels: 3,
+                outputs: 2,
+                width: self.width,
+            },
+        }
+    }
+
+    /// Settings a checkpoint must share with the run that resumes it (the
+    /// number of epochs and the patience may grow).
+    fn same_run(&self, other: &TrainConfig) -> bool {
+        TrainConfig {
+            epochs: 0,
+            patience: 0,
+            ..self.clone()
+        } == TrainConfig {
+            epochs: 0,
+            patience: 0,
+            ..other.clone()
+        }
+    }
+}
+
+/// What a checkpoint folder's `state.json` holds (`train::checkpoint`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+struct State {
+    config: TrainConfig,
+    dataset_hash: String,
+    #[serde(flatten)]
+    progress: Progress,
+}
+
+impl RunState for State {
+    fn progress(&self) -> &Progress {
+        &self.progress
+    }
+    fn progress_mut(&mut self) -> &mut Progress {
+        &mut self.progress
+    }
+}
+
+/// Progress of a run, for a bar or a log.
+pub enum Event<'a> {
+    Resumed {
+        epochs_done: usize,
+    },
+    EpochStart {
+        epoch: usize,
+        batches: u64,
+        items: u64,
+    },
+    Batch {
+        done: u64,
+        loss: f64,
+    },
+    EpochEnd(&'a EpochReport),
+}
+
+/// The result of [`fit`]: the best network, ready for export.
+pub struct Fitted {
+    pub config: TrainConfig,
+    pub net: ResNet18,
+    pub best_epoch: usize,
+    pub history: Vec<EpochReport>,
+    pub stopped_early: bool,
+    pub resumed_from: Option<usize>,
+    pub train_items: u64,
+    pub val_frames: u64,
+}
+
+/// A test hook: abort the process (as `kill -9` would, with no cleanup)
+/// after this many training batches in this process.
+pub const ABORT_AFTER_ENV: &str = "FACEREEL_TRAIN_ABORT_AFTER_BATCHES";
+
+/// Training items: (sample index, eye channel) for blink, where each eye is
+/// its own item; (sample index, 0) for special.
+fn items(kind: ModelKind, samples: &[&FrameSample]) -> Vec<(usize, usize)> {
+    let mut out = Vec::new();
+    for (i, s) in samples.iter().enumerate() {
+        match kind {
+            ModelKind::Blink => {
+                for eye in 0..2 {
+                    if s.care[eye] {
+                        out.push((i, eye));
+                    }
+                }
+            }
+            ModelKind::Special => out.push((i, 0)),
+        }
+    }
+    out
+}
+
+struct Batch {
+    x: Tensor<4>,
+    target: Tensor<2>,
+    care: Tensor<2>,
+    active: Tensor<2>,
+    n_care: f32,
+    n_active: f32,
+}
+
+fn make_batch(
+    kind: ModelKind,
+    samples: &[&FrameSample],
+    picked: &[(usize, usize)],
+    rng: Option<&mut Rng>,
+    device: &Device,
+) -> Batch {
+    let [c_all, h, w] = kind.input_chw();
+    let (c, outs) = match kind {
+        ModelKind::Blink => (1, 1),
+        ModelKind::Special => (c_all, 2),
+    };
+    let plane = c * h * w;
+    let mut x = vec![0f32; picked.len() * plane];
+    let (mut t, mut m, mut a) = (Vec::new(), Vec::new(), Vec::new());
+    let mut rng = rng;
+    for (bi, &(si, eye)) in picked.iter().enumerate() {
+        let s = samples[si];
+        let src = &s.pixels[eye * plane..(eye + 1) * plane];
+        let dst = &mut x[bi * plane..(bi + 1) * plane];
+        for (d, v) in dst.iter_mut().zip(src) {
+            *d = *v as f32 / 255.0;
+        }
+        if let Some(r) = rng.as_deref_mut() {
+            augment(dst, c, h, w, r);
+        }
+        let ks: Vec<usize> = match kind {
+            ModelKind::Blink => vec![eye],
+            ModelKind::Special => vec![0, 1],
+        };
+        for k in ks {
+            let care = s.care[k];
+            t.push(if care { s.targets[k] } else { 0.0 });
+            m.push(f32::from(u8::from(care)));
+            a.push(f32::from(u8::from(care && s.targets[k] != 0.0)));
+        }
+    }
+    let n = picked.len();
+    let n_care = m.iter().sum();
+    let n_active = a.iter().sum();
+    Batch {
+        x: Tensor::from_data(TensorData::new(x, [n, c, h, w]), device),
+        target: Tensor::from_data(TensorData::new(t, [n, outs]), device),
+        care: Tensor::from_data(TensorData::new(m, [n, outs]), device),
+        active: Tensor::from_data(TensorData::new(a, [n, outs]), device),
+        n_care,
+        n_active,
+    }
+}
+
+/// §4.2's schedule: `lr` halved every `halve_every` epochs (0: never); `epoch` is 0-based.
+pub fn lr_at(lr: f64, halve_every: usize, epoch: usize) -> f64 {
+    match halve_every {
+        0 => lr,
+        n => lr * 0.5f64.powi((epoch / n) as i32),
+    }
+}
+
+/// §4.2's Adam (the betas, epsilon and weight decay are the run's settings),
+/// fused into one pass per parameter (`train::adam`).
+pub fn adam(beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> ModuleOptimizer {
+    FusedAdam {
+        beta1,
+        beta2,
+        eps,
+        weight_decay,
+    }
+    .into_optimizer()
+}
+
+/// §4.2's loss: MSE over every cared-for output plus 0.1 x MSE over the
+/// active (non-zero) targets. `care` and `active` are 0/1 masks of `pred`'s
+/// shape holding `n_care` and `n_active` ones.
+pub fn paper_loss(
+    pred: Tensor<2>,
+    target: Tensor<2>,
+    care: Tensor<2>,
+    active: Tensor<2>,
+    n_care: f32,
+    n_active: f32,
+) -> Tensor<1> {
+    let se = (pred - target).powi_scalar(2);
+    let cared = (se.clone() * care).sum().div_scalar(n_care.max(1.0));
+    if n_active > 0.0 {
+        cared + (se * active).sum().div_scalar(n_active) * 0.1
+    } else {
+        cared
+    }
+}
+
+fn loss(pred: Tensor<2>, b: &Batch) -> Tensor<1> {
+    paper_loss(
+        pred,
+        b.target.clone(),
+        b.care.clone(),
+        b.active.clone(),
+        b.n_care,
+        b.n_active,
+    )
+}
+
+/// One training step on batch `b`: the network after it and the batch's
+/// loss (NaN if it could not be read).
+///
+/// The step runs on one of rayon's threads, not the caller's: its hundreds
+/// of parallel regions then start on a running worker, where from the
+/// caller's thread each hands its work to the pool and sleeps until it is
+/// done (steps alternated in one process, 2 cores: eye crops 6% faster,
+/// face crops 2%).
+fn step(net: ResNet18, optim: &mut ModuleOptimizer, b: &Batch, lr: f64) -> (ResNet18, f64) {
+    rayon::scope(|_| {
+        let l = loss(net.forward(b.x.clone()), b);
+        let value = l
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .ok()
+            .and_then(|v| v.first().copied())
+            .map_or(f64::NAN, f64::from);
+        let grads = GradientsParams::from_grads(l.backward(), &net);
+        (optim.step(lr, net, grads), value)
+    })
+}
+
+/// The same loss on plain numbers, for validation frames.
+pub fn loss_value(preds: &[FramePrediction]) -> Option<f64> {
+    let (mut se, mut n, mut se_a, mut n_a) = (0.0f64, 0u64, 0.0f64, 0u64);
+    for p in preds {
+        for k in 0..2 {
+            if !p.care[k] {
+                continue;
+            }
+            let e = (f64::from(p.pred[k]) - f64::from(p.targets[k])).powi(2);
+            se += e;
+            n += 1;
+            if p.targets[k] != 0.0 {
+                se_a += e;
+                n_a += 1;
+            }
+        }
+    }
+    (n > 0).then(|| {
+        se / n as f64
+            + if n_a > 0 {
+                0.1 * se_a / n_a as f64
+            } else {
+                0.0
+            }
+    })
+}
+
+/// Predictions of `net` (in inference mode) for whole frames: `[n, 2]` per
+/// the kind's outputs, as the exported model gives them.
+pub fn predict_frames(
+    net: &ResNet18,
+    kind: ModelKind,
+    samples: &[&FrameSample],
+    batch: usize,
+) -> Vec<FramePrediction> {
+    let device = Device::flex();
+    let [c, h, w] = kind.input_chw();
+    let len = c * h * w;
+    let pair = match kind {
+        ModelKind::Blink => Some(BlinkPair { eye: net.clone() }),
+        ModelKind::Special => None,
+    };
+    let mut out = Vec::with_capacity(samples.len());
+    for chunk in samples.chunks(batch.max(1)) {
+        let mut x = Vec::with_capacity(chunk.len() * len);
+        for s in chunk {
+            x.extend(s.pixels.iter().map(|&p| p as f32 / 255.0));
+        }
+        let x = Tensor::<4>::from_data(TensorData::new(x, [chunk.len(), c, h, w]), &device);
+        let y = match &pair {
+            Some(p) => p.forward(x),
+            None => net.forward(x),
+        };
+        let v: Vec<f32> = y.into_data().try_to_vec::<f32>().unwrap_or_default();
+        for (s, p) in chunk.iter().zip(v.chunks_exact(2)) {
+            out.push(FramePrediction {
+                clip: s.clip,
+                frame: s.frame,
+                actor: s.actor.clone(),
+                label: s.label.clone(),
+                targets: s.targets,
+                care: s.care,
+                pred: [p[0], p[1]],
+            });
+        }
+    }
+    out
+}
+
+/// A network of `config`'s shape with the weights stored at `path`.
+pub fn load_module(config: &TrainConfig, path: &Path, device: &Device) -> Result<ResNet18> {
+    let record = read_record(path)?;
+    ResNet18::new(config.shape(), device)
+        .try_load_record(record)
+        .map_err(|e| {
+            anyhow!(
+                "{} does not fit a {} network of width {}: {e:?}",
+                path.display(),
+                config.kind,
+                config.width
+            )
+        })
+}
+
+/// The best network of a checkpoint folder and its settings, for tests and tools.
+pub fn load_best(dir: &Path) -> Result<(TrainConfig, ResNet18)> {
+    let state: State = read_state(dir)?
+        .ok_or_else(|| anyhow!("{} holds no training checkpoint", dir.display()))?;
+    let file = state.progress.best_model();
+    let net = load_module(&state.config, &dir.join(file), &Device::flex())?;
+    Ok((state.config, net.valid()))
+}
+
+/// Train on `set`'s train split, validating on its validation split, with
+/// checkpoints in `ckpt`. With `resume`, a checkpoint there is continued
+/// (it must come from the same settings and data); without, an existing
+/// checkpoint is refused rather than overwritten.
+pub fn fit(
+    set: &CropSet,
+    config: &TrainConfig,
+    ckpt: &Path,
+    resume: bool,
+    on: &mut dyn FnMut(Event<'_>),
+) -> Result<Fitted> {
+    if config.kind != set.kind {
+        bail!("a {} model cannot train on {} crops", config.kind, set.kind);
+    }
+    if config.batch == 0 || config.width == 0 || config.epochs == 0 {
+        bail!("--batch, --width and --epochs must be at least 1");
+    }
+    if !(config.lr > 0.0 && config.lr.is_finite()) {
+        bail!("--lr must be a positive number");
+    }
+    let train: Vec<&FrameSample> = set.split(0).collect();
+    let val: Vec<&FrameSample> = set.split(1).collect();
+    let train_items = items(config.kind, &train);
+    if train_items.is_empty() {
+        bail!(
+            "the train split holds no {} samples: add decoded clips or change --ratios",
+            config.kind
+        );
+    }
+    super::keep_freed_memory();
+    let device = Device::flex().autodiff();
+    device.seed(config.seed);
+    let mut net = ResNet18::new(config.shape(), &device);
+    let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
+
+    let resumed = checkpoint::open(ckpt, resume, |s: &State| {
+        (!s.config.same_run(config) || s.dataset_hash != set.provenance.dataset_hash).then(|| {
+            format!(
+                "other settings or data: {}",
+                serde_json::to_string(&s.config).unwrap_or_default()
+            )
+        })
+    })?;
+    let mut state = match resumed {
+        Some(s) => {
+            net = load_module(config, &ckpt.join(&s.progress.model_file), &device)?;
+            optim = checkpoint::load_optimizer(optim, ckpt, &s.progress)?;
+            on(Event::Resumed {
+                epochs_done: s.progress.epochs_done,
+            });
+            State {
+                config: config.clone(),
+                ..s
+            }
+        }
+        None => State {
+            config: config.clone(),
+            dataset_hash: set.provenance.dataset_hash.clone(),
+            progress: Progress::default(),
+        },
+    };
+    let done = state.progress.epochs_done;
+    let resumed_from = (done > 0).then_some(done);
+    let abort_after: Option<u64> = std::env::var(ABORT_AFTER_ENV)
+        .ok()
+        .and_then(|v| v.parse().ok());
+    let mut batches_here = 0u64;
+
+    while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {
+        let epoch = state.progress.epochs_done;
+        let lr = config.lr_at(epoch);
+        let mut order = train_items.clone();
+        Rng::derive(config.seed, epoch as u64, 1).shuffle(&mut order);
+        let mut aug = Rng::derive(config.seed, epoch as u64, 2);
+        let n_batches = order.len().div_ceil(config.batch) as u64;
+        on(Event::EpochStart {
+            epoch: epoch + 1,
+            batches: n_batches,
+            items: order.len() as u64,
+        });
+        let t0 = Instant::now();
+        let (mut sum, mut count) = (0.0f64, 0u64);
+        for (bi, picked) in order.chunks(config.batch).enumerate() {
+            let b = make_batch(
+                config.kind,
+                &train,
+                picked,
+                config.augment.then_some(&mut aug),
+                &device,
+            );
+            let (stepped, value) = step(net, &mut optim, &b, lr);
+            net = stepped;
+            if !value.is_finite() {
+                bail!("the loss became {value} in epoch {}: lower --lr", epoch + 1);
+            }
+            sum += value * picked.len() as f64;
+            count += picked.len() as u64;
+            on(Event::Batch {
+                done: bi as u64 + 1,
+                loss: sum / count as f64,
+            });
+            batches_here += 1;
+            if abort_after.is_some_and(|n| batches_here >= n) {
+                std::process::abort();
+            }
+        }
+        let seconds = t0.elapsed().as_secs_f64();
+        let valid = net.valid();
+        let (val_loss, val_mae, val_accuracy) = if val.is_empty() {
+            (None, None, None)
+        } else {
+            let preds = predict_frames(&valid, config.kind, &val, 64);
+            let m = metrics::compute(config.kind, &preds, 0.5);
+            let mean = |f: &dyn Fn(&metrics::OutputMetrics) -> Option<f64>| {
+                let v: Vec<f64> = m.outputs.iter().filter_map(f).collect();
+                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            };
+            (loss_value(&preds), mean(&|o| o.mae), mean(&|o| o.accuracy))
+        };
+        let report = EpochReport {
+            epoch: epoch + 1,
+            lr,
+            train_loss: sum / count.max(1) as f64,
+            samples_per_s: count as f64 / seconds.max(1e-9),
+            seconds,
+            val_loss,
+            val_mae,
+            val_accuracy,
+        };
+        checkpoint::commit_epoch(
+            ckpt,
+            &mut state,
+            &net,
+            &optim,
+            report.clone(),
+            config.patience,
+        )?;
+        on(Event::EpochEnd(&report));
+    }
+    let best = load_module(
+        config,
+        &ckpt.join(state.progress.best_model()),
+        &Device::flex(),
+    )?
+    .valid();
+    Ok(Fitted {
+        config: config.clone(),
+        net: best,
+        best_epoch: state
+            .progress
+            .best_epoch
+            .unwrap_or(state.progress.epochs_done),
+        history: state.progress.history,
+        stopped_early: state.progress.stopped_early,
+        resumed_from,
+        train_items: train_items.len() as u64,
+        val_frames: val.len() as u64,
+    })
+}
+
+/// Time `steps` training batches of `config` over `samples` (no validation,
+/// no checkpoints): training items per second, for benchmarks.
+pub fn throughput(config: &TrainConfig, samples: &[&FrameSample], steps: usize) -> Result<f64> {
+    let order = items(config.kind, samples);
+    if order.is_empty() {
+        bail!("no training items");
+    }
+    super::keep_freed_memory();
+    let device = Device::flex().autodiff();
+    device.seed(config.seed);
+    let mut net = ResNet18::new(config.shape(), &device);
+    let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
+    let mut aug = Rng::new(config.seed);
+    let mut run = |n: usize, net: ResNet18| -> (ResNet18, u64) {
+        let mut net = net;
+        let mut done = 0u64;
+        for i in 0..n {
+            let start = (i * config.batch) % order.len();
+            let picked: Vec<(usize, usize)> = (0..config.batch)
+                .map(|j| order[(start + j) % order.len()])
+                .collect();
+            let b = make_batch(config.kind, samples, &picked, Some(&mut aug), &device);
+            net = step(net, &mut optim, &b, config.lr).0;
+            done += picked.len() as u64;
+        }
+        (net, done)
+    };
+    // One warm-up step: first calls allocate and pick kernels.
+    let (warm, _) = run(1, net);
+    net = warm;
+    let t = Instant::now();
+    let (_, done) = run(steps, net);
+    Ok(done as f64 / t.elapsed().as_secs_f64())
+}
+
+/// Where a model's checkpoints live unless told otherwise: beside it.
+pub fn default_checkpoint_dir(model: &Path) -> PathBuf {
+    let mut s = model.as_os_str().to_os_string();
+    s.push(".ckpt");
+    PathBuf::from(s)
+}

@@ -1,0 +1,627 @@
+//! The 3x3, stride-1, padding-1 convolutions of the training network by
+//! Winograd's minimal filtering (Lavin and Gray, 2016): the forward and the
+//! input gradient, as F(2x2, 3x3) or F(4x4, 3x3).
+//!
+//! Each `m x m` block of output pixels (a tile) is computed from the
+//! `a x a` input block around it (`a = m + 2`) as
+//! `Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A`: `a²` multiplications per input and output
+//! channel pair instead of the direct convolution's `9 m²`. Over a block of
+//! images, each of the `a²` positions of the transformed tiles is one GEMM,
+//! `[cout, cin]` times `[cin, tiles]`, so the GEMMs do 2.25x (F(2x2)) or 4x
+//! (F(4x4)) fewer multiply-adds than im2col's. F(2x2)'s coefficients are 0,
+//! ±1 and ±1/2, so its results stay within a few units in the last place of
+//! the direct convolution's; F(4x4)'s reach 8 and 1/24, and its results
+//! differ from the direct convolution's by up to a few 1e-5 of their
+//! largest value, far below what a gradient step can tell. The input
+//! gradient is the same convolution of the output gradient with the kernels
+//! turned 180 degrees and their channels swapped.
+//!
+//! [`super::conv`] takes F(4x4) for images of 8 pixels a side and more and
+//! F(2x2) for 4 to 7. Alternating on the face-crop network's layers (batch
+//! 16, 2 cores), F(4x4) ran the 32x32 ones 1.6x faster than the shifted GEMMs
+//! (one GEMM per kernel position over a padded image copy) they replaced,
+//! and the 16x16 and 8x8 ones 1.2-1.3x faster than F(2x2); on the 4x4 ones
+//! F(2x2) stays ahead (one tile an image: 36 positions for 16 pixels).
+//!
+//! The transforms run on [`L`] tiles at once, one per SIMD lane, with `Bᵀ`
+//! and `Aᵀ` written out for each [`Variant`].
+//!
+//! The weight gradient the same way (the sum over tiles of
+//! `(A dY Aᵀ) ⊙ (Bᵀ d B)`) was slower than im2col's single GEMM, so it stays
+//! in [`super::conv`].
+
+use rayon::prelude::*;
+
+use super::conv::{matmul_rows, with_scratch};
+use super::flex::{each_chunk, filled, Fill};
+
+/// Tiles transformed together: 8 `f32` fill a 256-bit vector register.
+const L: usize = 8;
+
+/// One value of each of [`L`] tiles.
+type Lanes = [f32; L];
+
+/// Which Winograd algorithm a layer runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Algorithm {
+    /// F(2x2, 3x3): 16 positions per 4 output pixels.
+    F2,
+    /// F(4x4, 3x3): 36 positions per 16 output pixels.
+    F4,
+}
+
+/// One algorithm F(m x m, 3x3): its sizes, `G`, and `Bᵀ` and `Aᵀ` as
+/// functions on [`L`] tiles at once, written out so that the zero
+/// coefficients cost nothing and shared sums are computed once.
+trait Variant {
+    /// Output tile side.
+    const M: usize;
+    /// Input tile side, `M + 2`.
+    const A: usize;
+    /// `G`, `A x 3` (rows past `A` unused).
+    const G: [[f32; 3]; 6];
+    /// Tiles per block of images: a block's transformed input and its
+    /// products (`A²` values per tile and channel) are meant to stay in a
+    /// core's L2 cache; the whole batch of the first stage at once was
+    /// 16 MB of each and ran at memory speed.
+    const BLOCK_TILES: usize;
+    /// `o = Bᵀ d` over the first `A` entries of each. In and out through
+    /// references, not arrays by value: copies of whole arrays of lanes
+    /// compiled to calls to `memmove`.
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]);
+    /// `o = Aᵀ m` over the first `A` entries of `m` and `M` of `o`.
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]);
+}
+
+fn add(a: &Lanes, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] + b[l])
+}
+
+fn sub(a: &Lanes, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] - b[l])
+}
+
+/// `a + k b`.
+fn add_k(a: &Lanes, k: f32, b: &Lanes) -> Lanes {
+    std::array::from_fn(|l| a[l] + k * b[l])
+}
+
+struct F2;
+struct F4;
+
+impl Variant for F2 {
+    const M: usize = 2;
+    const A: usize = 4;
+    const G: [[f32; 3]; 6] = [
+        [1.0, 0.0, 0.0],
+        [0.5, 0.5, 0.5],
+        [0.5, -0.5, 0.5],
+        [0.0, 0.0, 1.0],
+        [0.0; 3],
+        [0.0; 3],
+    ];
+    const BLOCK_TILES: usize = 256;
+    /// `Bᵀ` rows: `[1 0 -1 0]`, `[0 1 1 0]`, `[0 -1 1 0]`, `[0 1 0 -1]`.
+    #[inline(always)]
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]) {
+        let [o0, o1, o2, o3, ..] = o;
+        *o0 = sub(d[0], d[2]);
+        *o1 = add(d[1], d[2]);
+        *o2 = sub(d[2], d[1]);
+        *o3 = sub(d[1], d[3]);
+    }
+    /// `Aᵀ` rows: `[1 1 1 0]`, `[0 1 -1 -1]`.
+    #[inline(always)]
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]) {
+        let [o0, o1, ..] = o;
+        *o0 = add(&add(m[0], m[1]), m[2]);
+        *o1 = sub(&sub(m[1], m[2]), m[3]);
+    }
+}
+
+/// The interpolation points 0, ±1, ±2 and infinity (Lavin and Gray's).
+impl Variant for F4 {
+    const M: usize = 4;
+    const A: usize = 6;
+    const G: [[f32; 3]; 6] = [
+        [1.0 / 4.0, 0.0, 0.0],
+        [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+        [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+        [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+        [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+        [0.0, 0.0, 1.0],
+    ];
+    const BLOCK_TILES: usize = 128;
+    /// `Bᵀ` rows: `[4 0 -5 0 1 0]`, `[0 -4 -4 1 1 0]`, `[0 4 -4 -1 1 0]`,
+    /// `[0 -2 -1 2 1 0]`, `[0 2 -1 -2 1 0]`, `[0 4 0 -5 0 1]`.
+    #[inline(always)]
+    fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]) {
+        let a = add_k(d[4], -4.0, d[2]);
+        let b = add_k(d[3], -4.0, d[1]);
+        let c = sub(d[4], d[2]);
+        let e = sub(d[3], d[1]);
+        let [o0, o1, o2, o3, o4, o5] = o;
+        *o0 = add_k(&add_k(d[4], 4.0, d[0]), -5.0, d[2]);
+        *o1 = add(&a, &b);
+        *o2 = sub(&a, &b);
+        *o3 = add_k(&c, 2.0, &e);
+        *o4 = add_k(&c, -2.0, &e);
+        *o5 = add_k(&add_k(d[5], 4.0, d[1]), -5.0, d[3]);
+    }
+    /// `Aᵀ` rows: `[1 1 1 1 1 0]`, `[0 1 -1 2 -2 0]`, `[0 1 1 4 4 0]`,
+    /// `[0 1 -1 8 -8 1]`.
+    #[inline(always)]
+    fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]) {
+        let (s12, d12) = (add(m[1], m[2]), sub(m[1], m[2]));
+        let (s34, d34) = (add(m[3], m[4]), sub(m[3], m[4]));
+        let [o0, o1, o2, o3] = o;
+        *o0 = add(&add(m[0], &s12), &s34);
+        *o1 = add_k(&d12, 2.0, &d34);
+        *o2 = add_k(&s12, 4.0, &s34);
+        *o3 = add(&add_k(&d12, 8.0, &d34), m[5]);
+    }
+}
+
+/// How `n` images of `h x w` pixels are cut into `m x m` output tiles.
+#[derive(Clone, Copy, Debug)]
+struct Tiles {
+    n: usize,
+    h: usize,
+    w: usize,
+    m: usize,
+    /// Tile rows and columns per image: `ceil(h / m)`, `ceil(w / m)`.
+    th: usize,
+    tw: usize,
+}
+
+impl Tiles {
+    fn new(n: usize, h: usize, w: usize, m: usize) -> Tiles {
+        Tiles {
+            n,
+            h,
+            w,
+            m,
+            th: h.div_ceil(m),
+            tw: w.div_ceil(m),
+        }
+    }
+    fn per_image(&self) -> usize {
+        self.th * self.tw
+    }
+    /// Tiles of all the images: the GEMMs' column count.
+    fn count(&self) -> usize {
+        self.n * self.per_image()
+    }
+    /// Elements from one row of a transformed matrix (`[channels, tiles]`
+    /// per position) to the next: the tiles rounded up to whole cache
+    /// lines, and an odd number of lines. The network's tile counts are
+    /// powers of two, and rows a power of two apart put a GEMM's loads
+    /// down a column into the same few L1 sets (as `conv::Plan::ld` says).
+    /// At least `L - 1` past the last tile, so that the transforms move
+    /// whole lanes even at the end of a row: a copy of `len` of them
+    /// compiled to a call to `memcpy`, 13% of a layer's time.
+    fn ld(&self) -> usize {
+        let lines = (self.count() + L - 1).div_ceil(16);
+        16 * (lines | 1)
+    }
+    /// Rows of a padded plane: one of padding above, the tiles' extent,
+    /// and the rows the last tile row's input block reaches below it.
+    fn padded_rows(&self) -> usize {
+        self.m * self.th + 2
+    }
+    /// Elements of one phase row of a padded plane (see [`pad_split`]).
+    fn half(&self) -> usize {
+        self.tw + 1
+    }
+    /// Elements of one image's padded, split plane.
+    fn split_plane(&self) -> usize {
+        self.m * self.padded_rows() * self.half()
+    }
+}
+
+/// Whether a convolution is one this module computes.
+pub fn applies(kernel: [usize; 2], stride: usize, padding: usize) -> bool {
+    kernel == [3, 3] && stride == 1 && padding == 1
+}
+
+/// `plane` `[h, w]`, zero-padded by one row and column before it and to
+/// the tiles' extent after it, into `out` `[m][rows][tw + 1]`: padded
+/// column `X` goes to phase `X % m`, index `X / m`. Split so that input
+/// element `j` of the tiles of a tile row is one contiguous run for every
+/// `j` (phase `j % m`, from index `j / m`).
+fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
+    let (m, rows, half) = (V::M, t.padded_rows(), t.half());
+    out.fill(0.0);
+    for (y, line) in plane.chunks_exact(t.w).enumerate() {
+        for (k, chunk) in line.chunks(m).enumerate() {
+            for (q, &v) in chunk.iter().enumerate() {
+                // Plane column k m + q is padded column k m + q + 1.
+                let x = q + 1;
+                out[((x % m) * rows + y + 1) * half + k + x / m] = v;
+            }
+        }
+    }
+}
+
+/// `out` `[pos][c][ld]` cut into one set of `pos` rows per channel, so
+/// that the channels can be written on different threads.
+fn rows_by_channel(out: &mut [f32], pos: usize, c: usize, ld: usize) -> Vec<Vec<&mut [f32]>> {
+    let mut rows: Vec<Vec<&mut [f32]>> = (0..c).map(|_| Vec::with_capacity(pos)).collect();
+    for position in out[..pos * c * ld].chunks_exact_mut(c * ld) {
+        for (ci, row) in position.chunks_exact_mut(ld).enumerate() {
+            rows[ci].push(row);
+        }
+    }
+    rows
+}
+
+/// `Bᵀ d B` of every tile of the channel planes `planes` (`[n, c, h, w]`)
+/// into `out` `[A²][c][ld]`, the channels on all threads when `parallel`.
+fn transform_input<V: Variant>(
+    t: &Tiles,
+    planes: &[f32],
+    c: usize,
+    out: &mut [f32],
+    parallel: bool,
+) {
+    let (m, a) = (V::M, V::A);
+    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
+    let (rows, half, split) = (t.padded_rows(), t.half(), t.split_plane());
+    // Input element (i, j) of a tile, from the tile's first element.
+    let offset = |i: usize, j: usize| ((j % m) * rows + i) * half + j / m;
+    let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
+        with_scratch(t.n * split, |phases| {
+            for (b, image) in phases.chunks_exact_mut(split).enumerate() {
+                pad_split::<V>(t, &planes[(b * c + ci) * hw..][..hw], image);
+            }
+            let start = |tile: usize| {
+                let (b, r) = (tile / per, tile % per);
+                b * split + m * (r / t.tw) * half + r % t.tw
+            };
+            let mut d = [[[0f32; L]; 6]; 6];
+            for first in (0..count).step_by(L) {
+                let len = L.min(count - first);
+                let s0 = start(first);
+                if first % t.tw + L <= t.tw {
+                    // All in one tile row: each element one run of L.
+                    for (i, di) in d.iter_mut().enumerate().take(a) {
+                        for (j, dij) in di.iter_mut().enumerate().take(a) {
+                            dij.copy_from_slice(&phases[s0 + offset(i, j)..][..L]);
+                        }
+                    }
+                } else {
+                    let mut starts = [s0; L];
+                    for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
+                        *s = start(first + l);
+                    }
+                    for (i, di) in d.iter_mut().enumerate().take(a) {
+                        for (j, dij) in di.iter_mut().enumerate().take(a) {
+                            let o = offset(i, j);
+                            for (v, s) in dij.iter_mut().zip(starts) {
+                                *v = phases[s + o];
+                            }
+                        }
+                    }
+                }
+                // d B along the rows, then Bᵀ down the columns.
+                let mut db = [[[0f32; L]; 6]; 6];
+                for (dbi, di) in db.iter_mut().zip(&d).take(a) {
+                    V::bt(di.each_ref(), dbi.each_mut());
+                }
+                let mut column = [[0f32; L]; 6];
+                for j in 0..a {
+                    V::bt(std::array::from_fn(|i| &db[i][j]), column.each_mut());
+                    for (i, v) in column.iter().enumerate().take(a) {
+                        out[i * a + j][first..first + L].copy_from_slice(v);
+                    }
+                }
+            }
+        })
+    };
+    let rows = rows_by_channel(out, a * a, c, t.ld());
+    if parallel {
+        rows.into_par_iter().enumerate().for_each(channel);
+    } else {
+        rows.into_iter().enumerate().for_each(channel);
+    }
+}
+
+/// `G g Gᵀ` of every kernel of `w` `[cout, cin, 3, 3]` into `out`
+/// `[rows][A²][cols]`: rows `cout` and columns `cin`, or, with `flip`, the
+/// kernels turned 180 degrees with rows `cin` and columns `cout` (the
+/// input gradient's).
+fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool, out: &mut [f32]) {
+    let (a, pos) = (V::A, V::A * V::A);
+    let (rows, cols) = if flip { (cin, cout) } else { (cout, cin) };
+    // [L] kernels at a time, one per lane, so that each transformed
+    // position is stored as one run: one kernel at a time, storing `A²`
+    // values `cols` apart, was 38% of an 8x8 layer's time.
+    out[..rows * pos * cols]
+        .par_chunks_mut(pos * cols)
+        .enumerate()
+        .for_each(|(r, out)| {
+            for first in (0..cols).step_by(L) {
+                let len = L.min(cols - first);
+                let mut k = [[0f32; L]; 9];
+                for l in 0..len {
+                    let col = first + l;
+                    let (co, ci) = if flip { (col, r) } else { (r, col) };
+                    let kernel = &w[(co * cin + ci) * 9..][..9];
+                    for (t, kt) in k.iter_mut().enumerate() {
+                        kt[l] = kernel[if flip { 8 - t } else { t }];
+                    }
+                }
+                // G g: A x 3, then (G g) Gᵀ: A x A.
+                let mut gg = [[[0f32; L]; 3]; 6];
+                for (row, g) in gg.iter_mut().zip(&V::G).take(a) {
+                    for (x, v) in row.iter_mut().enumerate() {
+                        *v = dot3(g, [&k[x], &k[3 + x], &k[6 + x]]);
+                    }
+                }
+                for (i, row) in gg.iter().enumerate().take(a) {
+                    for (j, g) in V::G.iter().enumerate().take(a) {
+                        let v = dot3(g, row.each_ref());
+                        let dst = &mut out[(a * i + j) * cols + first..];
+                        if len == L {
+                            dst[..L].copy_from_slice(&v);
+                        } else {
+                            for (d, v) in dst.iter_mut().zip(&v[..len]) {
+                                *d = *v;
+                            }
+                        }
+                    }
+                }
+            }
+        });
+}
+
+/// `g · x` lane by lane, skipping the zero coefficients (constants where
+/// it is inlined).
+#[inline(always)]
+fn dot3(g: &[f32; 3], x: [&Lanes; 3]) -> Lanes {
+    let mut acc = [0f32; L];
+    for (&gk, xk) in g.iter().zip(x) {
+        if gk != 0.0 {
+            acc = add_k(&acc, gk, xk);
+        }
+    }
+    acc
+}
+
+/// `out[p]` `[rows, tiles] = taps[.][p]` `[rows, cols]` times `v[p]`
+/// `[cols, tiles]` for every one of the `pos` positions `p` (`taps`
+/// `[rows][pos][cols]`, `v` and `out` with rows `ld` apart), each GEMM
+/// whole on one thread, the positions on all threads when `parallel`.
+fn products(
+    taps: &[f32],
+    [pos, rows, cols]: [usize; 3],
+    v: &[f32],
+    t: &Tiles,
+    out: &mut [f32],
+    parallel: bool,
+) {
+    let (tiles, ld) = (t.count(), t.ld());
+    let one = |(p, m): (usize, &mut [f32])| {
+        let a = &taps[p * cols..];
+        let b = &v[p * cols * ld..][..cols * ld];
+        let none = gemm::Parallelism::None;
+        let shape = [rows, tiles, cols];
+        matmul_rows((m, ld), false, shape, a, (1, pos * cols), b, (1, ld), none);
+    };
+    each_chunk(&mut out[..pos * rows * ld], rows * ld, parallel, one);
+}
+
+/// `Aᵀ m A` of every tile of plane `plane` (image `plane / rows`, row
+/// `plane % rows`) of `m` `[A²][rows][ld]`, written to `out` `[h, w]`.
+fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
+    let (mt, a) = (V::M, V::A);
+    let (ld, per, tw) = (t.ld(), t.per_image(), t.tw);
+    let (b, r) = (plane / rows, plane % rows);
+    // The plane's tiles cover `m th x m tw` pixels, written tile by tile
+    // into a scratch plane and then copied out row by row (`Fill` only
+    // appends), dropping the rows and columns past `h x w`.
+    let wide = mt * tw;
+    with_scratch(mt * t.th * wide, |pixels| {
+        let mut v = [[0f32; L]; 36];
+        for first in (0..per).step_by(L) {
+            let len = L.min(per - first);
+            let at = r * ld + b * per + first;
+            // Each tile's first pixel.
+            let mut bases = [0usize; L];
+            for (l, base) in bases.iter_mut().enumerate().take(len) {
+                let tile = first + l;
+                *base = mt * ((tile / tw) * wide + tile % tw);
+            }
+            for (p, vp) in v.iter_mut().enumerate().take(a * a) {
+                vp.copy_from_slice(&m[p * rows * ld + at..][..L]);
+            }
+            // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
+            // (i, j) of each tile.
+            let mut s = [[[0f32; L]; 6]; 4];
+            for j in 0..a {
+                let [s0, s1, s2, s3] = s.each_mut();
+                let column = [&mut s0[j], &mut s1[j], &mut s2[j], &mut s3[j]];
+                V::at(std::array::from_fn(|i| &v[i * a + j]), column);
+            }
+            let mut y = [[0f32; L]; 4];
+            for (i, si) in s.iter().enumerate().take(mt) {
+                V::at(si.each_ref(), y.each_mut());
+                for (j, yj) in y.iter().enumerate().take(mt) {
+                    for (&y, base) in yj.iter().zip(bases).take(len) {
+                        pixels[base + i * wide + j] = y;
+                    }
+                }
+            }
+        }
+        for line in pixels.chunks_exact(wide).take(t.h) {
+            out.copy(&line[..t.w]);
+        }
+    });
+}
+
+/// Images per block, and the blocks of a batch of `n`.
+fn blocks<V: Variant>(n: usize, per_image: usize) -> (usize, usize) {
+    let per = V::BLOCK_TILES.div_ceil(per_image.max(1)).clamp(1, n.max(1));
+    (per, n.div_ceil(per))
+}
+
+/// `x` `[n, c, h, w]` convolved with the kernels `w` `[cout, cin, 3, 3]`
+/// (`c = cin`, giving `[n, cout, h, w]`), or, with `flip`, with them turned
+/// 180 degrees and their channels swapped (`c = cout`, giving `[n, cin, h,
+/// w]`).
+///
+/// A batch of one block runs its transforms and GEMMs on all threads;
+/// several blocks run on all threads, each block on one.
+fn convolve<V: Variant>(
+    x: &[f32],
+    [n, c, h, wd]: [usize; 4],
+    w: &[f32],
+    [cout, cin]: [usize; 2],
+    flip: bool,
+) -> Vec<f32> {
+    let rows = if flip { cin } else { cout };
+    let (hw, pos) = (h * wd, V::A * V::A);
+    let (per, count) = blocks::<V>(n, Tiles::new(1, h, wd, V::M).per_image());
+    let one = count == 1;
+    // Block `bi`'s output planes, `fill` taking each in turn.
+    let block = |taps: &[f32], bi: usize, fill: &mut dyn FnMut(&Tiles, &[f32])| {
+        let b0 = bi * per;
+        let t = Tiles::new(per.min(n - b0), h, wd, V::M);
+        let ld = t.ld();
+        with_scratch(pos * c * ld, |v| {
+            transform_input::<V>(&t, &x[b0 * c * hw..], c, v, one);
+            with_scratch(pos * rows * ld, |m| {
+                products(taps, [pos, rows, c], v, &t, m, one);
+                fill(&t, m);
+            })
+        })
+    };
+    with_scratch(rows * pos * c, |taps| {
+        transform_weights::<V>(w, [cout, cin], flip, taps);
+        let taps = &*taps;
+        if one {
+            let mut y = Vec::new();
+            block(taps, 0, &mut |t, m| {
+                y = filled(n * rows * hw, hw, true, |plane, out| {
+                    transform_output::<V>(t, m, rows, plane, out);
+                });
+            });
+            return y;
+        }
+        filled(n * rows * hw, per * rows * hw, true, |bi, out| {
+            block(taps, bi, &mut |t, m| {
+                for plane in 0..t.n * rows {
+                    transform_output::<V>(t, m, rows, plane, out);
+                }
+            });
+        })
+    })
+}
+
+/// The forward: `x` `[n, cin, h, w]` with `w` `[cout, cin, 3, 3]`, padding
+/// 1: `[n, cout, h, w]`.
+pub fn forward(alg: Algorithm, x: &[f32], x_dims: [usize; 4], w: &[f32], cout: usize) -> Vec<f32> {
+    let channels = [cout, x_dims[1]];
+    match alg {
+        Algorithm::F2 => convolve::<F2>(x, x_dims, w, channels, false),
+        Algorithm::F4 => convolve::<F4>(x, x_dims, w, channels, false),
+    }
+}
+
+/// The input gradient `[n, cin, h, w]` from the output gradient `dy`
+/// `[n, cout, h, w]` and the weights `w` `[cout, cin, 3, 3]`.
+pub fn input_grad(
+    alg: Algorithm,
+    w: &[f32],
+    dy: &[f32],
+    [n, cin, h, wd]: [usize; 4],
+    cout: usize,
+) -> Vec<f32> {
+    let dims = [n, cout, h, wd];
+    match alg {
+        Algorithm::F2 => convolve::<F2>(dy, dims, w, [cout, cin], true),
+        Algorithm::F4 => convolve::<F4>(dy, dims, w, [cout, cin], true),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::flex::largest_difference;
+
+    /// Every (input, kernel, output) index triple of a direct 3x3 "same"
+    /// convolution, for the transforms' tests: the forward adds
+    /// `x[xi] * k[ki]` into `y[yi]`, its adjoint `dy[yi] * k[ki]` into `dx[xi]`.
+    fn each_product(
+        [n, cin, h, w]: [usize; 4],
+        cout: usize,
+        mut f: impl FnMut(usize, usize, usize),
+    ) {
+        for (b, co, oy, ox) in (0..n).flat_map(|b| {
+            (0..cout).flat_map(move |co| {
+                (0..h).flat_map(move |oy| (0..w).map(move |ox| (b, co, oy, ox)))
+            })
+        }) {
+            let yi = ((b * cout + co) * h + oy) * w + ox;
+            for ci in 0..cin {
+                for ky in 0..3 {
+                    for kx in 0..3 {
+                        let (iy, ix) = (oy + ky, ox + kx);
+                        if iy < 1 || ix < 1 || iy > h || ix > w {
+                            continue;
+                        }
+                        let xi = ((b * cin + ci) * h + iy - 1) * w + ix - 1;
+                        f(xi, ((co * cin + ci) * 3 + ky) * 3 + kx, yi);
+                    }
+                }
+            }
+        }
+    }
+
+    fn values(len: usize, seed: usize) -> Vec<f32> {
+        (0..len)
+            .map(|i| (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.0) - 1.0)
+            .collect()
+    }
+
+    /// Forward and input gradient of both algorithms (synthetic values)
+    /// against the direct convolution and its adjoint, for sizes that fill
+    /// the tiles and ones that leave them partly empty, single-pixel
+    /// planes, tile rows shorter and longer than the [`L`] lanes, and
+    /// batches of several blocks.
+    #[test]
+    fn transforms_match_the_direct_convolution() {
+        for (n, cin, cout, h, w) in [
+            (2, 3, 4, 6, 8),
+            (3, 5, 2, 5, 7),
+            (1, 2, 3, 1, 1),
+            (2, 4, 3, 2, 3),
+            (2, 3, 2, 9, 40),
+            // Batches of several blocks (`BLOCK_TILES`), the last one short.
+            (5, 2, 3, 16, 16),
+            (9, 3, 2, 12, 11),
+            (3, 2, 2, 36, 34),
+        ] {
+            let x = values(n * cin * h * w, 1);
+            let k = values(cout * cin * 9, 2);
+            let dy = values(n * cout * h * w, 3);
+            let dims = [n, cin, h, w];
+            let (mut want_y, mut want_dx) = (vec![0f64; dy.len()], vec![0f64; x.len()]);
+            each_product(dims, cout, |xi, ki, yi| {
+                want_y[yi] += x[xi] as f64 * k[ki] as f64;
+                want_dx[xi] += dy[yi] as f64 * k[ki] as f64;
+            });
+            let f32s = |v: &[f64]| -> Vec<f32> { v.iter().map(|&v| v as f32).collect() };
+            // F(4x4)'s larger coefficients cost a few more units in the
+            // last place; a wrong coefficient or index is off by O(1).
+            for (alg, tolerance) in [(Algorithm::F2, 1e-5), (Algorithm::F4, 4e-5)] {
+                let case = format!("{alg:?} {n}x{cin}x{h}x{w} -> {cout}");
+                let e = largest_difference(&forward(alg, &x, dims, &k, cout), &f32s(&want_y));
+                assert!(e < tolerance, "forward off by {e}, {case}");
+                let dx = input_grad(alg, &k, &dy, dims, cout);
+                let e = largest_difference(&dx, &f32s(&want_dx));
+                assert!(e < tolerance, "input gradient off by {e}, {case}");
+            }
+        }
+    }
+}
