@@ -4,7 +4,7 @@ use anyhow::{bail, Result};
 use serde::Serialize;
 use std::path::Path;
 
-use super::commands::print_json;
+use super::table::print_json;
 use crate::catalog::{Catalog, NeutralMethod, NewNeutral};
 use crate::character::fit::{mean_sq, median_shape, Fitter};
 use crate::character::Character;

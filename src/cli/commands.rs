@@ -5,7 +5,9 @@ use serde::Serialize;
 use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
+use super::table::print_json;
 use super::table::Table;
+use super::EXIT_PARTIAL;
 use super::{ActorCmd, Cli, Command, ImportArgs, LabelsCmd, SessionCmd};
 use crate::catalog::{current_user, Catalog, ClipFilter, Status};
 use crate::face::pipeline::{FaceStage, Pick, StageOptions};
@@ -13,14 +15,6 @@ use crate::face::Analyzer;
 use crate::ingest::{self, import, ImportPlan, ImportRequest, Pattern};
 use crate::labels::{LabelSet, Side};
 use crate::media;
-
-/// Exit code when some items of a batch failed and the rest went through.
-pub const EXIT_PARTIAL: i32 = 2;
-
-pub(super) fn print_json<T: Serialize>(v: &T) -> Result<()> {
-    println!("{}", serde_json::to_string_pretty(v)?);
-    Ok(())
-}
 
 fn side(s: &Option<String>) -> Result<Option<Side>> {
     s.as_deref().map(Side::parse).transpose()
@@ -294,7 +288,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                     ema,
                     landmarks,
                     calibration: CalibrationScope::parse(&calibration)?,
-                    analyzers: Box::new(move || analyzers(workers, opts)),
+                    analyzers: Box::new(move || FaceStage::per_worker(workers, opts)),
                     blink_model,
                     special_model,
                     l2w_model,
@@ -573,6 +567,8 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             json,
         } => return relink_cmd(&db, folders, follow_links, json),
         Command::Export(args) => return super::export_cmd::run(&db, args),
+        #[cfg(feature = "train")]
+        Command::Train(args) if args.kind == "l2w" => return super::l2w_cmd::train(args),
         Command::Train(args) => return super::train_cmd::run(&db, args),
         Command::Eval(args) => return super::eval_cmd::run(&db, args),
         Command::Models { cmd } => return super::models_cmd::run(&db, cmd),
@@ -868,24 +864,6 @@ struct DecodeOpts {
     json: bool,
 }
 
-/// One face stage per worker thread, sharing the landmark model.
-pub(super) fn analyzers(
-    workers: Option<usize>,
-    opts: StageOptions,
-) -> Result<Vec<Box<dyn Analyzer>>> {
-    let n = workers
-        .unwrap_or_else(|| {
-            std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1)
-        })
-        .max(1);
-    let predictor = FaceStage::load_predictor()?;
-    (0..n)
-        .map(|_| Ok(Box::new(FaceStage::load_with(predictor.clone(), opts)?) as Box<dyn Analyzer>))
-        .collect()
-}
-
 fn decode_cmd(db: &Path, ids: Vec<i64>, o: DecodeOpts) -> Result<i32> {
     let cat = Catalog::open(db)?;
     let all = cat.clips(&ClipFilter {
@@ -904,7 +882,7 @@ fn decode_cmd(db: &Path, ids: Vec<i64>, o: DecodeOpts) -> Result<i32> {
         })
         .collect();
     let mut stages = if o.faces && !todo.is_empty() {
-        analyzers(o.workers, o.stage)?
+        FaceStage::per_worker(o.workers, o.stage)?
     } else {
         Vec::new()
     };
@@ -933,7 +911,7 @@ fn faces_cmd(
     let mut stages = if todo.is_empty() {
         Vec::new()
     } else {
-        analyzers(workers, stage)?
+        FaceStage::per_worker(workers, stage)?
     };
     run_clips(&cat, &todo, &mut stages, true, json)
 }

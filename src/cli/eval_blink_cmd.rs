@@ -142,7 +142,7 @@ pub fn run(
     let mut rt = Retargeter::new(cfg, ReasonableArray::default_array()?);
     let workers = args.workers;
     let mut factory: super::retarget_cmd::AnalyzerFactory =
-        Box::new(move || super::commands::analyzers(workers, stage));
+        Box::new(move || crate::face::pipeline::FaceStage::per_worker(workers, stage));
     let total = match &src {
         Source::Clip { frames, .. } | Source::Video { frames, .. } => *frames,
     };

@@ -19,6 +19,9 @@ mod train_cmd;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
+/// Exit code when some items of a batch failed and the rest went through.
+pub const EXIT_PARTIAL: i32 = 2;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "facereel",

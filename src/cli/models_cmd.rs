@@ -7,8 +7,8 @@ use serde::Serialize;
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
-use super::commands::EXIT_PARTIAL;
 use super::table::Table;
+use super::EXIT_PARTIAL;
 use crate::catalog::{Catalog, EvalRun};
 use crate::models::infer::TRAINED_ON_KEY;
 use crate::models::registry::{self, ModelInfo};

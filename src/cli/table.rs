@@ -1,4 +1,5 @@
-//! Plain aligned text tables for terminals.
+//! What commands print: plain aligned text tables for terminals, and JSON
+//! for scripts (`--json`).
 
 pub struct Table {
     header: Vec<String>,
@@ -49,4 +50,10 @@ impl Table {
         }
         out
     }
+}
+
+/// `v` as pretty JSON on standard output: what `--json` prints.
+pub fn print_json<T: serde::Serialize>(v: &T) -> anyhow::Result<()> {
+    println!("{}", serde_json::to_string_pretty(v)?);
+    Ok(())
 }

@@ -97,9 +97,6 @@ pub fn run(_db: &Path, _a: TrainArgs) -> Result<i32> {
 
 #[cfg(feature = "train")]
 pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
-    if a.kind == "l2w" {
-        return super::l2w_cmd::train(a);
-    }
     use super::progress::epoch_events;
     use super::progress::Progress;
     use super::table::Table;

@@ -5,10 +5,32 @@
 use anyhow::{anyhow, Result};
 use std::path::{Path, PathBuf};
 
-use super::state::ModelEntry;
 use crate::catalog::{Catalog, Clip, ClipFilter, EvalRun, Exclusion, Status};
 use crate::labels::Side;
 
+/// A model file, for the Models view.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelEntry {
+    pub name: String,
+    pub kind: String,
+    pub path: String,
+    pub bytes: u64,
+    pub sha256: Option<String>,
+    /// Why the file cannot be used as its kind, once it has been looked at.
+    pub error: Option<String>,
+    /// Its metadata, one `key: value` line each (classifiers).
+    pub metadata: Vec<String>,
+}
+
+/// What looking at a model file found (off the UI thread).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ModelFacts {
+    pub path: String,
+    pub sha256: String,
+    pub kind: Option<String>,
+    pub error: Option<String>,
+    pub metadata: Vec<String>,
+}
 #[derive(Clone, Debug)]
 pub struct Snapshot {
     pub catalog: String,
@@ -171,7 +193,7 @@ fn model_kind(name: &str) -> Option<&'static str> {
 
 /// Hash a model file and, for an ONNX classifier, read its kind and
 /// metadata and check its shapes (what `facereel models show` does).
-pub fn model_facts(path: &str) -> Option<super::state::ModelFacts> {
+pub fn model_facts(path: &str) -> Option<ModelFacts> {
     let p = Path::new(path);
     let is_face_model = p
         .file_name()
@@ -179,7 +201,7 @@ pub fn model_facts(path: &str) -> Option<super::state::ModelFacts> {
         .is_some_and(|n| n.starts_with("face_detection") || n.starts_with("iris"));
     if p.extension().is_some_and(|x| x == "onnx") && !is_face_model {
         let info = crate::models::registry::inspect(p).ok()?;
-        return Some(super::state::ModelFacts {
+        return Some(ModelFacts {
             path: path.to_string(),
             sha256: info.sha256,
             kind: info.kind.map(|k| k.name().to_string()),
@@ -194,7 +216,7 @@ pub fn model_facts(path: &str) -> Option<super::state::ModelFacts> {
                 .collect(),
         });
     }
-    Some(super::state::ModelFacts {
+    Some(ModelFacts {
         path: path.to_string(),
         sha256: crate::hash::sha256_file(p).ok()?.0,
         kind: None,

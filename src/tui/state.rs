@@ -6,6 +6,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use super::data::{Edit, Snapshot};
+pub use super::data::{ModelEntry, ModelFacts};
 use crate::catalog::Clip;
 use crate::character::Character;
 use crate::labels::{LabelSet, Target};
@@ -229,30 +230,6 @@ impl Player {
             bars_scroll: 0,
         }
     }
-}
-
-/// A model file, for the Models view.
-#[derive(Clone, Debug, PartialEq)]
-pub struct ModelEntry {
-    pub name: String,
-    pub kind: String,
-    pub path: String,
-    pub bytes: u64,
-    pub sha256: Option<String>,
-    /// Why the file cannot be used as its kind, once it has been looked at.
-    pub error: Option<String>,
-    /// Its metadata, one `key: value` line each (classifiers).
-    pub metadata: Vec<String>,
-}
-
-/// What looking at a model file found (off the UI thread).
-#[derive(Clone, Debug, PartialEq)]
-pub struct ModelFacts {
-    pub path: String,
-    pub sha256: String,
-    pub kind: Option<String>,
-    pub error: Option<String>,
-    pub metadata: Vec<String>,
 }
 
 pub struct App {

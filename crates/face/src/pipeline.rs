@@ -391,6 +391,30 @@ impl FaceStage {
     }
 }
 
+impl FaceStage {
+    /// One face stage per worker thread (`workers`, else one per core),
+    /// sharing one copy of the landmark model.
+    pub fn per_worker(
+        workers: Option<usize>,
+        opts: StageOptions,
+    ) -> Result<Vec<Box<dyn super::Analyzer>>> {
+        let n = workers
+            .unwrap_or_else(|| {
+                std::thread::available_parallelism()
+                    .map(|n| n.get())
+                    .unwrap_or(1)
+            })
+            .max(1);
+        let predictor = FaceStage::load_predictor()?;
+        (0..n)
+            .map(|_| {
+                Ok(Box::new(FaceStage::load_with(predictor.clone(), opts)?)
+                    as Box<dyn super::Analyzer>)
+            })
+            .collect()
+    }
+}
+
 impl super::Analyzer for FaceStage {
     fn analyze(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
         FaceStage::analyze(self, img)

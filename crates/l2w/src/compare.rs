@@ -33,7 +33,7 @@ use std::collections::BTreeMap;
 
 use super::eval::{character_order, Face};
 pub use super::solver::Neutral;
-use super::solver::OnlineNeutral;
+use super::solver::{carry, OnlineNeutral};
 use super::Aligned;
 use facereel_character::fit::{mean_sq, Fitter};
 use facereel_character::similarity::{aligned, character_landmarks};
@@ -41,16 +41,6 @@ use facereel_character::Character;
 use facereel_face::align::Template;
 use facereel_face::TemplatePoint;
 use facereel_models::l2w::Landmarks2Weights;
-
-/// The actor's expression carried onto the character: `face - actor + character`.
-pub fn carry(face: &Aligned, actor: &[TemplatePoint], character: &[TemplatePoint]) -> Aligned {
-    let mut out = *face;
-    for ((o, a), c) in out.iter_mut().zip(actor).zip(character) {
-        o[0] += c.0[0] - a.0[0];
-        o[1] += c.0[1] - a.0[1];
-    }
-    out
-}
 
 /// One method's scores on one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]

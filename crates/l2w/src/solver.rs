@@ -6,7 +6,7 @@
 //! actor's own face shape reads to it as expression (a wide mouth as a
 //! smile). Both solvers therefore see the actor's expression carried onto
 //! the character: the frame's aligned landmarks minus the actor's neutral
-//! plus the character's (`compare::carry`); a neutral face then gives
+//! plus the character's ([`carry`]); a neutral face then gives
 //! weights near 0. Where the neutral comes from:
 //! - `Neutral::Actor`: the actor's, from the catalog (`catalog_neutral`:
 //!   the median of the least expressive half of every usable face of the
@@ -24,7 +24,6 @@
 use anyhow::{bail, Result};
 use std::collections::BTreeMap;
 
-use super::compare::carry;
 use super::{aligned_landmarks, Aligned};
 use facereel_character::fit::Fitter;
 use facereel_character::Character;
@@ -32,6 +31,16 @@ use facereel_face::align::Template;
 use facereel_face::record::{flags, FaceRecord};
 use facereel_face::TemplatePoint;
 use facereel_models::l2w::Landmarks2Weights;
+
+/// The actor's expression carried onto the character: `face - actor + character`.
+pub fn carry(face: &Aligned, actor: &[TemplatePoint], character: &[TemplatePoint]) -> Aligned {
+    let mut out = *face;
+    for ((o, a), c) in out.iter_mut().zip(actor).zip(character) {
+        o[0] += c.0[0] - a.0[0];
+        o[1] += c.0[1] - a.0[1];
+    }
+    out
+}
 
 /// Which solver turns landmarks into weights.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

@@ -146,8 +146,8 @@ pub struct Fitted {
     pub val_frames: u64,
 }
 
-/// A test hook: abort the process (as `kill -9` would, with no cleanup)
-/// after this many training batches in this process.
+/// A test hook (`facereel_core::fault`): abort the process (as `kill -9`
+/// would, with no cleanup) after this many training batches in this process.
 pub const ABORT_AFTER_ENV: &str = "FACEREEL_TRAIN_ABORT_AFTER_BATCHES";
 
 /// Training items: (sample index, eye channel) for blink, where each eye is
@@ -458,9 +458,8 @@ pub fn fit(
     };
     let done = state.progress.epochs_done;
     let resumed_from = (done > 0).then_some(done);
-    let abort_after: Option<u64> = std::env::var(ABORT_AFTER_ENV)
-        .ok()
-        .and_then(|v| v.parse().ok());
+    let abort_after: Option<u64> =
+        facereel_core::fault::setting(ABORT_AFTER_ENV).and_then(|v| v.parse().ok());
     let mut batches_here = 0u64;
 
     while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {

@@ -10,6 +10,7 @@ pub mod fit;
 pub mod flex;
 pub mod inference;
 pub mod l2w;
+mod matmul;
 pub mod net;
 pub mod norm;
 pub mod onnx;

@@ -32,8 +32,8 @@
 
 use rayon::prelude::*;
 
-use super::conv::{matmul_rows, with_scratch};
 use super::flex::{each_chunk, filled, Fill};
+use super::matmul::{matmul_rows, with_scratch};
 
 /// Tiles transformed together: 8 `f32` fill a 256-bit vector register.
 const L: usize = 8;
