@@ -30,7 +30,7 @@ use crate::character::Character;
 use state::{App, Picture};
 use update::{update, want_picture, Effect, Msg, Why};
 pub use worker::TrackModels;
-use worker::{Pictures, Reply, Request};
+use worker::{Reply, Request};
 
 /// How pictures reach the terminal.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -66,8 +66,7 @@ enum Work {
     Thread(Sender<Request>, Receiver<Reply>),
     /// Requests served at once, on this thread (tests and benchmarks).
     Inline {
-        pictures: Box<Option<Pictures>>,
-        models: Box<Option<worker::LoadedModels>>,
+        server: Box<worker::Server>,
         replies: Vec<Reply>,
     },
 }
@@ -126,8 +125,7 @@ impl Driver {
             Work::Thread(tx, rx)
         } else {
             Work::Inline {
-                pictures: Box::new(None),
-                models: Box::new(None),
+                server: Box::default(),
                 replies: Vec::new(),
             }
         };
@@ -275,13 +273,8 @@ impl Driver {
                 // A dead worker has already reported why.
                 let _ = tx.send(r);
             }
-            Work::Inline {
-                pictures,
-                models,
-                replies,
-            } => {
-                let reply = inline(&self.cat, pictures, models, r, &self.track_models);
-                replies.push(reply);
+            Work::Inline { server, replies } => {
+                replies.push(server.reply(&self.cat, r, &self.track_models));
             }
         }
     }
@@ -344,51 +337,6 @@ impl Driver {
     }
 }
 
-/// Serve a worker request on this thread.
-fn inline(
-    cat: &Catalog,
-    pictures: &mut Option<Pictures>,
-    loaded: &mut Option<worker::LoadedModels>,
-    r: Request,
-    models: &TrackModels,
-) -> Reply {
-    let res = (|| -> Result<Reply> {
-        Ok(match r {
-            Request::Track(clip) => {
-                let faces = worker::clip_faces(cat, clip)?;
-                let m = worker::loaded(loaded, models)?;
-                Reply::Track(std::sync::Arc::new(worker::track(cat, clip, &faces, m)?))
-            }
-            Request::Picture {
-                clip,
-                idx,
-                cells,
-                px,
-                look,
-            } => {
-                if pictures.as_ref().map(|p| p.clip) != Some(clip) {
-                    let faces = worker::clip_faces(cat, clip)?;
-                    let mut p = Pictures::open(cat, clip, faces)?;
-                    p.set_rest(worker::rest_of(cat, clip, models, loaded.as_ref())?);
-                    *pictures = Some(p);
-                }
-                let p = pictures
-                    .as_mut()
-                    .ok_or_else(|| anyhow!("internal: no pictures open"))?;
-                Reply::Picture {
-                    clip,
-                    idx,
-                    cells,
-                    look,
-                    image: p.render_look(idx, px, look)?,
-                }
-            }
-            Request::HashModels(paths) => Reply::Models(worker::inspect_all(paths)),
-        })
-    })();
-    res.unwrap_or_else(|e| Reply::Failed(format!("{e:#}")))
-}
-
 /// Pick how pictures are drawn: ask the terminal (kitty, sixel, iTerm2) or
 /// use half blocks. Must run before the event loop reads stdin.
 pub fn picker(mode: ImageMode) -> Picker {
@@ -424,9 +372,7 @@ pub fn run(
     // Fail on a bad catalog, character or model before the screen is taken over.
     drop(Catalog::open(db)?);
     let character = player_character(character, models.l2w.as_deref())?;
-    let panic_key = std::env::var(PANIC_KEY_ENV)
-        .ok()
-        .and_then(|v| v.chars().next());
+    let panic_key = crate::fault::setting(PANIC_KEY_ENV).and_then(|v| v.chars().next());
     let last_panic = catch_panics();
     let mut terminal =
         ratatui::Terminal::new(ratatui::backend::CrosstermBackend::new(std::io::stdout()))
@@ -470,7 +416,7 @@ pub fn run(
     }
 }
 
-/// A test hook: the TUI panics on this key, to show that a crash restores
+/// A test hook (`facereel_core::fault`): the TUI panics on this key, to show that a crash restores
 /// the terminal and loses no edit.
 pub const PANIC_KEY_ENV: &str = "FACEREEL_TUI_PANIC_KEY";
 

@@ -495,10 +495,64 @@ pub fn spawn(db: PathBuf, models: TrackModels) -> (Sender<Request>, Receiver<Rep
     (req_tx, rep_rx)
 }
 
+/// What serving requests keeps between them: the open clip's pictures and
+/// faces, and the player's models once loaded. The worker thread and the
+/// inline mode of tests and benchmarks both answer through it, so the
+/// protocol has one implementation.
+#[derive(Default)]
+pub struct Server {
+    pictures: Option<Pictures>,
+    faces: Option<(i64, Vec<Option<FaceRecord>>)>,
+    loaded: Option<LoadedModels>,
+}
+
+impl Server {
+    /// The reply to one request, errors included as [`Reply::Failed`].
+    pub fn reply(&mut self, cat: &Catalog, req: Request, models: &TrackModels) -> Reply {
+        let reply = match req {
+            Request::Track(clip) => (|| {
+                let f = clip_faces(cat, clip)?;
+                let t = track(cat, clip, &f, loaded(&mut self.loaded, models)?)?;
+                self.faces = Some((clip, f));
+                Ok(Reply::Track(Arc::new(t)))
+            })(),
+            Request::Picture {
+                clip,
+                idx,
+                cells,
+                px,
+                look,
+            } => (|| {
+                if self.pictures.as_ref().map(|p| p.clip) != Some(clip) {
+                    let f = match self.faces.take() {
+                        Some((c, f)) if c == clip => f,
+                        _ => clip_faces(cat, clip)?,
+                    };
+                    let mut p = Pictures::open(cat, clip, f.clone())?;
+                    p.set_rest(rest_of(cat, clip, models, self.loaded.as_ref())?);
+                    self.pictures = Some(p);
+                    self.faces = Some((clip, f));
+                }
+                let image = match self.pictures.as_mut() {
+                    Some(p) => p.render_look(idx, px, look)?,
+                    None => anyhow::bail!("internal: no pictures open"),
+                };
+                Ok(Reply::Picture {
+                    clip,
+                    idx,
+                    cells,
+                    look,
+                    image,
+                })
+            })(),
+            Request::HashModels(paths) => Ok(Reply::Models(inspect_all(paths))),
+        };
+        reply.unwrap_or_else(|e: anyhow::Error| Reply::Failed(format!("{e:#}")))
+    }
+}
+
 fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &TrackModels) {
-    let mut pictures: Option<Pictures> = None;
-    let mut faces: Option<(i64, Vec<Option<FaceRecord>>)> = None;
-    let mut loaded_models: Option<LoadedModels> = None;
+    let mut server = Server::default();
     while let Ok(first) = rx.recv() {
         // Take everything waiting; of the picture requests only the last counts.
         let mut batch = vec![first];
@@ -514,46 +568,7 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
             .rposition(|r| matches!(r, Request::Picture { .. }));
         for (i, req) in batch.into_iter().enumerate() {
             let reply = match req {
-                Request::Track(clip) => (|| {
-                    let f = clip_faces(cat, clip)?;
-                    let t = track(cat, clip, &f, loaded(&mut loaded_models, models)?)?;
-                    faces = Some((clip, f));
-                    Ok(Reply::Track(Arc::new(t)))
-                })(),
-                Request::Picture {
-                    clip,
-                    idx,
-                    cells,
-                    px,
-                    look,
-                } => {
-                    if Some(i) != last_picture {
-                        continue;
-                    }
-                    (|| {
-                        if pictures.as_ref().map(|p| p.clip) != Some(clip) {
-                            let f = match faces.take() {
-                                Some((c, f)) if c == clip => f,
-                                _ => clip_faces(cat, clip)?,
-                            };
-                            let mut p = Pictures::open(cat, clip, f.clone())?;
-                            p.set_rest(rest_of(cat, clip, models, loaded_models.as_ref())?);
-                            pictures = Some(p);
-                            faces = Some((clip, f));
-                        }
-                        let image = match pictures.as_mut() {
-                            Some(p) => p.render_look(idx, px, look)?,
-                            None => anyhow::bail!("internal: no pictures open"),
-                        };
-                        Ok(Reply::Picture {
-                            clip,
-                            idx,
-                            cells,
-                            look,
-                            image,
-                        })
-                    })()
-                }
+                Request::Picture { .. } if Some(i) != last_picture => continue,
                 Request::HashModels(paths) => {
                     // Hashing 100 MB of models must not hold up the player.
                     let tx = tx.clone();
@@ -562,8 +577,8 @@ fn serve(cat: &Catalog, rx: &Receiver<Request>, tx: &Sender<Reply>, models: &Tra
                     });
                     continue;
                 }
+                req => server.reply(cat, req, models),
             };
-            let reply = reply.unwrap_or_else(|e: anyhow::Error| Reply::Failed(format!("{e:#}")));
             if tx.send(reply).is_err() {
                 return;
             }
