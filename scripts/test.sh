@@ -5,5 +5,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo fmt --check
-cargo clippy --workspace --all-targets --quiet -- -D warnings
-cargo test --workspace --lib --bins --tests
+cargo clippy --workspace --all-targets --features fault-hooks --quiet -- -D warnings
+# The fault hooks (facereel_core::fault) let the tests stop an export, a
+# training run or the TUI at a chosen point; no other build has them.
+cargo test --workspace --lib --bins --tests --features fault-hooks

@@ -25,7 +25,7 @@ pub use facereel_catalog as catalog;
 pub use facereel_catalog::ingest;
 pub use facereel_character as character;
 pub use facereel_character::synth;
-pub use facereel_core::{atomic, hash, interrupt, labels, ort_env, schema, text};
+pub use facereel_core::{atomic, fault, hash, interrupt, labels, ort_env, schema, text};
 pub use facereel_dataset as dataset;
 pub use facereel_eval as eval;
 pub use facereel_face as face;

@@ -399,6 +399,10 @@ fn real_footage_export_is_byte_for_byte_reproducible() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "fault-hooks"),
+    ignore = "needs the fault hooks: cargo test --features fault-hooks"
+)]
 fn real_footage_export_is_atomic() {
     let env = catalog();
     let work = tempfile::tempdir().unwrap();

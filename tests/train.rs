@@ -341,6 +341,10 @@ fn real_footage_burn_and_onnx_runtime_agree_on_the_same_crops() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "fault-hooks"),
+    ignore = "needs the fault hooks: cargo test --features fault-hooks"
+)]
 fn real_footage_killed_training_resumes_to_the_same_result() {
     let env = catalog();
     let (_, summary) = trained();

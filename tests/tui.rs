@@ -1217,6 +1217,10 @@ fn real_binary_in_a_terminal_opens_a_trimmed_and_excluded_catalog() {
 }
 
 #[test]
+#[cfg_attr(
+    not(feature = "fault-hooks"),
+    ignore = "needs the fault hooks: cargo test --features fault-hooks"
+)]
 fn real_binary_a_crash_restores_the_terminal_and_keeps_the_edits() {
     let (dir, db) = copy();
     let done = dir.path().join("exit");

@@ -45,7 +45,8 @@ pub use write::{write, Outcome};
 pub const SCHEMA_VERSION: u32 = 1;
 pub const MANIFEST_SCHEMA: &str = include_str!("../../../schemas/dataset.schema.json");
 pub const ROW_SCHEMA: &str = include_str!("../../../schemas/dataset-row.schema.json");
-/// A test hook: fail after writing this many files, as an interrupted export would.
+/// A test hook (`facereel_core::fault`): fail after writing this many files,
+/// as an interrupted export would.
 pub const FAIL_AFTER_ENV: &str = "FACEREEL_EXPORT_FAIL_AFTER";
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]

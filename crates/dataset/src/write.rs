@@ -249,12 +249,12 @@ fn write_all(
     root: &Path,
     on_file: &mut dyn FnMut(u64),
 ) -> Result<(u64, Samples)> {
-    let fail_after = match std::env::var(FAIL_AFTER_ENV) {
-        Ok(v) => Some(
+    let fail_after = match facereel_core::fault::setting(FAIL_AFTER_ENV) {
+        Some(v) => Some(
             v.parse::<u64>()
                 .map_err(|_| anyhow!("{FAIL_AFTER_ENV}={v:?}: not a number"))?,
         ),
-        Err(_) => None,
+        None => None,
     };
     let mut files = Files {
         root,
