@@ -9,7 +9,9 @@ use std::collections::BTreeMap;
 use std::fmt;
 use std::path::Path;
 
+/// The JSON Schema every label set is checked against (`schemas/label-set.schema.json`).
 pub const SCHEMA: &str = include_str!("../../../schemas/label-set.schema.json");
+/// The label set a new catalog gets (`labels/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../labels/default.toml");
 
 /// Keys the TUI itself uses: a label set must not take them (its label keys
@@ -23,13 +25,17 @@ pub const RESERVED_KEYS: &[char] = &[
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(untagged)]
 pub enum Target {
+    /// The output's value for every frame of such a clip, in [0, 1].
     Value(f64),
+    /// The label says nothing about this output (a puff take about the eyes).
     DontCare(DontCare),
 }
 
+/// The spelling of a don't-care target in a label-set file: `"dont_care"`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DontCare {
+    /// `"dont_care"`.
     DontCare,
 }
 
@@ -37,17 +43,21 @@ pub enum DontCare {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
+    /// The actor's own left.
     Left,
+    /// The actor's own right.
     Right,
 }
 
 impl Side {
+    /// `left` or `right`, as the catalog and the command line spell it.
     pub fn as_str(self) -> &'static str {
         match self {
             Side::Left => "left",
             Side::Right => "right",
         }
     }
+    /// `left`/`l` or `right`/`r`, in any case.
     pub fn parse(s: &str) -> Result<Side> {
         match s.to_ascii_lowercase().as_str() {
             "left" | "l" => Ok(Side::Left),
@@ -63,22 +73,32 @@ impl fmt::Display for Side {
     }
 }
 
+/// A sided label's extra targets for each side (a left wink closes the left eye).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Sides {
+    /// Targets added when the clip is about the actor's left.
     pub left: BTreeMap<String, Target>,
+    /// Targets added when the clip is about the actor's right.
     pub right: BTreeMap<String, Target>,
 }
 
+/// One label a clip can carry, and what it implies for every frame of the clip.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Label {
+    /// The name clips are labelled with (`closed`, `wink`, ...).
     pub name: String,
+    /// The key that applies it in the TUI.
     pub key: String,
+    /// One line for the TUI's help and `facereel labels`.
     pub description: String,
+    /// Whether a clip with this label also names a side.
     #[serde(default)]
     pub sided: bool,
+    /// Output name -> target, for every frame of such a clip.
     pub targets: BTreeMap<String, Target>,
+    /// The extra targets of each side (sided labels).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sides: Option<Sides>,
     /// How far a prediction may be from this label's targets before the TUI
@@ -100,11 +120,15 @@ pub fn default_tolerance(target: f64) -> f64 {
     }
 }
 
+/// The labels of a catalog and the classifier outputs they speak about.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LabelSet {
+    /// The set's name, stored with the catalog.
     pub name: String,
+    /// The classifier outputs every label gives a target for.
     pub outputs: Vec<String>,
+    /// The labels, in the order the TUI lists them.
     pub labels: Vec<Label>,
 }
 
@@ -114,12 +138,14 @@ impl LabelSet {
         Self::from_toml(DEFAULT_TOML).context("the built-in labels/default.toml is invalid")
     }
 
+    /// Read and check a label-set TOML file; errors name the file.
     pub fn load(path: &Path) -> Result<LabelSet> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read label set {}", path.display()))?;
         Self::from_toml(&text).with_context(|| format!("label set {} is invalid", path.display()))
     }
 
+    /// Parse and check a label set written as TOML.
     pub fn from_toml(text: &str) -> Result<LabelSet> {
         let value: toml::Value =
             toml::from_str(text).map_err(|e| anyhow!("not valid TOML: {e}"))?;
@@ -127,6 +153,7 @@ impl LabelSet {
         Self::from_json_value(json)
     }
 
+    /// Check a label set already read (as the catalog stores it) against the schema and the rules.
     pub fn from_json_value(json: serde_json::Value) -> Result<LabelSet> {
         let schema = crate::schema::Schema::compile(SCHEMA, "schemas/label-set.schema.json")?;
         let errors = schema.violations(&json, usize::MAX);
@@ -214,6 +241,7 @@ impl LabelSet {
         t
     }
 
+    /// The labels' names, in order.
     pub fn names(&self) -> Vec<&str> {
         self.labels.iter().map(|l| l.name.as_str()).collect()
     }

@@ -9,7 +9,10 @@
 //! on those after: media -> face -> catalog -> dataset -> models -> eval ->
 //! character -> l2w -> retarget, train -> the `facereel` binary.
 
+#![warn(missing_docs)]
+
 pub mod atomic;
+pub mod fault;
 pub mod hash;
 pub mod interrupt;
 pub mod labels;

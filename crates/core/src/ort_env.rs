@@ -123,6 +123,7 @@ pub fn load_session(path: &Path, what: &str) -> Result<Session> {
 /// f32 here; `-1` in `shape` accepts any size in that dimension.
 #[derive(Clone, Copy, Debug)]
 pub struct TensorSpec {
+    /// The dimensions; -1 for any size (the batch).
     pub shape: &'static [i64],
 }
 
@@ -130,8 +131,11 @@ pub struct TensorSpec {
 /// reads the model assumes them.
 #[derive(Clone, Copy, Debug)]
 pub struct ModelSpec {
+    /// What the model is, for errors (`blink classifier`).
     pub what: &'static str,
+    /// Its inputs, in order.
     pub inputs: &'static [TensorSpec],
+    /// Its outputs, in order.
     pub outputs: &'static [TensorSpec],
 }
 

@@ -36,6 +36,7 @@ pub struct FrameTruth {
 /// A parsed annotation: frames in the file's numbering.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Truth {
+    /// The annotation's format: `intervals` (CSV of blinks) or `tag` (Eyeblink8).
     pub format: &'static str,
     /// Blinks as inclusive frame intervals, in order, not overlapping.
     pub blinks: Vec<(u32, u32)>,
@@ -231,18 +232,30 @@ pub fn parse_intervals(text: &str) -> Result<Truth> {
 /// Frame and event scores of one output.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct BlinkScore {
+    /// The output scored (`blink_left`, `blink_right`, or both eyes).
     pub output: String,
+    /// Annotated frames scored.
     pub frames: u64,
+    /// Frames in a blink read closed.
     pub tp: u64,
+    /// Frames outside blinks read closed.
     pub fp: u64,
+    /// Frames in a blink read open.
     #[serde(rename = "fn")]
     pub fn_: u64,
+    /// Frame precision, tp / (tp + fp).
     pub precision: Option<f64>,
+    /// Frame recall, tp / (tp + fn).
     pub recall: Option<f64>,
+    /// Frame F1.
     pub f1: Option<f64>,
+    /// Blinks annotated.
     pub blinks: u64,
+    /// Annotated blinks that a predicted one overlaps.
     pub found: u64,
+    /// Annotated blinks no predicted one overlaps.
     pub missed: u64,
+    /// Predicted blinks that overlap no annotated one.
     pub false_events: u64,
 }
 

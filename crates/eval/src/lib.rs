@@ -2,6 +2,8 @@
 //! predictions per frame, the metrics of `metrics`, and the run stored in
 //! the catalog with every prediction (`catalog::eval_runs`).
 
+#![warn(missing_docs)]
+
 pub mod blink;
 pub mod metrics;
 

@@ -14,36 +14,56 @@ use facereel_dataset::kind::ModelKind;
 /// One frame's prediction next to its targets.
 #[derive(Clone, Debug)]
 pub struct FramePrediction {
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The frame's index in the clip's 30 fps sequence.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's label, with the side of a sided label (`wink:left`).
     pub label: String,
+    /// The label's target for each output (`ModelKind::outputs` order).
     pub targets: [f32; 2],
+    /// Whether the label says anything about each output.
     pub care: [bool; 2],
+    /// The model's output for each.
     pub pred: [f32; 2],
 }
 
+/// The scores of one output over the frames that care about it; the binary
+/// scores count a prediction at or above the threshold as 1.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct OutputMetrics {
+    /// The output's name (`blink_left`, `puff`, ...).
     pub output: String,
     /// Frames that care about this output.
     pub frames: u64,
+    /// Mean absolute error against the targets.
     pub mae: Option<f64>,
     /// Frames with a 0 or 1 target, which the binary metrics count.
     pub binary_frames: u64,
+    /// Target 1, predicted 1.
     pub tp: u64,
+    /// Target 0, predicted 1.
     pub fp: u64,
+    /// Target 0, predicted 0.
     pub tn: u64,
+    /// Target 1, predicted 0.
     #[serde(rename = "fn")]
     pub fn_: u64,
+    /// (tp + tn) / binary frames.
     pub accuracy: Option<f64>,
+    /// tp / (tp + fp).
     pub precision: Option<f64>,
+    /// tp / (tp + fn).
     pub recall: Option<f64>,
+    /// The harmonic mean of precision and recall.
     pub f1: Option<f64>,
     /// Needs both states among the binary frames.
     pub roc_auc: Option<f64>,
 }
 
+/// Clip labels against the states the model predicts.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Confusion {
     /// Clip labels (with the side of sided labels), the rows.
@@ -54,20 +74,31 @@ pub struct Confusion {
     pub counts: Vec<Vec<u64>>,
 }
 
+/// The scores on one actor's frames.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct ActorMetrics {
+    /// The actor.
     pub actor: String,
+    /// Their frames.
     pub frames: u64,
+    /// Per output, as in [`Metrics::outputs`].
     pub outputs: Vec<OutputMetrics>,
 }
 
+/// A model's scores on a set of labelled frames.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Metrics {
+    /// The model's kind.
     pub kind: ModelKind,
+    /// The output value at and above which a prediction counts as 1.
     pub threshold: f64,
+    /// Frames scored.
     pub frames: u64,
+    /// Per output.
     pub outputs: Vec<OutputMetrics>,
+    /// Clip labels against predicted states.
     pub confusion: Confusion,
+    /// Per actor, in name order.
     pub per_actor: Vec<ActorMetrics>,
 }
 

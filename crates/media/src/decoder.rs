@@ -17,11 +17,14 @@ use super::probe::{rational, stream_rotation};
 /// (0 = the file's first frame). `to = None` means to the end.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Window {
+    /// Start, seconds.
     pub from: f64,
+    /// End (exclusive), seconds; `None` to the end of the file.
     pub to: Option<f64>,
 }
 
 impl Window {
+    /// The whole file.
     pub fn whole() -> Self {
         Window::default()
     }
@@ -51,14 +54,18 @@ pub struct Decoded<'a> {
     pub src_pts: i64,
     /// The same, in seconds from the file's start.
     pub src_time: f64,
+    /// The decoded picture, in its coded orientation.
     pub frame: &'a ff::frame::Video,
+    /// Clockwise degrees (0, 90, 180, 270) that turn it upright.
     pub rotation: u32,
 }
 
 /// What a decode went through, for the caller to judge.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct DecodeStats {
+    /// Pictures the file gave.
     pub source_frames: u64,
+    /// 30 fps frames handed out (repeats and drops included).
     pub output_frames: u64,
     /// Packets the decoder rejected and pictures it flagged as damaged.
     pub corrupt: u64,
@@ -69,6 +76,9 @@ struct Held {
     pts: i64,
 }
 
+/// Frames of one file at exactly 30 fps: each slot of the 30 fps grid gets
+/// the source picture on screen at its start, repeated or dropped as the
+/// source rate needs; memory stays bounded whatever the file's length.
 pub struct Fps30Decoder {
     input: ff::format::context::Input,
     stream_index: usize,
@@ -157,6 +167,7 @@ pub(super) fn open_video(path: &Path) -> Result<OpenedVideo> {
 }
 
 impl Fps30Decoder {
+    /// Open `path` for the frames of `window`; errors name the file.
     pub fn open(path: &Path, window: Window) -> Result<Self> {
         let OpenedVideo {
             input,
@@ -204,10 +215,12 @@ impl Fps30Decoder {
         })
     }
 
+    /// What the decode has gone through so far.
     pub fn stats(&self) -> &DecodeStats {
         &self.stats
     }
 
+    /// The video stream's time base (the unit of `src_pts`).
     pub fn time_base(&self) -> Rational {
         self.tb
     }

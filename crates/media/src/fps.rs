@@ -11,14 +11,18 @@
 /// A rational number `num / den`, for time bases and frame rates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct Rational {
+    /// Numerator.
     pub num: i64,
+    /// Denominator.
     pub den: i64,
 }
 
 impl Rational {
+    /// `num / den`.
     pub const fn new(num: i64, den: i64) -> Self {
         Rational { num, den }
     }
+    /// Its value; 0 for a zero denominator.
     pub fn as_f64(self) -> f64 {
         if self.den == 0 {
             0.0
@@ -73,6 +77,7 @@ pub struct Fps30Selector {
 }
 
 impl Fps30Selector {
+    /// A selector before the first source frame.
     pub fn new() -> Self {
         Self::default()
     }

@@ -2,6 +2,8 @@
 //!
 //! Nothing here knows about the catalog; it reads files and yields frames.
 
+#![warn(missing_docs)]
+
 mod decoder;
 pub mod fps;
 mod probe;

@@ -8,13 +8,16 @@ use std::path::Path;
 
 use super::fps::Rational;
 
+/// What FFmpeg says about a file's video stream, read without decoding it.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Probe {
     /// Container format, as FFmpeg names it (`mov,mp4,m4a,3gp,3g2,mj2`, `matroska,webm`).
     pub container: String,
+    /// Video codec, as FFmpeg names it (`h264`).
     pub codec: String,
     /// Coded size, before rotation.
     pub width: u32,
+    /// Coded height, before rotation.
     pub height: u32,
     /// Clockwise rotation the display matrix asks for: 0, 90, 180 or 270.
     pub rotation: u32,
@@ -28,6 +31,7 @@ pub struct Probe {
     pub vfr: bool,
     /// Video packets read from the file.
     pub frames: u64,
+    /// The stream's time base.
     pub time_base: Rational,
 }
 

@@ -6,8 +6,11 @@ use ffmpeg_next as ff;
 /// A packed RGB24 picture, rows top to bottom, no padding.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RgbFrame {
+    /// Width, pixels.
     pub width: u32,
+    /// Height, pixels.
     pub height: u32,
+    /// `width * height * 3` bytes, R G B per pixel.
     pub data: Vec<u8>,
 }
 
@@ -19,6 +22,7 @@ impl RgbFrame {
         image::RgbImage::from_raw(w, h, self.data).unwrap_or_else(|| image::RgbImage::new(w, h))
     }
 
+    /// The pixel at column `x`, row `y` (inside the picture).
     pub fn pixel(&self, x: u32, y: u32) -> [u8; 3] {
         let i = ((y * self.width + x) * 3) as usize;
         [self.data[i], self.data[i + 1], self.data[i + 2]]
@@ -76,6 +80,7 @@ pub struct RgbConverter {
 }
 
 impl RgbConverter {
+    /// A converter with no scaler yet (made for the first picture's size).
     pub fn new() -> Self {
         Self::default()
     }

@@ -19,6 +19,8 @@ use super::rgb::RgbConverter;
 /// are usually 1 to 10 s apart, so a short hop forward never seeks.
 const FORWARD_WINDOW_S: f64 = 2.0;
 
+/// Frames of a file by their stored source pts, for the TUI's player:
+/// decodes on for short hops forward, seeks to the keyframe before for the rest.
 pub struct PtsReader {
     input: ff::format::context::Input,
     stream_index: usize,
@@ -39,6 +41,7 @@ pub struct PtsReader {
 }
 
 impl PtsReader {
+    /// Open `path`; errors name the file.
     pub fn open(path: &Path) -> Result<PtsReader> {
         let OpenedVideo {
             input,

@@ -16,7 +16,10 @@ pub const KIND_KEY: &str = "facereel.kind";
 /// `labels`, each name to its training frames).
 pub const TRAINED_ON_KEY: &str = "facereel.trained_on";
 
+/// A blink or puff/sneer classifier open in ONNX Runtime, with its input
+/// buffer kept between batches.
 pub struct Classifier {
+    /// What it classifies, read from its metadata or given when loading.
     pub kind: ModelKind,
     session: Session,
     input: Vec<f32>,

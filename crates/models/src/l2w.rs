@@ -27,6 +27,7 @@ pub const TARGETS_KEY: &str = "facereel.targets";
 /// Metadata key: the SHA-256 of the character file the model was trained for.
 pub const CHARACTER_HASH_KEY: &str = "facereel.character_hash";
 
+/// A landmarks-to-weights model open in ONNX Runtime, with its targets.
 pub struct Landmarks2Weights {
     session: Session,
     targets: Vec<String>,
@@ -80,6 +81,7 @@ impl Landmarks2Weights {
         Self::load_with_threads(path, 1)
     }
 
+    /// [`Landmarks2Weights::load`] with `threads` intra-op threads.
     pub fn load_with_threads(path: &Path, threads: usize) -> Result<Landmarks2Weights> {
         let session = open_session(path, threads)?;
         let targets = check(&session, path)?;

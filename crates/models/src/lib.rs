@@ -1,7 +1,11 @@
-//! Trained classifier models: their kinds and the shapes those require,
-//! labelling an ONNX file with metadata, and finding, checking and
-//! describing model files (`facereel models`). Everything here runs through
-//! ONNX Runtime and builds without the `train` feature.
+//! Trained models through ONNX Runtime: the classifiers ([`infer`]), the
+//! landmarks-to-weights network ([`l2w`]), labelling an ONNX file with
+//! metadata ([`onnx_meta`]), checking stored weights ([`weights`]), and
+//! finding, checking and describing model files ([`registry`], `facereel
+//! models`). The model kinds and the inputs they take are
+//! `facereel_dataset::kind`. Nothing here needs the `train` feature.
+
+#![warn(missing_docs)]
 
 pub mod infer;
 pub mod l2w;

@@ -12,11 +12,16 @@ use super::infer::{metadata, open_session, KIND_KEY};
 use facereel_core::ort_env;
 use facereel_dataset::kind::AnyKind;
 
+/// What `facereel models` says about one model file.
 #[derive(Clone, Debug, Serialize)]
 pub struct ModelInfo {
+    /// The file.
     pub path: PathBuf,
+    /// Its size, bytes.
     pub size: u64,
+    /// SHA-256 of its bytes, hex.
     pub sha256: String,
+    /// Its kind, from its metadata or its shapes; `None` when neither tells.
     pub kind: Option<AnyKind>,
     /// Whether the file can be used as a model of its kind.
     pub ok: bool,
@@ -27,6 +32,7 @@ pub struct ModelInfo {
     pub broken: bool,
     /// Inputs and outputs as ONNX Runtime reads them.
     pub inputs: Vec<String>,
+    /// Outputs as ONNX Runtime reads them.
     pub outputs: Vec<String>,
     /// `metadata_props`; values that are JSON are parsed.
     pub metadata: BTreeMap<String, serde_json::Value>,

@@ -19,7 +19,9 @@ const BFLOAT16: u64 = 16;
 /// One stored float tensor: its name, element type and the byte range of its values.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FloatTensor {
+    /// The initializer's name.
     pub name: String,
+    /// ONNX's element type code (1 float, 10 float16, 11 double, 16 bfloat16).
     pub data_type: u64,
     /// Where the values are in the file, and how they are laid out.
     pub values: std::ops::Range<usize>,
