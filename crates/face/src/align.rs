@@ -16,20 +16,28 @@ use serde::{Deserialize, Serialize};
 
 use super::{Point, TemplatePoint};
 
+/// Side of the aligned face crop, pixels (the puff/sneer input).
 pub const FACE_SIZE: u32 = 128;
+/// Width of an eye crop, pixels (the blink input).
 pub const EYE_W: u32 = 40;
+/// Height of an eye crop, pixels.
 pub const EYE_H: u32 = 16;
 
 /// The similarity `t = [a -b; b a] p + (tx, ty)` from image pixels to template pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Similarity {
+    /// Scale times the cosine of the rotation.
     pub a: f64,
+    /// Scale times the sine of the rotation.
     pub b: f64,
+    /// Shift along x, template pixels.
     pub tx: f64,
+    /// Shift along y, template pixels.
     pub ty: f64,
 }
 
 impl Similarity {
+    /// Template pixels per image pixel.
     pub fn scale(&self) -> f64 {
         self.a.hypot(self.b)
     }
@@ -39,6 +47,7 @@ impl Similarity {
         self.b.atan2(self.a).to_degrees()
     }
 
+    /// An image point carried into the template's frame.
     pub fn apply(&self, p: Point) -> TemplatePoint {
         let (x, y) = (p[0] as f64, p[1] as f64);
         TemplatePoint([
@@ -99,6 +108,7 @@ impl Similarity {
 /// The frontal template: where the 68 landmarks sit in the 128x128 aligned frame.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Template {
+    /// The 68 points, iBUG order, template pixels.
     pub points: Vec<[f32; 2]>,
 }
 
@@ -115,6 +125,7 @@ impl Template {
         Ok(t)
     }
 
+    /// The points as [`TemplatePoint`]s.
     pub fn points(&self) -> Vec<TemplatePoint> {
         self.points.iter().map(|p| TemplatePoint(*p)).collect()
     }

@@ -211,6 +211,7 @@ impl Detector {
         self.size
     }
 
+    /// The settings it runs with.
     pub fn config(&self) -> DetectorConfig {
         self.cfg
     }

@@ -7,6 +7,8 @@
 //!   centres at integer coordinates (dlib's convention);
 //! - points in the aligned 128x128 template frame are [`TemplatePoint`]s, never mixed with image points.
 
+#![warn(missing_docs)]
+
 pub mod align;
 pub mod detect;
 pub mod draw;
@@ -26,19 +28,26 @@ pub type Point = [f32; 2];
 /// An axis-aligned box in image pixels.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BoxPx {
+    /// Left edge.
     pub x0: f32,
+    /// Top edge.
     pub y0: f32,
+    /// Right edge.
     pub x1: f32,
+    /// Bottom edge.
     pub y1: f32,
 }
 
 impl BoxPx {
+    /// `x1 - x0`.
     pub fn width(&self) -> f32 {
         self.x1 - self.x0
     }
+    /// `y1 - y0`.
     pub fn height(&self) -> f32 {
         self.y1 - self.y0
     }
+    /// The middle of the box.
     pub fn center(&self) -> Point {
         [(self.x0 + self.x1) / 2.0, (self.y0 + self.y1) / 2.0]
     }

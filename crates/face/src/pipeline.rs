@@ -27,18 +27,23 @@ use super::{Point, TemplatePoint};
 /// Fitted on real footage by `scripts/fit-box-mapping.sh`; see models/box-mapping.json.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BoxMapping {
+    /// The centre's x from (N.x - E.x, M.x - E.x, d_v).
     pub cx: [f32; 3],
+    /// The centre's y from (N.y - E.y, M.y - E.y, d_v).
     pub cy: [f32; 3],
+    /// The side from (d_e, d_v).
     pub side: [f32; 2],
 }
 
 impl BoxMapping {
+    /// The mapping shipped in `models/box-mapping.json`.
     pub fn default_mapping() -> Result<BoxMapping> {
         Ok(serde_json::from_str(include_str!(
             "../../../models/box-mapping.json"
         ))?)
     }
 
+    /// The landmark model's box for a detection.
     pub fn apply(&self, d: &Detection) -> DlibRect {
         let k = &d.keypoints;
         let e = [(k[0][0] + k[1][0]) / 2.0, (k[0][1] + k[1][1]) / 2.0];
@@ -65,6 +70,7 @@ pub enum Pick {
 /// Settings of the face stage.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StageOptions {
+    /// Which face of several the stage keeps.
     pub pick: Pick,
     /// The back (far-face) BlazeFace model with tiles instead of the front one.
     pub far: bool,
@@ -98,10 +104,15 @@ struct Fit {
 /// Frames a stage followed, and the frames where a gate sent it back to the detector.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
 pub struct GateCounts {
+    /// Frames whose landmarks came from the previous frame's, not a detection.
     pub tracked: u64,
+    /// Detections because the box would leave the picture.
     pub border: u64,
+    /// Detections because the fit residual was too large.
     pub fit: u64,
+    /// Detections because the box moved or resized too much.
     pub moved: u64,
+    /// Detections because the picture in the box changed (a cut).
     pub changed: u64,
 }
 
@@ -116,6 +127,8 @@ impl GateCounts {
     }
 }
 
+/// The face stage of one worker: BlazeFace, the landmark model (shared
+/// between workers), the iris model and the tracker's state.
 pub struct FaceStage {
     detector: Detector,
     predictor: Arc<ShapePredictor>,
@@ -136,6 +149,7 @@ impl FaceStage {
         Self::load_with(predictor, StageOptions::default())
     }
 
+    /// Load the models `opts` asks for.
     pub fn load_with(predictor: Arc<ShapePredictor>, opts: StageOptions) -> Result<FaceStage> {
         let (det_path, cfg) = if opts.far {
             (Detector::back_path(), DetectorConfig::far())
@@ -197,6 +211,7 @@ impl FaceStage {
         ))
     }
 
+    /// Which models and settings made the records (stored with each decode).
     pub fn models_id(&self) -> &str {
         &self.models_id
     }

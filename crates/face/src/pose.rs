@@ -57,10 +57,14 @@ fn model() -> &'static [(usize, [f64; 3]); 6] {
     })
 }
 
+/// The head's rotation, degrees, in the convention of the module's doc.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct HeadPose {
+    /// Turn: > 0 toward the image's left (the subject's right).
     pub yaw: f32,
+    /// Tilt: > 0 up.
     pub pitch: f32,
+    /// Lean: > 0 clockwise in the image.
     pub roll: f32,
     /// RMS reprojection error of the model points, in pixels.
     pub rms_px: f32,

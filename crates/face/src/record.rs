@@ -26,7 +26,9 @@ pub mod flags {
 /// unless named otherwise.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FaceRecord {
+    /// BlazeFace's score for the face, in (0, 1).
     pub score: f32,
+    /// BlazeFace's box.
     pub bbox: BoxPx,
     /// BlazeFace keypoints: right eye, left eye, nose, mouth, right ear, left ear.
     pub keypoints: Vec<Point>,
@@ -37,20 +39,26 @@ pub struct FaceRecord {
     pub landmarks: Vec<Point>,
     /// Iris centre then 4 edge points, for the subject's right and left eye.
     pub iris_right: Option<Vec<Point>>,
+    /// The same for the subject's left eye.
     pub iris_left: Option<Vec<Point>>,
     /// The iris model's eyelid contour for the subject's right and left eye
     /// ([`LID_POINTS`](super::iris::LID_POINTS) points: a corner, the lower lid,
     /// the other corner, the upper lid); absent in records made before it was kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lids_right: Option<Vec<Point>>,
+    /// The same for the subject's left eye.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lids_left: Option<Vec<Point>>,
     /// Image pixels to the aligned 128x128 template.
     pub transform: Similarity,
     /// RMS distance in template pixels between the aligned landmarks and the template.
     pub fit_rms: f32,
+    /// Eye aspect ratio of the subject's right eye (about 0.3 open, under 0.15 closed).
     pub openness_right: f32,
+    /// The same for the left eye.
     pub openness_left: f32,
+    /// Head pose from the landmarks.
     pub pose: HeadPose,
+    /// [`flags`] bits.
     pub flags: u32,
 }

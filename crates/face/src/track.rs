@@ -64,6 +64,7 @@ pub const MAX_SCALE: f32 = 0.08;
 /// model corrects only part of a shift of its box, so one pass lags a
 /// moving face.
 pub const REFINE_SHIFT: f32 = 0.015;
+/// At most this many passes of finding the landmarks again (see [`REFINE_SHIFT`]).
 pub const REFINE_PASSES: usize = 2;
 /// Mean absolute difference, in grey levels, of the box's thumbnail between frames.
 pub const MAX_CHANGE: f32 = 40.0;
@@ -73,12 +74,14 @@ const THUMB: usize = 16;
 /// The centre and size of a set of landmarks.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Anchor {
+    /// The points' mean.
     pub centre: Point,
     /// RMS distance of the points from their centre.
     pub size: f32,
 }
 
 impl Anchor {
+    /// The anchor of `points`; `None` for no points or a degenerate spread.
     pub fn of(points: &[Point]) -> Option<Anchor> {
         if points.is_empty() {
             return None;
@@ -109,12 +112,16 @@ impl Anchor {
 /// A square dlib box relative to an anchor: centre offset and side, in anchor sizes.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RelBox {
+    /// Centre offset along x.
     pub dx: f32,
+    /// Centre offset along y.
     pub dy: f32,
+    /// Side.
     pub side: f32,
 }
 
 impl RelBox {
+    /// `rect` relative to `a`.
     pub fn measure(rect: DlibRect, a: &Anchor) -> RelBox {
         let side = (rect.right - rect.left + 1) as f32;
         let cx = rect.left as f32 + side / 2.0;
@@ -154,9 +161,13 @@ pub fn inside(r: DlibRect, w: u32, h: u32) -> bool {
 /// Why a tracked frame went back to the detector (for the benchmark and tests).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Gate {
+    /// The box would leave the picture.
     Border,
+    /// The fit residual is above [`MAX_FIT_RMS`].
     Fit,
+    /// The box moved or resized by more than [`MAX_SHIFT`] or [`MAX_SCALE`].
     Moved,
+    /// The picture in the box changed by more than [`MAX_CHANGE`] (a cut).
     Changed,
 }
 
@@ -167,11 +178,13 @@ pub struct Track {
     pub rel: RelBox,
     /// The last detection (score, box and keypoints are carried from it).
     pub detection: Detection,
+    /// The landmarks' anchor on that detected frame.
     pub detection_anchor: Anchor,
     /// The last detection saw more than one face.
     pub several: bool,
     /// The previous frame's landmarks and its box's thumbnail.
     pub last: Anchor,
+    /// The previous frame's 16x16 grey thumbnail of its box.
     pub thumb: Vec<u8>,
 }
 
@@ -260,6 +273,7 @@ pub struct Runs {
 }
 
 impl Runs {
+    /// Runs of `run` frames over `workers` analyzers.
     pub fn new(run: u32, workers: usize) -> Runs {
         Runs {
             run: run.max(1) as u64,

@@ -15,6 +15,7 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Settings of the eyelid calibration (paper §3.2).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CalibrationConfig {
     /// Openness of a typical open eye (eye aspect ratio; 0.30 for the 68-point model).
@@ -49,6 +50,7 @@ pub struct EyeCalibration {
 }
 
 impl EyeCalibration {
+    /// A calibration that has seen no frame yet.
     pub fn new(cfg: CalibrationConfig) -> EyeCalibration {
         EyeCalibration {
             cfg,
@@ -92,6 +94,7 @@ impl EyeCalibration {
         }
     }
 
+    /// The open and the closed centroid (NaN before the first frame).
     pub fn centroids(&self) -> (f32, f32) {
         (self.open, self.closed)
     }

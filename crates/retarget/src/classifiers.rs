@@ -22,7 +22,9 @@ use facereel_models::infer::Classifier;
 /// What the models said about one frame: `[blink_left, blink_right]` and `[puff, sneer]`.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct ModelOutputs {
+    /// The blink model's, when one is loaded and the eyes were cut.
     pub blink: Option<[f32; 2]>,
+    /// The puff/sneer model's, when one is loaded and the face was cut.
     pub special: Option<[f32; 2]>,
 }
 
@@ -31,10 +33,13 @@ pub struct ModelOutputs {
 /// as three 128x128 planes (R, G, B).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct FrameCrops {
+    /// 2 x 16 x 40 grey bytes, when the blink model wants them.
     pub eyes: Option<Vec<u8>>,
+    /// 3 x 128 x 128 bytes, when the puff/sneer model wants them.
     pub face: Option<Vec<u8>>,
 }
 
+/// The blink and puff/sneer models a retargeting run uses, either or both.
 pub struct Classifiers {
     blink: Option<Classifier>,
     special: Option<Classifier>,
@@ -58,6 +63,7 @@ impl Classifiers {
         })
     }
 
+    /// Whether no model is loaded.
     pub fn is_empty(&self) -> bool {
         self.blink.is_none() && self.special.is_none()
     }
@@ -67,6 +73,7 @@ impl Classifiers {
         (self.blink.is_some(), self.special.is_some())
     }
 
+    /// The template the crops are aligned to.
     pub fn template(&self) -> &Template {
         &self.template
     }

@@ -71,20 +71,26 @@ pub const OPEN_GATE: f32 = 0.35;
 /// horizontally, and above the line vertically (the corners sit low: on real
 /// faces looking at the camera the iris centre is 0.05-0.14 eye lengths above).
 pub const PRIMARY_H: f32 = 0.0;
+/// The vertical primary position (eye lengths, negative is up); see [`PRIMARY_H`].
 pub const PRIMARY_V: f32 = -0.10;
 /// Prior spreads of the offsets on open-eye frames, in eye lengths.
 pub const SPREAD_H: f32 = 0.02;
+/// The vertical prior spread; see [`SPREAD_H`].
 pub const SPREAD_V: f32 = 0.015;
 /// The dead zone of the primary position, in spreads, and never under this (eye lengths).
 pub const DEAD_SPREADS: f32 = 1.5;
+/// The dead zone's least half-width, eye lengths; see [`DEAD_SPREADS`].
 pub const DEAD_MIN: f32 = 0.01;
 /// A full look is this far from the primary position (eye lengths), at least,
 /// or `FULL_SPREADS` spreads where the actor's gaze ranges wider.
 pub const FULL_H: f32 = 0.12;
+/// The vertical full look; see [`FULL_H`].
 pub const FULL_V: f32 = 0.07;
+/// A full look is at least this many of the actor's spreads away; see [`FULL_H`].
 pub const FULL_SPREADS: f32 = 4.0;
 /// Iris offset per radian of head pitch or yaw away from its running centre.
 pub const PITCH_GAIN: f32 = 0.15;
+/// The same for yaw; see [`PITCH_GAIN`].
 pub const YAW_GAIN: f32 = 0.15;
 /// A held gaze eases to neutral with this time constant (seconds).
 pub const HOLD_TAU_S: f32 = 0.5;
@@ -93,7 +99,9 @@ pub const HOLD_AT: f32 = 0.5;
 /// Look evidence ramps (from, to): the iris below primary and the lower
 /// lid below its open position in eye lengths, the head pitched down in degrees.
 pub const LOOK_IRIS: (f32, f32) = (0.02, 0.06);
+/// The lower lid's ramp; see [`LOOK_IRIS`].
 pub const LOOK_LID: (f32, f32) = (0.02, 0.06);
+/// The head pitch's ramp, degrees; see [`LOOK_IRIS`].
 pub const LOOK_PITCH: (f32, f32) = (4.0, 12.0);
 /// A head pitched down by `LOOK_PITCH` raises the look evidence by up to this share.
 pub const PITCH_BOOST: f32 = 0.3;
@@ -102,7 +110,9 @@ pub const LOOK_CAP: f32 = 0.7;
 /// Fusion: the model's share while model and geometry agree, and the
 /// disagreement (fraction of eye readings) where the share starts to fall and where it is gone.
 pub const MODEL_SHARE: f32 = 0.5;
+/// The disagreement below which the model keeps its full share; see [`MODEL_SHARE`].
 pub const AGREE: f32 = 0.10;
+/// The disagreement at which the model's share is gone; see [`MODEL_SHARE`].
 pub const DISAGREE: f32 = 0.30;
 /// Frames before the disagreement is trusted (before that it counts as none).
 pub const FUSION_WARMUP: u32 = 15;
@@ -197,6 +207,7 @@ pub struct FusionStats {
     pub model_frames: u32,
     /// Of those, eye readings where model and geometry disagree (two per frame).
     pub disagree: u32,
+    /// Eye readings that had a model output (two per frame).
     pub readings: u32,
     /// The model's share of the blend on the last frame.
     pub model_share: f32,
@@ -208,6 +219,7 @@ pub struct FusionStats {
 pub struct EyeSummary {
     /// Frames seen, and of those with a face.
     pub frames: u32,
+    /// Frames seen with a face.
     pub face_frames: u32,
     /// Face frames read closed (the mean blink weight at or above 0.5).
     pub closed_frames: u32,
@@ -241,6 +253,7 @@ impl EyeSummary {
 }
 
 impl FusionStats {
+    /// `disagree / readings`; `None` before any reading.
     pub fn disagreement(&self) -> Option<f32> {
         (self.readings > 0).then(|| self.disagree as f32 / self.readings as f32)
     }
@@ -295,7 +308,9 @@ impl Eye {
 /// A face's two eyes for one frame: subject's right, then left.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct EyesFrame {
+    /// The subject's right eye.
     pub right: EyeFrame,
+    /// The subject's left eye.
     pub left: EyeFrame,
 }
 
@@ -338,6 +353,7 @@ pub struct Eyes {
 /// onset is the number of frames since it was last under `ONSET_FROM`, and
 /// it ends when the closure falls back under `ONSET_FROM`.
 pub const ONSET_FROM: f32 = 0.15;
+/// The closure that starts an episode; see [`ONSET_FROM`].
 pub const ONSET_TO: f32 = 0.65;
 /// A closure that came on within this many frames (67 ms at 30 fps) is a blink (or a deliberate
 /// closure): the look evidence is dropped for the episode.
@@ -354,7 +370,9 @@ pub const TRUST: (f32, f32) = (0.4, 0.75);
 /// shut (closure at or above `SHUT`): a look lowers the lids nearly shut, a
 /// closure shuts them.
 pub const LOOK_TAU_S: f32 = 8.0;
+/// The look evidence's fade once the lids are shut (s); see [`LOOK_TAU_S`].
 pub const SHUT_TAU_S: f32 = 0.3;
+/// The closure at which the lids count as shut; see [`LOOK_TAU_S`].
 pub const SHUT: f32 = 0.95;
 
 impl Eyes {
@@ -399,6 +417,7 @@ impl Eyes {
         self.lost();
     }
 
+    /// The fusion's bookkeeping so far.
     pub fn fusion(&self) -> FusionStats {
         self.fusion
     }

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 
 use facereel_face::Point;
 
+/// Settings of gaze from iris and eye corners.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GazeConfig {
     /// Horizontal offset (in eye lengths) of a full look to one side.
@@ -47,10 +48,14 @@ impl Default for GazeConfig {
 /// image's right, `vertical > 0` below the eye line.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EyeOffsets {
+    /// Along the corner line, from its mid-point.
     pub horizontal: f32,
+    /// Across it.
     pub vertical: f32,
 }
 
+/// The iris centre's offsets in the eye whose corners are `a` and `b` (in
+/// either order); `None` when the corners coincide.
 pub fn eye_offsets(a: Point, b: Point, iris: Point) -> Option<EyeOffsets> {
     // Orient the line from the image-left corner to the image-right one.
     let (l, r) = if a[0] <= b[0] { (a, b) } else { (b, a) };

@@ -3,6 +3,8 @@
 //! calibration, gaze from iris and eye corners, the Reasonable-Array and EMA
 //! smoothing, with the blendshape set and the Reasonable-Array as data files.
 
+#![warn(missing_docs)]
+
 pub mod calibration;
 pub mod classifiers;
 pub mod eyes;
@@ -17,7 +19,9 @@ use facereel_core::schema::Schema;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
+/// The schema of a blendshape-set file.
 pub const BLENDSHAPE_SCHEMA: &str = include_str!("../../../schemas/blendshape-set.schema.json");
+/// The schema of a Reasonable-Array file.
 pub const REASONABLE_SCHEMA: &str = include_str!("../../../schemas/reasonable-array.schema.json");
 
 fn validated<T: for<'de> Deserialize<'de>>(
@@ -35,9 +39,12 @@ fn validated<T: for<'de> Deserialize<'de>>(
 /// The names of the character's targets, in output order.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct BlendshapeSet {
+    /// The set's name.
     pub name: String,
+    /// Where the names come from.
     #[serde(default)]
     pub source: String,
+    /// The target names, in output order.
     pub blendshapes: Vec<String>,
 }
 
@@ -47,6 +54,7 @@ impl BlendshapeSet {
         Self::from_json(include_str!("../../../models/arkit52.json"))
     }
 
+    /// Read and check a blendshape-set file.
     pub fn from_json(text: &str) -> Result<BlendshapeSet> {
         validated(
             text,
@@ -61,17 +69,22 @@ impl BlendshapeSet {
 /// pair, the smaller weight is zeroed.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct ReasonableArray {
+    /// The array's name.
     pub name: String,
+    /// Where the pairs come from.
     #[serde(default)]
     pub source: String,
+    /// The pairs that may not be on together.
     pub disallowed: Vec<[String; 2]>,
 }
 
 impl ReasonableArray {
+    /// The array shipped in `models/reasonable-array.json`.
     pub fn default_array() -> Result<ReasonableArray> {
         Self::from_json(include_str!("../../../models/reasonable-array.json"))
     }
 
+    /// Read and check a Reasonable-Array file.
     pub fn from_json(text: &str) -> Result<ReasonableArray> {
         validated(
             text,

@@ -14,8 +14,10 @@ use super::smoothing::Ema;
 use super::ReasonableArray;
 use facereel_face::record::FaceRecord;
 
+/// Settings of a retargeting run.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RetargetConfig {
+    /// The eyelid calibration's settings.
     pub calibration: CalibrationConfig,
     /// EMA factor in (0, 1]; 1 = no smoothing.
     pub ema_alpha: f32,
@@ -38,6 +40,7 @@ impl Default for RetargetConfig {
 /// One frame's output.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct FrameWeights {
+    /// Whether the frame had a face; without one the weights ease to neutral.
     pub face: bool,
     /// Where the blink weights came from: "geometric" (eyelid openness and
     /// the look evidence) or "fused" (a blink model, re-ranged by the
@@ -47,11 +50,17 @@ pub struct FrameWeights {
     pub weights: BTreeMap<String, f32>,
     /// The same before smoothing.
     pub raw: BTreeMap<String, f32>,
+    /// Head yaw, degrees (face frames).
     pub yaw: Option<f32>,
+    /// Head pitch, degrees.
     pub pitch: Option<f32>,
+    /// Head roll, degrees.
     pub roll: Option<f32>,
 }
 
+/// Face records in, blendshape weights out, frame by frame: the eyes
+/// (calibration, gaze, blink with a model or without), the Reasonable-Array
+/// and the EMA.
 pub struct Retargeter {
     cfg: RetargetConfig,
     ra: ReasonableArray,
@@ -63,6 +72,7 @@ pub struct Retargeter {
 }
 
 impl Retargeter {
+    /// A retargeter that has seen no frame.
     pub fn new(cfg: RetargetConfig, ra: ReasonableArray) -> Retargeter {
         Retargeter {
             eyes: Eyes::new(cfg.calibration, cfg.calibrate),
@@ -109,6 +119,7 @@ impl Retargeter {
         self.eyes.centroids()
     }
 
+    /// The weights of the next frame (`None`: no face in it), with no blink model.
     pub fn frame(&mut self, face: Option<&FaceRecord>) -> FrameWeights {
         self.frame_with_blink(face, None)
     }

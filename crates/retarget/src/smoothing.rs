@@ -9,6 +9,7 @@ pub struct Ema {
 }
 
 impl Ema {
+    /// An EMA with factor `alpha`, clamped into (0, 1].
     pub fn new(alpha: f32) -> Ema {
         Ema {
             alpha: alpha.clamp(f32::EPSILON, 1.0),

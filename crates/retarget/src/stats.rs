@@ -11,14 +11,19 @@
 
 use std::collections::VecDeque;
 
+/// What a statistic reads before its samples take over.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Prior {
+    /// The centre.
     pub centre: f32,
+    /// The spread.
     pub spread: f32,
     /// How many samples the prior is worth.
     pub weight: f32,
 }
 
+/// A robust centre and spread (median and MAD) of the last `window`
+/// samples, blended with a prior.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunningStat {
     prior: Prior,
@@ -43,6 +48,7 @@ fn median(v: &mut [f32]) -> f32 {
 }
 
 impl RunningStat {
+    /// A statistic with no samples yet.
     pub fn new(prior: Prior, window: usize) -> RunningStat {
         RunningStat {
             prior,
@@ -64,10 +70,12 @@ impl RunningStat {
         self.cached = None;
     }
 
+    /// Samples held.
     pub fn len(&self) -> usize {
         self.samples.len()
     }
 
+    /// Whether no sample is held.
     pub fn is_empty(&self) -> bool {
         self.samples.is_empty()
     }

@@ -31,9 +31,13 @@ use crate::Point;
 /// (a 100-pixel-wide box has `right == left + 99`).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DlibRect {
+    /// First column inside the box.
     pub left: i64,
+    /// First row inside the box.
     pub top: i64,
+    /// Last column inside the box.
     pub right: i64,
+    /// Last row inside the box.
     pub bottom: i64,
 }
 
