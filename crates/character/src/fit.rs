@@ -65,6 +65,7 @@ pub struct Fitter {
 }
 
 impl Fitter {
+    /// A fitter for character `c`, its landmarks aligned to `template`.
     pub fn new(c: &Character, template: &Template) -> Result<Fitter> {
         let n = c.blendshapes.len();
         let zero = character_landmarks(c, &vec![0.0; n])?;
@@ -118,6 +119,7 @@ impl Fitter {
         })
     }
 
+    /// How many targets it fits.
     pub fn targets(&self) -> usize {
         self.deltas.len()
     }

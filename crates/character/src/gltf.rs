@@ -14,6 +14,7 @@ use std::path::Path;
 
 use super::{Blendshape, Character, LANDMARKS, P3};
 
+/// How `facereel character import` reads a glTF file.
 pub struct ImportOptions {
     /// The character's name (default: the file's stem).
     pub name: Option<String>,

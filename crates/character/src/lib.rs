@@ -13,6 +13,8 @@
 //! - [`gltf`]: a character from a glTF mesh with morph targets;
 //! - [`similarity`]: the landmark-similarity metric (§4.3.3).
 
+#![warn(missing_docs)]
+
 pub mod default_rig;
 pub mod fit;
 pub mod gltf;
@@ -25,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
 use std::path::Path;
 
+/// The schema of a character file.
 pub const CHARACTER_SCHEMA: &str = include_str!("../../../schemas/character.schema.json");
 
 /// The character shipped in `models/character-default.json`.
@@ -36,22 +39,33 @@ pub const LANDMARKS: usize = 68;
 /// A 3-D point or delta, in the character's units.
 pub type P3 = [f32; 3];
 
+/// One target of the character: how far it moves each landmark at weight 1.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Blendshape {
+    /// The target's name (`jawOpen`).
     pub name: String,
+    /// What it does, in words.
     #[serde(default, skip_serializing_if = "String::is_empty")]
     pub description: String,
+    /// One 3-D delta per landmark.
     pub deltas: Vec<P3>,
 }
 
+/// A character in landmark space (a character file).
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Character {
+    /// Its name.
     pub name: String,
+    /// Where it comes from.
     #[serde(default)]
     pub source: String,
+    /// The coordinates' unit (`mm`).
     pub units: String,
+    /// The 68 landmarks of the neutral face.
     pub neutral: Vec<P3>,
+    /// Its targets, in output order.
     pub blendshapes: Vec<Blendshape>,
+    /// Its Reasonable-Array: pairs of targets never on together.
     pub disallowed: Vec<[String; 2]>,
 }
 
@@ -81,6 +95,7 @@ impl Character {
         Ok(c)
     }
 
+    /// Read and check a character file; errors name it.
     pub fn load(path: &Path) -> Result<Character> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read character file {}", path.display()))?;
@@ -134,10 +149,12 @@ impl Character {
         Ok(())
     }
 
+    /// The targets' names, in order.
     pub fn names(&self) -> Vec<&str> {
         self.blendshapes.iter().map(|b| b.name.as_str()).collect()
     }
 
+    /// The position of target `name`.
     pub fn index(&self, name: &str) -> Option<usize> {
         self.blendshapes.iter().position(|b| b.name == name)
     }

@@ -47,6 +47,7 @@ pub const REGIONS: [(&str, std::ops::RangeInclusive<usize>); 9] = [
 /// How much one region varies across people, in the template's frame.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct RegionSpread {
+    /// The region (`jaw`, `left_eye`, ...).
     pub region: String,
     /// RMS of the log of the scale along x and along y.
     pub log_scale: [f64; 2],
@@ -57,6 +58,7 @@ pub struct RegionSpread {
 /// The variation of neutral faces the generator draws identities from.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Identities {
+    /// Per region.
     pub regions: Vec<RegionSpread>,
     /// RMS per coordinate of what the region model leaves, template px.
     pub detail: f64,
@@ -71,7 +73,9 @@ pub struct Identities {
 /// there is enough of it), which tells the estimate's own error.
 #[derive(Clone, Debug)]
 pub struct MeasuredActor {
+    /// The neutral over all their faces.
     pub neutral: Vec<TemplatePoint>,
+    /// The neutrals of the two halves, where there is footage enough.
     pub halves: Option<(Vec<TemplatePoint>, Vec<TemplatePoint>)>,
 }
 

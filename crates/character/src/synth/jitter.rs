@@ -32,6 +32,7 @@ fn region(i: usize) -> usize {
 /// What a measurement found.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Measured {
+    /// The landmark noise found.
     pub noise: Noise,
     /// Triples of consecutive pictures it rests on.
     pub triples: usize,

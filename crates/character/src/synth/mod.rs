@@ -52,13 +52,20 @@ pub enum PoseSource {
     /// Poses measured by the face stage on the catalog's real footage, each
     /// drawn with equal chance (the paper's "collection of realistic head poses").
     Catalog {
+        /// (yaw, pitch, roll), degrees.
         poses: Vec<[f32; 3]>,
         /// Per-axis mean and standard deviation (yaw, pitch, roll), for the manifest.
         mean: [f32; 3],
+        /// See `mean`.
         std: [f32; 3],
     },
     /// Without footage: independent Gaussians per axis (degrees), clipped at 2.5 sigma.
-    Default { mean: [f32; 3], std: [f32; 3] },
+    Default {
+        /// Per-axis mean (yaw, pitch, roll).
+        mean: [f32; 3],
+        /// Per-axis standard deviation.
+        std: [f32; 3],
+    },
 }
 
 impl PoseSource {
@@ -71,6 +78,7 @@ impl PoseSource {
         }
     }
 
+    /// Poses drawn from these (yaw, pitch, roll) triples, as measured on footage.
     pub fn from_poses(poses: Vec<[f32; 3]>) -> Result<PoseSource> {
         if poses.is_empty() {
             bail!("no head poses to sample from");
@@ -105,7 +113,9 @@ impl PoseSource {
 /// The pinhole camera and where the face is put in front of it.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct Camera {
+    /// Picture width, pixels.
     pub width: u32,
+    /// Picture height, pixels.
     pub height: u32,
     /// Focal length in pixels.
     pub focal_px: f64,
@@ -173,10 +183,15 @@ impl Noise {
 /// Everything that fixes a data set besides the seed and count.
 #[derive(Clone, Debug)]
 pub struct Generator {
+    /// The character posed.
     pub character: Character,
+    /// Where head poses come from.
     pub poses: PoseSource,
+    /// The camera that sees the face.
     pub camera: Camera,
+    /// The landmark detector's error added.
     pub noise: Noise,
+    /// The template the landmarks are aligned to.
     pub template: Template,
     /// Face-stage angle per character angle, per axis (see [`Generator::pose_gain`]).
     pub pose_gain: [f64; 3],
@@ -251,6 +266,7 @@ fn line_of_sight(t: [f64; 3]) -> M3 {
 }
 
 impl Generator {
+    /// A generator; refuses a noise level outside [0, 1).
     pub fn new(
         character: Character,
         poses: PoseSource,

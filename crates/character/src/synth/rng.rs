@@ -2,6 +2,7 @@
 //! SplitMix64), written out here so that a seed gives the same data set on
 //! every platform and with every version of every dependency.
 
+/// xoshiro256** state.
 pub struct Rng {
     s: [u64; 4],
 }
@@ -15,6 +16,7 @@ fn splitmix(x: &mut u64) -> u64 {
 }
 
 impl Rng {
+    /// A stream started from `seed`.
     pub fn new(seed: u64) -> Rng {
         let mut x = seed;
         Rng {
@@ -35,6 +37,7 @@ impl Rng {
         Rng::new(splitmix(&mut a) ^ splitmix(&mut b).rotate_left(17))
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         let r = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
         let t = self.s[1] << 17;

@@ -22,29 +22,44 @@ use std::path::{Path, PathBuf};
 
 use super::{Generator, PoseSource, MAX_ACTIVE};
 
+/// The schema of a synthetic data set's `manifest.json`.
 pub const MANIFEST_SCHEMA: &str = include_str!("../../../../schemas/synth-dataset.schema.json");
 
+/// One array file of a set, as its manifest lists it.
 #[derive(Serialize, Debug, Clone)]
 pub struct ArrayFile {
+    /// Its path inside the set.
     pub path: String,
+    /// Element type (`float32`).
     pub dtype: String,
+    /// Dimensions.
     pub shape: Vec<u64>,
+    /// SHA-256 of its bytes, hex.
     pub sha256: String,
 }
 
+/// What `facereel synth` wrote.
 #[derive(Serialize, Debug, Clone)]
 pub struct Outcome {
+    /// The set's folder.
     pub out: PathBuf,
+    /// Samples written.
     pub samples: u64,
+    /// The seed.
     pub seed: u64,
+    /// The character's name.
     pub character: String,
+    /// The character's hash.
     pub character_hash: String,
+    /// Targets per sample.
     pub targets: usize,
+    /// Where the poses came from, in words.
     pub pose_source: String,
     /// How many samples have 0, 1, ... 5 targets on.
     /// Index k: samples with k targets on (0..=5 for the paper's
     /// expressions; measured ones can have more).
     pub active_counts: Vec<u64>,
+    /// The array files.
     pub files: Vec<ArrayFile>,
 }
 
@@ -109,7 +124,9 @@ fn clean_dead_temps(parent: &Path, stem: &str) {
 /// for its manifest.
 #[derive(Clone, Copy, Debug)]
 pub struct Sources<'a> {
+    /// Where the poses came from.
     pub pose: &'a str,
+    /// Where the noise level came from.
     pub noise: &'a str,
 }
 
