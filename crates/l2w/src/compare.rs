@@ -45,24 +45,35 @@ use facereel_models::l2w::Landmarks2Weights;
 /// One method's scores on one frame.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Scores {
+    /// Landmark similarity (paper §4.3.3).
     pub similarity: f64,
+    /// Expression similarity (deltas from each neutral).
     pub expression: f64,
 }
 
 /// One frame, scored three ways.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct FrameComparison {
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's label.
     pub label: String,
+    /// The network's scores (when a network is given).
     pub net: Option<Scores>,
+    /// The per-frame fit's.
     pub fit: Scores,
+    /// All-zero weights'.
     pub zero: Scores,
     /// The frame is one of its actor's nearest to their neutral.
     pub neutral_frame: bool,
+    /// The network's weights, for jitter.
     #[serde(skip)]
     pub net_weights: Option<Vec<f32>>,
+    /// The fit's weights, for jitter.
     #[serde(skip)]
     pub fit_weights: Vec<f32>,
 }
@@ -70,34 +81,53 @@ pub struct FrameComparison {
 /// The figures of a group of frames.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct Figures {
+    /// The clip id or label the group is, or `all`.
     pub key: String,
+    /// Frames in the group.
     pub frames: u64,
+    /// Mean landmark similarity of the network's weights.
     pub similarity_net: Option<f64>,
+    /// The same of the fit's.
     pub similarity_fit: f64,
+    /// The same of zero weights.
     pub similarity_zero: f64,
+    /// Mean expression similarity of the network's weights.
     pub expression_net: Option<f64>,
+    /// The same of the fit's.
     pub expression_fit: f64,
+    /// The same of zero weights.
     pub expression_zero: f64,
     /// `(zero - net) / (zero - fit)` of the two similarities.
     pub share_similarity: Option<f64>,
+    /// The same of the two expression similarities.
     pub share_expression: Option<f64>,
     /// Mean weight over the group's neutral frames and every target, and
     /// the largest per-target mean there.
     pub neutral_frames: u64,
+    /// The network's mean weight on the neutral frames.
     pub neutral_mean_net: Option<f64>,
+    /// The network's largest per-target mean there.
     pub neutral_max_net: Option<f64>,
+    /// The fit's mean weight on the neutral frames.
     pub neutral_mean_fit: Option<f64>,
+    /// The fit's largest per-target mean there.
     pub neutral_max_fit: Option<f64>,
+    /// Mean absolute frame-to-frame change of the network's weights.
     pub jitter_net: Option<f64>,
+    /// The same of the fit's.
     pub jitter_fit: Option<f64>,
 }
 
 /// Every figure, overall and per clip and label.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct Comparison {
+    /// What the solvers measured from.
     pub neutral: Neutral,
+    /// Over every frame.
     pub overall: Figures,
+    /// Per clip.
     pub per_clip: Vec<Figures>,
+    /// Per label.
     pub per_label: Vec<Figures>,
 }
 

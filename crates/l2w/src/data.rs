@@ -15,14 +15,19 @@ use facereel_character::LANDMARKS;
 /// A synthetic data set in memory.
 #[derive(Clone, Debug)]
 pub struct SynthSet {
+    /// The set's folder.
     pub dir: PathBuf,
+    /// Samples.
     pub count: usize,
     /// Target names, in the character's (and the weights') order.
     pub targets: Vec<String>,
+    /// The character's name.
     pub character: String,
+    /// The character's hash.
     pub character_hash: String,
     /// SHA-256 of `manifest.json` (which holds the arrays' SHA-256s).
     pub dataset_hash: String,
+    /// The seed it was written with.
     pub seed: u64,
     /// Drawn from synthetic identities and written through the neutral
     /// correction (`synth::identity`); sets written before identities
@@ -77,6 +82,8 @@ fn read_array(dir: &Path, entry: &serde_json::Value, want: &[u64]) -> Result<Vec
 }
 
 impl SynthSet {
+    /// Read a set written by `facereel synth`, its arrays checked against
+    /// the manifest's SHA-256s.
     pub fn load(dir: &Path) -> Result<SynthSet> {
         let mpath = dir.join("manifest.json");
         let mbytes = std::fs::read(&mpath).with_context(|| {
@@ -121,10 +128,12 @@ impl SynthSet {
         })
     }
 
+    /// Sample `i`'s 68 aligned landmarks, x then y.
     pub fn sample_landmarks(&self, i: usize) -> &[f32] {
         &self.landmarks[i * LANDMARKS * 2..(i + 1) * LANDMARKS * 2]
     }
 
+    /// Sample `i`'s weights, in target order.
     pub fn sample_weights(&self, i: usize) -> &[f32] {
         let t = self.targets.len();
         &self.weights[i * t..(i + 1) * t]

@@ -19,36 +19,56 @@ use facereel_models::l2w::Landmarks2Weights;
 /// A real face to score.
 #[derive(Clone, Debug)]
 pub struct Face {
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's label.
     pub label: String,
+    /// The face stage's record.
     pub record: FaceRecord,
 }
 
+/// One face's landmark similarity.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct FrameScore {
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's label.
     pub label: String,
+    /// Landmark similarity (paper §4.3.3).
     pub similarity: f64,
 }
 
+/// The similarities of a group of frames.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct GroupScore {
+    /// The clip id or label.
     pub key: String,
+    /// Frames.
     pub frames: u64,
+    /// Mean similarity.
     pub mean: f64,
+    /// Median similarity.
     pub median: f64,
 }
 
+/// The similarities of every frame, and per clip and label.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Summary {
+    /// Frames.
     pub frames: u64,
     /// Mean over all frames.
     pub mean: f64,
+    /// Per clip.
     pub per_clip: Vec<GroupScore>,
+    /// Per label.
     pub per_label: Vec<GroupScore>,
 }
 
@@ -134,6 +154,7 @@ fn group(scores: &[FrameScore], key: &dyn Fn(&FrameScore) -> String) -> Vec<Grou
         .collect()
 }
 
+/// Means and medians of `scores`, overall, per clip and per label.
 pub fn summarise(scores: &[FrameScore]) -> Summary {
     let n = scores.len();
     Summary {

@@ -11,6 +11,7 @@ use serde::Deserialize;
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
+/// The schema of a grouping table.
 pub const GROUPING_SCHEMA: &str = include_str!("../../../schemas/l2w-grouping.schema.json");
 
 /// The table for the default character (`models/l2w-grouping.json`).
@@ -38,7 +39,9 @@ struct File {
 /// One region: its landmark indices, in the order the table lists them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Region {
+    /// Its name (`mouth`).
     pub name: String,
+    /// Its landmarks (iBUG indices, 0-based).
     pub points: Vec<usize>,
 }
 
@@ -57,8 +60,10 @@ impl Region {
     }
 }
 
+/// Regions read together by the targets that span them.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Group {
+    /// Its name.
     pub name: String,
     /// Indices into [`Grouping::regions`].
     pub regions: Vec<usize>,
@@ -67,13 +72,18 @@ pub struct Group {
 /// What a target's head reads.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum Source {
+    /// One region (index into [`Grouping::regions`]).
     Region(usize),
+    /// A group of regions (index into [`Grouping::groups`]).
     Group(usize),
 }
 
+/// The table of regions, groups and target sources (paper Fig. 3).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Grouping {
+    /// The regions.
     pub regions: Vec<Region>,
+    /// The groups.
     pub groups: Vec<Group>,
     /// Target name to source.
     pub targets: BTreeMap<String, Source>,
@@ -82,10 +92,12 @@ pub struct Grouping {
 }
 
 impl Grouping {
+    /// The table shipped in `models/l2w-grouping.json`.
     pub fn default_grouping() -> Result<Grouping> {
         Self::parse(DEFAULT_GROUPING_JSON, "models/l2w-grouping.json")
     }
 
+    /// Read and check a table file; errors name it.
     pub fn load(path: &Path) -> Result<Grouping> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read the grouping table {}", path.display()))?;

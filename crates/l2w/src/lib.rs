@@ -16,6 +16,8 @@
 //! network normalises them itself ([`NORMALISATION`]), so callers feed
 //! them as they are.
 
+#![warn(missing_docs)]
+
 pub mod compare;
 pub mod data;
 pub mod eval;
@@ -35,6 +37,7 @@ pub use facereel_models::l2w::Aligned;
 /// expression moves points by a few pixels of the 128-pixel frame; centred
 /// on the mean shape, that is what the first layers see.
 pub const SCALE: f32 = 4.0;
+/// The input normalisation, in words, as trained models record it.
 pub const NORMALISATION: &str = "inside the network: u = (p - t) / 4 per coordinate, p the aligned landmark and t its position in models/template68.json, both template pixels of the 128x128 frame; feed aligned landmarks as they are";
 
 /// Which of the paper's ablation networks (§4.3.4, Table 2).
@@ -50,8 +53,10 @@ pub enum Variant {
 }
 
 impl Variant {
+    /// Every variant, in the ablation table's order.
     pub const ALL: [Variant; 3] = [Variant::None, Variant::Conv, Variant::Full];
 
+    /// `full`, `conv` or `none`.
     pub fn parse(s: &str) -> Result<Variant> {
         match s {
             "full" => Ok(Variant::Full),
@@ -61,6 +66,7 @@ impl Variant {
         }
     }
 
+    /// The name `parse` reads.
     pub fn name(self) -> &'static str {
         match self {
             Variant::Full => "full",

@@ -45,12 +45,15 @@ pub fn carry(face: &Aligned, actor: &[TemplatePoint], character: &[TemplatePoint
 /// Which solver turns landmarks into weights.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Solver {
+    /// The landmarks-to-weights network.
     #[default]
     Network,
+    /// The per-frame least-squares fit of the character (`character::fit`).
     Fit,
 }
 
 impl Solver {
+    /// Its name on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Solver::Network => "network",
@@ -58,6 +61,7 @@ impl Solver {
         }
     }
 
+    /// The name `name` gives.
     pub fn parse(s: &str) -> Result<Solver> {
         match s {
             "network" => Ok(Solver::Network),
@@ -71,13 +75,17 @@ impl Solver {
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Neutral {
+    /// The actor's, from the catalog (see the module's doc).
     #[default]
     Actor,
+    /// Learnt from the clip itself.
     Online,
+    /// None: the landmarks as they are.
     Off,
 }
 
 impl Neutral {
+    /// The name `name` gives.
     pub fn parse(s: &str) -> Result<Neutral> {
         match s {
             "actor" => Ok(Neutral::Actor),
@@ -87,6 +95,7 @@ impl Neutral {
         }
     }
 
+    /// Its name on the command line.
     pub fn name(self) -> &'static str {
         match self {
             Neutral::Actor => "actor",
@@ -126,6 +135,7 @@ impl OnlineNeutral {
         self.estimate.as_deref()
     }
 
+    /// The neutral learnt so far; `None` before enough faces.
     pub fn estimate(&self) -> Option<&[TemplatePoint]> {
         self.estimate.as_deref()
     }
@@ -134,7 +144,9 @@ impl OnlineNeutral {
 /// An actor's neutral from the catalog, and what it was made from.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ActorNeutral {
+    /// The neutral's 68 aligned points.
     pub points: Vec<TemplatePoint>,
+    /// What it was made from, in words.
     pub source: String,
     /// Faces it was estimated from.
     pub faces: usize,
@@ -261,10 +273,12 @@ impl ExpressionSolver {
         self.actor = actor;
     }
 
+    /// Where its neutral comes from.
     pub fn mode(&self) -> Neutral {
         self.mode
     }
 
+    /// Which solver it runs.
     pub fn solver(&self) -> Solver {
         self.solver
     }
