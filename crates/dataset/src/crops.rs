@@ -17,7 +17,9 @@ use facereel_media::{Fps30Decoder, RgbConverter, Window};
 /// One crop: a 16x40 grey eye (the subject's right eye mirrored) or a
 /// 128x128 RGB face.
 pub enum Crop {
+    /// An eye crop.
     Eye(GrayImage),
+    /// A face crop.
     Face(RgbImage),
 }
 

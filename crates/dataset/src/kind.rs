@@ -19,10 +19,13 @@ use serde::{Deserialize, Serialize};
 
 use facereel_core::ort_env::{ModelSpec, TensorSpec};
 
+/// The two classifier kinds.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum ModelKind {
+    /// Blink from the two 16x40 eye crops.
     Blink,
+    /// Puff and sneer from the 128x128 face crop.
     Special,
 }
 
@@ -54,17 +57,21 @@ const L2W: ModelSpec = ModelSpec {
 /// the landmarks-to-weights network.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
 pub enum AnyKind {
+    /// A blink or puff/sneer classifier.
     Classifier(ModelKind),
+    /// The landmarks-to-weights network.
     L2w,
 }
 
 impl AnyKind {
+    /// Every kind, in `facereel models`' order.
     pub const ALL: [AnyKind; 3] = [
         AnyKind::Classifier(ModelKind::Blink),
         AnyKind::Classifier(ModelKind::Special),
         AnyKind::L2w,
     ];
 
+    /// `blink`, `special` or `l2w`.
     pub fn parse(s: &str) -> Result<AnyKind> {
         match s {
             "l2w" => Ok(AnyKind::L2w),
@@ -73,6 +80,7 @@ impl AnyKind {
         }
     }
 
+    /// The name `parse` reads and model metadata records.
     pub fn name(self) -> &'static str {
         match self {
             AnyKind::Classifier(k) => k.name(),
@@ -80,6 +88,7 @@ impl AnyKind {
         }
     }
 
+    /// What ort checks a model of this kind against when it is loaded.
     pub fn spec(self) -> &'static ModelSpec {
         match self {
             AnyKind::Classifier(k) => k.spec(),
@@ -104,6 +113,7 @@ impl Serialize for AnyKind {
 pub const NORMALISATION: &str = "x = pixel / 255 (u8 to [0, 1]), no mean or std";
 
 impl ModelKind {
+    /// `blink` or `special`.
     pub fn parse(s: &str) -> Result<ModelKind> {
         match s {
             "blink" => Ok(ModelKind::Blink),
@@ -113,6 +123,7 @@ impl ModelKind {
         }
     }
 
+    /// The name `parse` reads and model metadata records.
     pub fn name(self) -> &'static str {
         match self {
             ModelKind::Blink => "blink",
@@ -136,10 +147,12 @@ impl ModelKind {
         }
     }
 
+    /// Input values per sample.
     pub fn input_len(self) -> usize {
         self.input_chw().iter().product()
     }
 
+    /// The model's input tensor name (`eyes` or `face`).
     pub fn input_name(self) -> &'static str {
         match self {
             ModelKind::Blink => "eyes",

@@ -2,6 +2,11 @@
 //! actor (or session), with a manifest, a CSV of the samples and a
 //! `metadata.jsonl` per split.
 //!
+//! [`kind`] holds the model kinds and the input each takes, which decide what
+//! is cut; [`memory`] holds the same crops in memory for training and
+//! evaluation, and retargeting cuts its crops through [`PlannedClip`] so that
+//! they match the training crops.
+//!
 //! Layout (`DIR` is `--out`):
 //!
 //! ```text
@@ -24,6 +29,8 @@
 //! about the eyes) gives no eye sample. A face crop's class is its clip's
 //! label; its per-output targets and don't-care masks are in its row.
 
+#![warn(missing_docs)]
+
 pub mod crops;
 pub mod kind;
 pub mod memory;
@@ -42,22 +49,30 @@ use facereel_face::record::FaceRecord;
 pub use split::SPLITS;
 pub use write::{write, Outcome};
 
+/// The manifest's `schema_version`.
 pub const SCHEMA_VERSION: u32 = 1;
+/// The schema of `dataset.json`.
 pub const MANIFEST_SCHEMA: &str = include_str!("../../../schemas/dataset.schema.json");
+/// The schema of one sample row.
 pub const ROW_SCHEMA: &str = include_str!("../../../schemas/dataset-row.schema.json");
 /// A test hook (`facereel_core::fault`): fail after writing this many files,
 /// as an interrupted export would.
 pub const FAIL_AFTER_ENV: &str = "FACEREEL_EXPORT_FAIL_AFTER";
 
+/// Which crops an export writes (`--kind`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Kind {
+    /// Eye crops only.
     Blink,
+    /// Face crops only.
     Special,
+    /// Both.
     All,
 }
 
 impl Kind {
+    /// `blink`, `special` or `all`.
     pub fn parse(s: &str) -> Result<Kind> {
         match s {
             "blink" => Ok(Kind::Blink),
@@ -74,14 +89,18 @@ impl Kind {
     }
 }
 
+/// What stays together in one split (`--split-by`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SplitBy {
+    /// Every clip of an actor goes to one split.
     Actor,
+    /// Every clip of a session goes to one split.
     Session,
 }
 
 impl SplitBy {
+    /// `actor` or `session`.
     pub fn parse(s: &str) -> Result<SplitBy> {
         match s {
             "actor" => Ok(SplitBy::Actor),
@@ -97,13 +116,18 @@ impl SplitBy {
     }
 }
 
+/// How an export is cut.
 #[derive(Clone, Debug, Serialize)]
 pub struct Options {
+    /// Which crops.
     pub kind: Kind,
+    /// What stays together in a split.
     pub split_by: SplitBy,
     /// train, validation, test; normalised to sum to 1.
     pub ratios: [f64; 3],
+    /// Seeds the assignment of groups to splits.
     pub seed: u64,
+    /// Export excluded frames too (and trimmed-off ones).
     pub include_excluded: bool,
 }
 
@@ -150,43 +174,63 @@ pub struct Sample {
     pub kind: &'static str,
     /// The subject's eye, for eye crops.
     pub eye: Option<Side>,
+    /// Its class folder (`closed`, `open`, `partial`, or the clip's label).
     pub class: String,
 }
 
 /// A frame to export and the crops taken from it.
 #[derive(Clone, Debug)]
 pub struct PlannedFrame {
+    /// The frame's index in the clip's 30 fps sequence.
     pub idx: u32,
+    /// The source picture's pts, in the stream's time base.
     pub src_pts: i64,
+    /// The same in seconds.
     pub src_time: f64,
+    /// Inside the clip's trim.
     pub in_trim: bool,
+    /// Excluded by hand.
     pub excluded: bool,
+    /// Its face.
     pub record: FaceRecord,
+    /// The crops to cut.
     pub samples: Vec<Sample>,
 }
 
+/// A clip to export and its frames.
 #[derive(Clone, Debug)]
 pub struct PlannedClip {
+    /// The catalog's clip.
     pub clip: Clip,
+    /// Its actor or session (per `--split-by`).
     pub group: String,
+    /// Its split (index into [`SPLITS`]).
     pub split: usize,
+    /// Its label's targets, side included.
     pub targets: BTreeMap<String, Target>,
+    /// Its frames to export.
     pub frames: Vec<PlannedFrame>,
 }
 
 /// What an export will write, worked out from the catalog before any file is.
 #[derive(Clone, Debug)]
 pub struct Plan {
+    /// The options it was made with.
     pub options: Options,
+    /// The clips.
     pub clips: Vec<PlannedClip>,
+    /// Group -> split.
     pub split_of: BTreeMap<String, usize>,
+    /// What the user should know (an empty split, a group too large).
     pub warnings: Vec<String>,
+    /// The catalog's content hash at planning time.
     pub catalog_hash: String,
     /// Frames left out, by reason.
     pub skipped: BTreeMap<String, u64>,
 }
 
 impl Plan {
+    /// PNG files it will write.
     pub fn total_files(&self) -> u64 {
         self.clips
             .iter()

@@ -25,14 +25,19 @@ use facereel_face::align::Template;
 /// One frame's sample for one model kind.
 #[derive(Clone, Debug)]
 pub struct FrameSample {
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
     /// The clip's label, with its side for sided labels (`wink:left`).
     pub label: String,
+    /// Its split (index into `SPLITS`).
     pub split: usize,
     /// Per model output (`ModelKind::outputs` order); 0 where not cared for.
     pub targets: [f32; 2],
+    /// Whether the label says anything about each output.
     pub care: [bool; 2],
     /// `ModelKind::input_chw` u8 pixels, channels first.
     pub pixels: Vec<u8>,
@@ -48,23 +53,33 @@ pub struct Provenance {
     /// SHA-256 of the export's dataset.json; for a catalog, of its state hash
     /// and the split options, which decide the same samples an export would hold.
     pub dataset_hash: String,
+    /// The label set's hash.
     pub label_set_hash: String,
+    /// `actor` or `session`.
     pub split_by: String,
+    /// train, validation, test.
     pub ratios: [f64; 3],
+    /// The split seed.
     pub seed: u64,
 }
 
+/// Crops held in memory for training or evaluation.
 pub struct CropSet {
+    /// The model kind they feed.
     pub kind: ModelKind,
+    /// One per frame.
     pub samples: Vec<FrameSample>,
+    /// Where they came from.
     pub provenance: Provenance,
 }
 
 impl CropSet {
+    /// The samples of one split.
     pub fn split(&self, split: usize) -> impl Iterator<Item = &FrameSample> {
         self.samples.iter().filter(move |s| s.split == split)
     }
 
+    /// How many samples one split has.
     pub fn count(&self, split: usize) -> usize {
         self.split(split).count()
     }
@@ -86,6 +101,7 @@ impl Selection {
     }
 }
 
+/// `train`, `validation` or `test` as an index into `SPLITS`.
 pub fn split_index(name: &str) -> Result<usize> {
     SPLITS
         .iter()

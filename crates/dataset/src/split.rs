@@ -14,6 +14,7 @@
 use sha2::{Digest, Sha256};
 use std::collections::{BTreeMap, BTreeSet};
 
+/// The splits, in index order.
 pub const SPLITS: [&str; 3] = ["train", "validation", "test"];
 
 /// Where a group's hash falls in [0, 1).
@@ -44,8 +45,11 @@ pub fn by_hash(seed: u64, group: &str, ratios: &[f64; 3]) -> usize {
     last
 }
 
+/// Groups assigned to splits.
 pub struct Assignment {
+    /// Group -> split.
     pub split_of: BTreeMap<String, usize>,
+    /// What the user should know about the assignment.
     pub warnings: Vec<String>,
 }
 

@@ -25,28 +25,45 @@ use facereel_face::align::Template;
 /// One exported file, as listed in the manifest and the CSV.
 #[derive(Clone, Debug, Serialize)]
 pub struct Row {
+    /// The PNG's path inside the export.
     pub file: String,
+    /// SHA-256 of its bytes, hex.
     pub sha256: String,
+    /// `blink` or `special`.
     pub kind: String,
+    /// `train`, `validation` or `test`.
     pub split: String,
+    /// Its class folder.
     pub class: String,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's session.
     pub session: String,
+    /// The clip's take.
     pub take: String,
+    /// The clip's catalog id.
     pub clip: i64,
+    /// The clip's label.
     pub label: String,
+    /// The side of a sided label.
     pub side: Option<String>,
     /// The subject's eye, for eye crops (the right one is mirrored).
     pub eye: Option<String>,
     /// The eye's own target, for eye crops.
     pub target: Option<f64>,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The source picture's pts, in the stream's time base.
     pub src_pts: i64,
+    /// The same in seconds.
     pub src_time: f64,
+    /// Inside the clip's trim.
     pub in_trim: bool,
+    /// Excluded by hand (exported with `--include-excluded`).
     pub excluded: bool,
     /// Per output: the target, or null where the label does not care.
     pub targets: BTreeMap<String, Option<f64>>,
+    /// Per output: whether the label does not care about it.
     pub dont_care: BTreeMap<String, bool>,
     /// The 68 landmarks in source-image pixels.
     pub landmarks: Vec<[f32; 2]>,
@@ -55,13 +72,19 @@ pub struct Row {
 /// What an export wrote.
 #[derive(Clone, Debug, Serialize)]
 pub struct Outcome {
+    /// The export's folder.
     pub out: PathBuf,
+    /// PNG files written.
     pub files: u64,
     /// samples[kind][split]
     pub samples: BTreeMap<String, BTreeMap<String, u64>>,
+    /// Group -> split name.
     pub groups: BTreeMap<String, String>,
+    /// What the user should know.
     pub warnings: Vec<String>,
+    /// Frames left out, by reason.
     pub skipped: BTreeMap<String, u64>,
+    /// The catalog's content hash.
     pub catalog_hash: String,
 }
 
