@@ -10,12 +10,18 @@ use super::{audit, Catalog};
 use facereel_core::labels::Side;
 use facereel_media::Probe;
 
+/// A video file the catalog knows, by content.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct MediaFile {
+    /// Its row id.
     pub id: i64,
+    /// SHA-256 of its content, hex.
     pub sha256: String,
+    /// Where it was last found.
     pub path: String,
+    /// Its size, bytes.
     pub size: i64,
+    /// What FFmpeg said about it at import.
     pub probe: Probe,
     /// Modification time (ns since the epoch) when the content last matched
     /// `sha256`; `None` until the file was checked once.
@@ -25,44 +31,74 @@ pub struct MediaFile {
 /// A clip to register: a file (or a segment of it) with its actor, session and label.
 #[derive(Clone, Debug)]
 pub struct NewClip {
+    /// SHA-256 of the file's content.
     pub sha256: String,
+    /// The file.
     pub path: String,
+    /// Its size, bytes.
     pub size: u64,
+    /// What FFmpeg says about it.
     pub probe: Probe,
+    /// The actor (created if new).
     pub actor: String,
+    /// The session (created if new).
     pub session: String,
+    /// A label of the catalog's label set.
     pub label: String,
+    /// The side, for a sided label.
     pub side: Option<Side>,
+    /// The take's name.
     pub take: String,
+    /// Where the clip starts in the file, seconds.
     pub seg_from: f64,
+    /// Where it ends; `None` at the file's end.
     pub seg_to: Option<f64>,
 }
 
+/// What registering a clip did.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(rename_all = "snake_case", tag = "outcome", content = "clip_id")]
 pub enum NewOutcome {
+    /// A new clip, with its id.
     Added(i64),
     /// The same content and segment is already catalogued.
     AlreadyPresent(i64),
 }
 
+/// A clip: a file or a segment of it, with one label for every frame.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Clip {
+    /// Its row id.
     pub id: i64,
+    /// Its file's row id.
     pub file_id: i64,
+    /// Its file's path.
     pub path: String,
+    /// Its file's SHA-256.
     pub sha256: String,
+    /// The actor.
     pub actor: String,
+    /// The session.
     pub session: String,
+    /// The label every frame carries.
     pub label: String,
+    /// The side, for a sided label.
     pub side: Option<Side>,
+    /// The take.
     pub take: String,
+    /// Start in the file, seconds.
     pub seg_from: f64,
+    /// End in the file; `None` at the file's end.
     pub seg_to: Option<f64>,
+    /// First frame kept, when trimmed.
     pub trim_in: Option<u32>,
+    /// Last frame kept, when trimmed.
     pub trim_out: Option<u32>,
+    /// `pending`, `decoded` or `failed`.
     pub status: String,
+    /// Why the last decode failed.
     pub error: Option<String>,
+    /// Frames decoded at 30 fps.
     pub frame_count: u32,
     /// Frames inside the trim and outside every excluded range.
     pub usable_frames: u32,
@@ -70,37 +106,58 @@ pub struct Clip {
     pub duration_s: f64,
     /// Frames the face stage has run on, and those in which it found a face.
     pub face_frames: u32,
+    /// See `face_frames`.
     pub faces_found: u32,
     /// Which models made the face rows.
     pub face_models: Option<String>,
 }
 
+/// Which clips `clips` lists; every field narrows.
 #[derive(Clone, Debug, Default)]
 pub struct ClipFilter {
+    /// Only this actor's.
     pub actor: Option<String>,
+    /// Only this session's.
     pub session: Option<String>,
+    /// Only clips with this label.
     pub label: Option<String>,
+    /// Only clips in this state.
     pub status: Option<String>,
+    /// Only these ids; empty for any.
     pub ids: Vec<i64>,
 }
 
+/// A range of a clip's frames left out of exports and training.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Exclusion {
+    /// Its row id.
     pub id: i64,
+    /// The clip.
     pub clip_id: i64,
+    /// First frame excluded.
     pub from: u32,
+    /// Last frame excluded.
     pub to: u32,
+    /// Why, in the user's words.
     pub reason: String,
 }
 
+/// One change to the catalog, as the audit trail keeps it.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct AuditRow {
+    /// Its row id.
     pub id: i64,
+    /// When (UTC, RFC 3339).
     pub at: String,
+    /// The OS account that made it.
     pub who: String,
+    /// The clip changed, if the change is about one.
     pub clip_id: Option<i64>,
+    /// What changed (`label`, `trim`, ...).
     pub field: String,
+    /// The value before.
     pub old: Option<String>,
+    /// The value after.
     pub new: Option<String>,
 }
 
@@ -221,6 +278,7 @@ impl Catalog {
         })
     }
 
+    /// The clips `f` selects, by id.
     pub fn clips(&self, f: &ClipFilter) -> Result<Vec<Clip>> {
         let mut sql = format!("{CLIP_SELECT} WHERE 1 = 1");
         let mut args: Vec<rusqlite::types::Value> = Vec::new();
@@ -254,6 +312,7 @@ impl Catalog {
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
+    /// One clip; an error names a missing id.
     pub fn clip(&self, id: i64) -> Result<Clip> {
         self.conn
             .query_row(
@@ -265,6 +324,7 @@ impl Catalog {
             .ok_or_else(|| anyhow!("no clip {id}: `facereel clips` lists them"))
     }
 
+    /// One file.
     pub fn file(&self, id: i64) -> Result<MediaFile> {
         let (sha256, path, size, probe, mtime_ns): (String, String, i64, String, Option<i64>) =
             self.conn
@@ -285,6 +345,7 @@ impl Catalog {
         })
     }
 
+    /// Every file, by id.
     pub fn files(&self) -> Result<Vec<MediaFile>> {
         let ids: Vec<i64> = self
             .conn
@@ -475,6 +536,7 @@ impl Catalog {
         })
     }
 
+    /// Remove exclusion `id`, with an audit row.
     pub fn remove_exclusion(&self, id: i64, who: &str) -> Result<()> {
         self.write(|tx| {
             let (clip, from, to, reason): (i64, u32, u32, String) = tx
@@ -498,6 +560,7 @@ impl Catalog {
         })
     }
 
+    /// One exclusion, if it exists.
     pub fn exclusion(&self, id: i64) -> Result<Option<Exclusion>> {
         Ok(self
             .conn
@@ -517,6 +580,7 @@ impl Catalog {
             .optional()?)
     }
 
+    /// A clip's exclusions, by first frame.
     pub fn exclusions(&self, clip: i64) -> Result<Vec<Exclusion>> {
         let mut st = self.conn.prepare(
             "SELECT id, clip_id, from_idx, to_idx, reason FROM exclusions WHERE clip_id = ?1 ORDER BY from_idx",
@@ -533,6 +597,7 @@ impl Catalog {
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
+    /// The newest `limit` audit rows, of one clip or all.
     pub fn audit_log(&self, clip: Option<i64>, limit: u32) -> Result<Vec<AuditRow>> {
         let mut st = self.conn.prepare(
             "SELECT id, at, who, clip_id, field, old, new FROM audit

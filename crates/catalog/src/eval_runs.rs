@@ -11,8 +11,11 @@ use super::Catalog;
 /// A run to store.
 #[derive(Clone, Debug)]
 pub struct NewEvalRun {
+    /// SHA-256 of the model file.
     pub model_sha256: String,
+    /// The model file.
     pub model_path: String,
+    /// `blink` or `special`.
     pub kind: String,
     /// The data set's hash (`Provenance::dataset_hash`).
     pub dataset: String,
@@ -20,35 +23,57 @@ pub struct NewEvalRun {
     pub dataset_source: String,
     /// `test`, `validation`, `train`, or `clip:N`.
     pub split: String,
+    /// The threshold the metrics used.
     pub threshold: f64,
+    /// Frames evaluated.
     pub frames: u64,
+    /// The metrics, as `eval` computed them.
     pub metrics: serde_json::Value,
 }
 
 /// One model output on one frame. `target` is `None` where the label does not care.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct StoredPrediction {
+    /// The clip.
     pub clip: i64,
+    /// The frame's index in the clip.
     pub frame: u32,
+    /// The clip's actor.
     pub actor: String,
+    /// The clip's label.
     pub label: String,
+    /// The model output (`blink_left`, ...).
     pub output: String,
+    /// The label's target for it.
     pub target: Option<f64>,
+    /// The model's value.
     pub prediction: f64,
 }
 
+/// A stored evaluation run.
 #[derive(Clone, Debug, Serialize)]
 pub struct EvalRun {
+    /// Its row id.
     pub id: i64,
+    /// When it was stored (UTC).
     pub at: String,
+    /// SHA-256 of the model file.
     pub model_sha256: String,
+    /// The model file.
     pub model_path: String,
+    /// `blink` or `special`.
     pub kind: String,
+    /// The data set's hash.
     pub dataset: String,
+    /// `catalog PATH` or `export DIR`.
     pub dataset_source: String,
+    /// Which frames: a split or `clip:N`.
     pub split: String,
+    /// The threshold the metrics used.
     pub threshold: f64,
+    /// Frames evaluated.
     pub frames: u64,
+    /// The metrics.
     pub metrics: serde_json::Value,
 }
 

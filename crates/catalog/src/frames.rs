@@ -15,21 +15,32 @@ use facereel_face::record::FaceRecord;
 /// One 30 fps frame as the decoder found it.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FrameRow {
+    /// Index in the clip's 30 fps sequence.
     pub idx: u32,
+    /// The source picture's pts, in the stream's time base.
     pub src_pts: i64,
+    /// The same in seconds.
     pub src_time: f64,
 }
 
 /// A frame as stored, with the label it inherited from its clip.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct StoredFrame {
+    /// The clip.
     pub clip_id: i64,
+    /// Index in the clip's 30 fps sequence.
     pub idx: u32,
+    /// The source picture's pts.
     pub src_pts: i64,
+    /// The same in seconds.
     pub src_time: f64,
+    /// The clip's label.
     pub label: String,
+    /// The side of a sided label.
     pub side: Option<String>,
+    /// Inside the clip's trim.
     pub in_trim: bool,
+    /// Inside an exclusion.
     pub excluded: bool,
     /// The face stage's summary, when it ran on this frame.
     pub face: Option<FaceSummary>,
@@ -38,28 +49,43 @@ pub struct StoredFrame {
 /// The scalar part of a face row (the full record: [`StoredFace`]).
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct FaceSummary {
+    /// Whether a face was found.
     pub found: bool,
+    /// The detector's score.
     pub score: Option<f64>,
+    /// Openness of the subject's right eye.
     pub open_right: Option<f64>,
+    /// Openness of the left eye.
     pub open_left: Option<f64>,
+    /// Head yaw, degrees.
     pub yaw: Option<f64>,
+    /// Head pitch, degrees.
     pub pitch: Option<f64>,
+    /// Head roll, degrees.
     pub roll: Option<f64>,
+    /// The record's quality flags.
     pub flags: u32,
 }
 
 /// The face stage's result for a stored frame.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct StoredFace {
+    /// The clip.
     pub clip_id: i64,
+    /// The frame's index.
     pub idx: u32,
+    /// Whether a face was found.
     pub found: bool,
+    /// The record, when found.
     pub record: Option<FaceRecord>,
 }
 
 /// Rows per staging transaction.
 const BATCH: usize = 4096;
 
+/// Frame and face rows of one clip, staged in batches and made visible
+/// all at once by `commit`: a decode that stops half-way leaves the
+/// clip's earlier rows as they were.
 pub struct FrameWriter<'c> {
     cat: &'c Catalog,
     clip: i64,
@@ -111,6 +137,7 @@ impl Catalog {
         Ok(w)
     }
 
+    /// Up to `limit` face rows of `clip` from frame `from` on.
     pub fn faces(&self, clip: i64, from: u32, limit: u32) -> Result<Vec<StoredFace>> {
         let mut st = self.conn.prepare(
             "SELECT clip_id, idx, found, record FROM faces WHERE clip_id = ?1 AND idx >= ?2 ORDER BY idx LIMIT ?3",
@@ -137,6 +164,7 @@ impl Catalog {
         Ok(out)
     }
 
+    /// Up to `limit` frames of `clip` from frame `from` on.
     pub fn frames(&self, clip: i64, from: u32, limit: u32) -> Result<Vec<StoredFrame>> {
         let mut st = self.conn.prepare(
             "SELECT f.clip_id, f.idx, f.src_pts, f.src_time, f.label, f.side, f.in_trim, f.excluded,
@@ -172,6 +200,7 @@ impl Catalog {
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
+    /// How many frames `clip` has stored.
     pub fn frame_count(&self, clip: i64) -> Result<u64> {
         Ok(self.conn.query_row(
             "SELECT count(*) FROM frames WHERE clip_id = ?1",
@@ -182,6 +211,7 @@ impl Catalog {
 }
 
 impl FrameWriter<'_> {
+    /// Stage one frame.
     pub fn push(&mut self, row: FrameRow) -> Result<()> {
         self.buf.push(row);
         if self.buf.len() >= BATCH {
@@ -204,6 +234,7 @@ impl FrameWriter<'_> {
         self.face_models = Some(models);
     }
 
+    /// Frames staged so far.
     pub fn staged(&self) -> u64 {
         self.staged + self.buf.len() as u64
     }

@@ -1,9 +1,13 @@
 //! The catalog: one SQLite file holding actors, sessions, clips, frames,
-//! labels and the audit trail. This is the only module that speaks SQL.
+//! labels and the audit trail; this is the only crate that speaks SQL. Its
+//! [`ingest`] module fills it: importing files as clips and decoding them
+//! through the media and face stages.
 //!
 //! Concurrency: WAL journal and a busy timeout, so a TUI, a decode and a CLI
 //! edit can share one catalog; every write is one `BEGIN IMMEDIATE`
 //! transaction, so writers queue instead of failing on lock upgrades.
+
+#![warn(missing_docs)]
 
 mod clips;
 pub mod eval_runs;
@@ -32,6 +36,8 @@ use facereel_core::labels::LabelSet;
 /// How long a writer waits for another writer before giving up.
 const BUSY_TIMEOUT: Duration = Duration::from_secs(30);
 
+/// An open catalog file: one SQLite connection, and the label set the
+/// catalog was made with.
 pub struct Catalog {
     conn: Connection,
     path: PathBuf,
@@ -224,10 +230,12 @@ impl Catalog {
         Ok(rows.into_iter().filter(|r| r != "ok").collect())
     }
 
+    /// The catalog file.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// Its label set.
     pub fn labels(&self) -> &LabelSet {
         &self.labels
     }
@@ -240,12 +248,14 @@ impl Catalog {
             .query_row("PRAGMA data_version", [], |r| r.get(0))?)
     }
 
+    /// The schema version the file is at.
     pub fn schema_version(&self) -> Result<u32> {
         Ok(self
             .conn
             .query_row("PRAGMA user_version", [], |r| r.get(0))?)
     }
 
+    /// A value of the catalog's `meta` table.
     pub fn meta(&self, key: &str) -> Result<Option<String>> {
         Ok(self
             .conn
@@ -261,6 +271,7 @@ impl Catalog {
             .unwrap_or(1))
     }
 
+    /// Set the default number of takes, with an audit row.
     pub fn set_min_takes(&self, n: u32, who: &str) -> Result<()> {
         self.write(|tx| {
             let old: Option<String> = tx

@@ -23,6 +23,7 @@ pub enum NeutralMethod {
 }
 
 impl NeutralMethod {
+    /// Its name, as stored.
     pub fn name(self) -> &'static str {
         match self {
             NeutralMethod::Frame => "frame",
@@ -46,8 +47,11 @@ impl NeutralMethod {
 pub struct NewNeutral {
     /// 68 points in the template's frame.
     pub points: Vec<[f32; 2]>,
+    /// How it was made.
     pub method: NeutralMethod,
+    /// The clip it was taken from, for `frame` and `take`.
     pub clip: Option<i64>,
+    /// The frame, for `frame`.
     pub frame: Option<u32>,
     /// Faces it was made from.
     pub faces: u64,
@@ -58,14 +62,23 @@ pub struct NewNeutral {
 /// A stored neutral.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct StoredNeutral {
+    /// The actor.
     pub actor: String,
+    /// 68 points in the template's frame.
     pub points: Vec<[f32; 2]>,
+    /// How it was made.
     pub method: NeutralMethod,
+    /// The clip it was taken from.
     pub clip: Option<i64>,
+    /// The frame it was taken from.
     pub frame: Option<u32>,
+    /// Faces it was made from.
     pub faces: u64,
+    /// Where it came from, in words.
     pub source: String,
+    /// Who stored it.
     pub set_by: String,
+    /// When (UTC).
     pub set_at: String,
 }
 

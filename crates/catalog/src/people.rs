@@ -6,21 +6,33 @@ use serde::Serialize;
 
 use super::{audit, Catalog};
 
+/// An actor.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Actor {
+    /// Its row id.
     pub id: i64,
+    /// The name clips name.
     pub name: String,
+    /// Free notes.
     pub notes: String,
+    /// Clips of the actor.
     pub clips: i64,
 }
 
+/// A recording session.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Session {
+    /// Its row id.
     pub id: i64,
+    /// The name clips name.
     pub name: String,
+    /// The day it was recorded (free text).
     pub date: String,
+    /// Free notes.
     pub notes: String,
+    /// Takes each actor needs of each label here; `None` for the catalog's default.
     pub min_takes: Option<u32>,
+    /// Clips of the session.
     pub clips: i64,
 }
 
@@ -56,6 +68,7 @@ fn unknown_hint(kind: &str, how: &str, name: &str) -> anyhow::Error {
 }
 
 impl Catalog {
+    /// Register an actor, with an audit row; returns its id.
     pub fn add_actor(&self, name: &str, notes: &str) -> Result<i64> {
         check_name("actor", name)?;
         let who = super::current_user();
@@ -78,6 +91,7 @@ impl Catalog {
         })
     }
 
+    /// Every actor, by name.
     pub fn actors(&self) -> Result<Vec<Actor>> {
         let mut st = self.conn.prepare(
             "SELECT a.id, a.name, a.notes, (SELECT count(*) FROM clips c WHERE c.actor_id = a.id)
@@ -104,6 +118,7 @@ impl Catalog {
             .ok_or_else(|| unknown_hint("actor", "register it with `facereel actor add", name))
     }
 
+    /// Register a session, with an audit row; returns its id.
     pub fn add_session(
         &self,
         name: &str,
@@ -132,6 +147,7 @@ impl Catalog {
         })
     }
 
+    /// Every session, by name.
     pub fn sessions(&self) -> Result<Vec<Session>> {
         let mut st = self.conn.prepare(
             "SELECT s.id, s.name, s.date, s.notes, s.min_takes,
@@ -151,6 +167,7 @@ impl Catalog {
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
+    /// A session's id; the error says how to register an unknown one.
     pub fn session_id(&self, name: &str) -> Result<i64> {
         self.conn
             .query_row("SELECT id FROM sessions WHERE name = ?1", [name], |r| {

@@ -2,6 +2,7 @@
 //! catalog is at; opening a catalog applies the missing steps in order, each in
 //! its own transaction. Append new steps; never edit a released one.
 
+/// The steps, in order: step i takes a catalog from version i to i + 1.
 pub const MIGRATIONS: &[&str] = &[
     // 1: people, files, clips, frames.
     r#"
@@ -173,4 +174,5 @@ pub const MIGRATIONS: &[&str] = &[
     "#,
 ];
 
+/// The version a catalog is at after every step.
 pub const CURRENT: u32 = MIGRATIONS.len() as u32;

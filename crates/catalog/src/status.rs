@@ -6,37 +6,55 @@ use std::collections::BTreeMap;
 
 use super::Catalog;
 
+/// One actor x label cell of the coverage table.
 #[derive(Clone, Debug, Default, Serialize, PartialEq)]
 pub struct Cell {
+    /// Clips.
     pub clips: u32,
     /// Usable frames (decoded, inside the trim, not excluded).
     pub frames: u64,
+    /// Seconds of those clips.
     pub duration_s: f64,
+    /// Takes still needed.
     pub missing: u32,
 }
 
+/// What `facereel status` shows: coverage of every actor x label, and the
+/// clips' and frames' state.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct Status {
+    /// The catalog file.
     pub catalog: String,
+    /// The label set's name.
     pub label_set: String,
+    /// The label set's hash.
     pub label_set_hash: String,
+    /// The session the coverage is for; `None` for all.
     pub session: Option<String>,
+    /// Takes each actor needs of each label.
     pub min_takes: u32,
+    /// The labels, in order.
     pub labels: Vec<String>,
+    /// The actors, in order.
     pub actors: Vec<String>,
     /// actor -> label -> cell
     pub coverage: BTreeMap<String, BTreeMap<String, Cell>>,
     /// (actor, label, takes still needed)
     pub missing: Vec<(String, String, u32)>,
+    /// Clips waiting to be decoded.
     pub clips_pending: u32,
+    /// Clips decoded.
     pub clips_decoded: u32,
+    /// Clips whose decode failed.
     pub clips_failed: u32,
+    /// Usable frames (decoded, inside the trim, not excluded).
     pub frames: u64,
     /// Frames of the decoded clips, trimmed away and excluded ones included:
     /// what the face stage runs on.
     pub decoded_frames: u64,
     /// Frames the face stage has run on, and those with a face.
     pub face_frames: u64,
+    /// See `face_frames`.
     pub faces_found: u64,
 }
 

@@ -9,15 +9,19 @@ use facereel_face::record::FaceRecord;
 use facereel_face::Analyzer;
 use facereel_media::{Fps30Decoder, RgbConverter, Window};
 
+/// What decoding one clip did.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct DecodeOutcome {
+    /// The clip.
     pub clip_id: i64,
+    /// 30 fps frames stored.
     pub frames: u64,
     /// Source pictures decoded: from the file's start, so a segment's
     /// lead-in is counted too.
     pub source_frames: u64,
     /// Frames in which the face stage found a face (0 without a face stage).
     pub faces: u64,
+    /// Wall time of the decode, seconds.
     pub seconds: f64,
 }
 

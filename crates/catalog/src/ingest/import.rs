@@ -21,12 +21,19 @@ pub const VIDEO_EXTENSIONS: &[&str] = &[
 /// The fields of one clip to import; `None` where the source said nothing.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ImportRequest {
+    /// The actor.
     pub actor: Option<String>,
+    /// The session.
     pub session: Option<String>,
+    /// The label.
     pub label: Option<String>,
+    /// The side, for a sided label.
     pub side: Option<Side>,
+    /// The take.
     pub take: Option<String>,
+    /// Segment start, seconds.
     pub from: Option<f64>,
+    /// Segment end, seconds.
     pub to: Option<f64>,
 }
 
@@ -55,6 +62,8 @@ pub struct Pattern {
 }
 
 impl Pattern {
+    /// A pattern from a template such as `{actor}_{session}_{label}_{take}`;
+    /// an unknown field is an error that lists the known ones.
     pub fn new(template: &str) -> Result<Pattern> {
         let mut re = String::from("^");
         let mut rest = template;
@@ -89,6 +98,7 @@ impl Pattern {
         })
     }
 
+    /// The fields a file's name gives; an error when it does not match.
     pub fn apply(&self, path: &Path) -> Result<ImportRequest> {
         let stem = path
             .file_stem()
@@ -118,10 +128,12 @@ impl Pattern {
 /// any order). Paths are relative to the plan's folder.
 #[derive(Clone, Debug, Default)]
 pub struct ImportPlan {
+    /// Each file, resolved against the plan's folder, and its fields.
     pub rows: Vec<(PathBuf, ImportRequest)>,
 }
 
 impl ImportPlan {
+    /// Read a plan; errors name the file and the row.
     pub fn load(path: &Path) -> Result<ImportPlan> {
         let base = path.parent().unwrap_or(Path::new("."));
         let mut rd = csv::ReaderBuilder::new()
@@ -403,11 +415,15 @@ pub fn media_matches(file: &MediaFile) -> bool {
     sha256_file(path).is_ok_and(|(sha, _)| sha == file.sha256)
 }
 
+/// What importing one file did.
 #[derive(Clone, Debug, Serialize, PartialEq)]
 pub struct ImportOutcome {
+    /// The file.
     pub path: String,
+    /// Added, or already there.
     #[serde(flatten)]
     pub outcome: NewOutcome,
+    /// Its SHA-256.
     pub sha256: String,
 }
 
