@@ -15,13 +15,18 @@ use burn::tensor::{Device, Tensor, TensorData};
 /// `AdamConfig::with_weight_decay` does.
 #[derive(Clone, Debug)]
 pub struct FusedAdam {
+    /// First-moment decay.
     pub beta1: f32,
+    /// Second-moment decay.
     pub beta2: f32,
+    /// Added to the root of the second moment.
     pub eps: f32,
+    /// L2 weight decay.
     pub weight_decay: f32,
 }
 
 impl FusedAdam {
+    /// As burn's optimizer type.
     pub fn into_optimizer(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
     }

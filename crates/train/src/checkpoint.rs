@@ -22,11 +22,15 @@ use facereel_core::atomic;
 pub struct EpochReport {
     /// 1-based.
     pub epoch: usize,
+    /// The learning rate it ran at.
     pub lr: f64,
+    /// Mean training loss.
     pub train_loss: f64,
     /// Training items (eye crops for blink, face crops for special) per second.
     pub samples_per_s: f64,
+    /// Wall time of the epoch.
     pub seconds: f64,
+    /// Mean validation loss, with a validation split.
     pub val_loss: Option<f64>,
     /// Mean of the outputs' MAE over the validation frames.
     pub val_mae: Option<f64>,
@@ -55,14 +59,23 @@ pub fn read_record(path: &Path) -> Result<burn::store::ModuleRecord> {
 /// so far and the early-stopping count.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Progress {
+    /// Epochs finished.
     pub epochs_done: usize,
+    /// The last epoch's weights, in the checkpoint folder.
     pub model_file: String,
+    /// The optimizer's state after it.
     pub optim_file: String,
+    /// The best epoch's weights.
     pub best_file: Option<String>,
+    /// The best epoch (1-based), by validation loss.
     pub best_epoch: Option<usize>,
+    /// Its validation loss.
     pub best_loss: Option<f64>,
+    /// Epochs since the best one (for early stopping).
     pub bad_epochs: usize,
+    /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// Every finished epoch.
     pub history: Vec<EpochReport>,
 }
 
@@ -75,7 +88,9 @@ impl Progress {
 
 /// A trainer's `state.json`.
 pub trait RunState: Serialize + DeserializeOwned {
+    /// Where the run stands.
     fn progress(&self) -> &Progress;
+    /// The same, to update.
     fn progress_mut(&mut self) -> &mut Progress;
 }
 

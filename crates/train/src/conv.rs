@@ -36,7 +36,9 @@ use super::winograd;
 /// A square-kernel convolution without bias, as the ResNet uses them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ConvGeometry {
+    /// Stride, both axes.
     pub stride: usize,
+    /// Zero padding, every side.
     pub padding: usize,
 }
 
@@ -52,6 +54,7 @@ impl ConvGeometry {
     }
 }
 
+/// The training convolution, as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
 pub trait TrainConv: Backend {
     /// `x` `[n, cin, h, w]` convolved with `weight` `[cout, cin, k, k]`.

@@ -28,25 +28,36 @@ use facereel_eval::metrics::{self, FramePrediction};
 /// Every setting of a run. Defaults are §4.2's.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct TrainConfig {
+    /// What it trains.
     pub kind: ModelKind,
     /// Channels of the first stage; 64 is ResNet-18.
     pub width: usize,
+    /// Epochs at most.
     pub epochs: usize,
+    /// Frames per batch.
     pub batch: usize,
+    /// Learning rate at the start.
     pub lr: f64,
     /// The learning rate is halved every this many epochs (0: never).
     pub lr_halve_every: usize,
+    /// Adam's first-moment decay.
     pub beta1: f32,
+    /// Adam's second-moment decay.
     pub beta2: f32,
+    /// Adam's epsilon.
     pub eps: f32,
+    /// L2 weight decay.
     pub weight_decay: f32,
+    /// Seeds the initial weights, the batch order and the augmentation.
     pub seed: u64,
     /// Stop after this many epochs without a better validation loss (0: never).
     pub patience: usize,
+    /// Augment the training crops (`augment`).
     pub augment: bool,
 }
 
 impl TrainConfig {
+    /// The paper's settings (§4.2) for `kind`.
     pub fn paper(kind: ModelKind) -> TrainConfig {
         TrainConfig {
             kind,
@@ -65,6 +76,7 @@ impl TrainConfig {
         }
     }
 
+    /// The learning rate of epoch `epoch` (0-based).
     pub fn lr_at(&self, epoch: usize) -> f64 {
         lr_at(self.lr, self.lr_halve_every, epoch)
     }
@@ -119,30 +131,48 @@ impl RunState for State {
 
 /// Progress of a run, for a bar or a log.
 pub enum Event<'a> {
+    /// A checkpoint was found and the run goes on from it.
     Resumed {
+        /// Epochs it already held.
         epochs_done: usize,
     },
+    /// An epoch begins.
     EpochStart {
+        /// Its number (1-based).
         epoch: usize,
+        /// Its batches.
         batches: u64,
+        /// Its training items.
         items: u64,
     },
+    /// A batch is done.
     Batch {
+        /// Batches done in this epoch.
         done: u64,
+        /// The batch's loss.
         loss: f64,
     },
+    /// An epoch is done.
     EpochEnd(&'a EpochReport),
 }
 
 /// The result of [`fit`]: the best network, ready for export.
 pub struct Fitted {
+    /// The settings it ran with.
     pub config: TrainConfig,
+    /// The best epoch's network.
     pub net: ResNet18,
+    /// That epoch (1-based).
     pub best_epoch: usize,
+    /// Every epoch.
     pub history: Vec<EpochReport>,
+    /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// The epochs a checkpoint already held, when resumed.
     pub resumed_from: Option<usize>,
+    /// Training items (crops) per epoch.
     pub train_items: u64,
+    /// Validation frames.
     pub val_frames: u64,
 }
 

@@ -62,9 +62,11 @@ impl Fill<'_> {
         self.at += n;
         run
     }
+    /// Append `n` zeros.
     pub fn zeros(&mut self, n: usize) {
         self.take(n).fill(MaybeUninit::new(0.0));
     }
+    /// Append `src`.
     pub fn copy(&mut self, src: &[f32]) {
         self.take(src.len()).write_copy_of_slice(src);
     }

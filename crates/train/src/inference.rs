@@ -21,6 +21,8 @@ use super::net::{conv_output, Convolution, ResNet, ResNet18};
 /// A convolution of the exported network.
 // A network holds twenty of these, built once per export: their size is of
 // no account, and burn's Module derive does not see through a Box.
+/// A convolution of the export network: as trained, or as one matrix
+/// product where ONNX Runtime runs that faster.
 #[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
 pub enum InferenceConv {

@@ -2,6 +2,8 @@
 //! the landmarks-to-weights network (§3.4, [`l2w`]) with burn on the CPU, and
 //! exporting them to ONNX for ort. Behind the `train` cargo feature.
 
+#![warn(missing_docs)]
+
 pub mod adam;
 pub mod augment;
 pub mod checkpoint;

@@ -73,6 +73,7 @@ fn conv_forward(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 /// How a layer of the network convolves: given `[n, c, h, w]`, the next
 /// feature map.
 pub trait Convolution {
+    /// The layer's output for `x`.
     fn apply(&self, x: Tensor<4>) -> Tensor<4>;
 }
 
@@ -169,12 +170,16 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Co
         .init(device)
 }
 
+/// The 1x1 convolution and batch norm that match a block's shortcut to its
+/// output when the block changes size.
 #[derive(Module, Debug)]
 pub struct Downsample<C> {
     conv: C,
     bn: BatchNorm,
 }
 
+/// ResNet's basic block: two 3x3 convolutions with batch norm, and the
+/// shortcut added before the last activation.
 #[derive(Module, Debug)]
 pub struct BasicBlock<C> {
     conv1: C,
@@ -213,12 +218,16 @@ impl<C: Convolution> BasicBlock<C> {
 /// What the network is built for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct NetShape {
+    /// Input channels (1 for an eye, 3 for a face).
     pub channels: usize,
+    /// Outputs (2).
     pub outputs: usize,
     /// Channels of the first stage (64 = ResNet-18).
     pub width: usize,
 }
 
+/// ResNet-18 (paper §4.2) with a two-layer head, generic over how its
+/// convolutions run (`Conv2d` as trained, `InferenceConv` for export).
 #[derive(Module, Debug)]
 pub struct ResNet<C> {
     conv1: C,
@@ -234,6 +243,7 @@ pub struct ResNet<C> {
 pub type ResNet18 = ResNet<Conv2d>;
 
 impl ResNet18 {
+    /// A network of `shape` with fresh weights.
     pub fn new(shape: NetShape, device: &Device) -> ResNet18 {
         let w = shape.width.max(1);
         let stages = [w, 2 * w, 4 * w, 8 * w];
@@ -340,10 +350,12 @@ impl<C: Convolution> ResNet<C> {
 /// eye network serves both eyes, so the pair is folded into the batch.
 #[derive(Module, Debug)]
 pub struct BlinkPair<C = Conv2d> {
+    /// The one-eye network.
     pub eye: ResNet<C>,
 }
 
 impl<C: Convolution> BlinkPair<C> {
+    /// `[n, 2, 16, 40]` eye pairs in, `[n, 2]` (`blink_left`, `blink_right`) out.
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
         let [n, _, h, w] = x.dims();
         // Two steps, so that ONNX export can tell every dimension's origin

@@ -29,6 +29,8 @@ use super::flex::{dims4, filled, tensor, with_f32, Fill};
 
 // burn's extension macro takes no optional tensors, so the residual add is
 // a second operation.
+/// The training batch norm (fused with the residual add and the Leaky
+/// ReLU), as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
 pub trait TrainNorm: Backend {
     /// `act(gamma (x - mean) / sqrt(var + epsilon) + beta)` for `x`
@@ -242,8 +244,11 @@ where
 /// The output and batch statistics of the training batch norm, on burn
 /// tensors (flex or flex autodiff device).
 pub struct NormOutput {
+    /// The normalised (and activated) batch.
     pub output: Tensor<4>,
+    /// Per-channel batch mean.
     pub mean: Tensor<1>,
+    /// Per-channel biased batch variance.
     pub variance: Tensor<1>,
 }
 
@@ -346,12 +351,16 @@ fn gradients(
 /// A tensor `[n, c, h, w]` seen as `n * c` planes of `h * w` elements.
 #[derive(Clone, Copy, Debug)]
 pub struct Planes {
+    /// Images.
     pub n: usize,
+    /// Channels.
     pub c: usize,
+    /// Elements per plane.
     pub hw: usize,
 }
 
 impl Planes {
+    /// The planes of a `[n, c, h, w]` shape.
     pub fn of([n, c, h, w]: [usize; 4]) -> Planes {
         Planes { n, c, hw: h * w }
     }
@@ -464,8 +473,11 @@ fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64,
 
 /// The forward pass on slices.
 pub struct Forward {
+    /// The output.
     pub y: Vec<f32>,
+    /// Per-channel mean.
     pub mean: Vec<f32>,
+    /// Per-channel biased variance.
     pub var: Vec<f32>,
 }
 
@@ -513,20 +525,31 @@ pub fn norm_forward(
 
 /// What the backward pass reads from the forward pass.
 pub struct Saved<'a> {
+    /// The input.
     pub x: &'a [f32],
+    /// The output.
     pub y: &'a [f32],
+    /// The scale.
     pub gamma: &'a [f32],
+    /// The batch mean.
     pub mean: &'a [f32],
+    /// The batch variance.
     pub var: &'a [f32],
+    /// Added to the variance.
     pub epsilon: f32,
+    /// The Leaky ReLU's slope (1: linear).
     pub slope: f32,
 }
 
 /// The gradients of the input, gamma, beta and the residual.
 pub struct Gradient {
+    /// Of the input, when wanted.
     pub dx: Option<Vec<f32>>,
+    /// Of the scale.
     pub dgamma: Vec<f32>,
+    /// Of the shift.
     pub dbeta: Vec<f32>,
+    /// Of the residual, when there was one.
     pub dresidual: Option<Vec<f32>>,
 }
 

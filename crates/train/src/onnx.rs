@@ -20,7 +20,9 @@ use facereel_models::onnx_meta;
 
 /// The network of one model kind, as exported.
 pub enum Exportable<'a> {
+    /// The blink model: one eye network, both eyes.
     Blink(&'a BlinkPair),
+    /// The puff/sneer model.
     Special(&'a ResNet18),
 }
 

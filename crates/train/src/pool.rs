@@ -28,8 +28,11 @@ use super::flex::{dims4, tensor, with_f32};
 /// an input padded by `padding` on every side (padding never wins).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PoolGeometry {
+    /// Window side.
     pub kernel: usize,
+    /// Window step.
     pub stride: usize,
+    /// Padding, every side.
     pub padding: usize,
 }
 
@@ -46,6 +49,7 @@ impl PoolGeometry {
     }
 }
 
+/// The training max-pool, as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
 pub trait TrainPool: Backend {
     /// The max-pool of `x` `[n, c, h, w]`.

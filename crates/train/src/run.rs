@@ -18,23 +18,38 @@ use facereel_models::infer::{Classifier, KIND_KEY, TRAINED_ON_KEY};
 const PARITY_FRAMES: usize = 32;
 pub use crate::onnx::PARITY_TOLERANCE;
 
+/// What `facereel train blink|special` did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// The ONNX file written.
     pub model: PathBuf,
+    /// Its SHA-256.
     pub sha256: String,
+    /// What it classifies.
     pub kind: ModelKind,
+    /// The settings.
     pub config: TrainConfig,
+    /// Where the crops came from.
     pub dataset: Provenance,
+    /// Training items (crops) per epoch.
     pub train_items: u64,
+    /// Validation frames.
     pub val_frames: u64,
+    /// The epoch kept (1-based).
     pub best_epoch: usize,
+    /// Epochs run.
     pub epochs_run: usize,
+    /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// The epochs a checkpoint already held, when resumed.
     pub resumed_from: Option<usize>,
+    /// Every epoch.
     pub history: Vec<EpochReport>,
     /// Largest |burn - ort| over the parity frames.
     pub parity_max_abs_diff: f64,
+    /// Frames that parity was measured on.
     pub parity_frames: usize,
+    /// Wall time.
     pub seconds: f64,
 }
 

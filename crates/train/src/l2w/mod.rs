@@ -35,17 +35,29 @@ use facereel_models::onnx_meta;
 /// Every setting of a run. Optimiser defaults are §4.2's.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct L2wConfig {
+    /// Which ablation network.
     pub variant: Variant,
+    /// Its layer widths.
     pub dims: Dims,
+    /// Epochs at most.
     pub epochs: usize,
+    /// Samples per batch.
     pub batch: usize,
+    /// Learning rate at the start.
     pub lr: f64,
+    /// The learning rate is halved every this many epochs (0: never).
     pub lr_halve_every: usize,
+    /// Adam's first-moment decay.
     pub beta1: f32,
+    /// Adam's second-moment decay.
     pub beta2: f32,
+    /// Adam's epsilon.
     pub eps: f32,
+    /// L2 weight decay.
     pub weight_decay: f32,
+    /// Seeds the initial weights and the batch order.
     pub seed: u64,
+    /// Stop after this many epochs without a better validation loss (0: never).
     pub patience: usize,
     /// Train, validation, test shares of the data set, by sample index.
     pub ratios: [f64; 3],
@@ -64,6 +76,7 @@ pub const DEFAULT_LR: f64 = 1e-3;
 pub const DEFAULT_LR_HALVE_EVERY: usize = 6;
 
 impl L2wConfig {
+    /// The defaults for `variant`.
     pub fn new(variant: Variant) -> L2wConfig {
         L2wConfig {
             variant,
@@ -97,13 +110,18 @@ impl L2wConfig {
 
 /// A data set with the grouping resolved against its targets.
 pub struct Prepared<'a> {
+    /// The data set.
     pub set: &'a SynthSet,
+    /// The grouping table.
     pub grouping: &'a Grouping,
+    /// Each target's source, in the set's target order.
     pub sources: Vec<Source>,
+    /// Sample ranges of train, validation and test.
     pub splits: [Range<usize>; 3],
 }
 
 impl<'a> Prepared<'a> {
+    /// Resolve `grouping` against `set`'s targets and cut the splits by `ratios`.
     pub fn new(
         set: &'a SynthSet,
         grouping: &'a Grouping,
@@ -152,11 +170,17 @@ impl RunState for State {
     }
 }
 
+/// The result of a run: the best network.
 pub struct Fitted {
+    /// The best epoch's network.
     pub net: L2wNet,
+    /// That epoch (1-based).
     pub best_epoch: usize,
+    /// Every epoch.
     pub history: Vec<EpochReport>,
+    /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// The epochs a checkpoint already held, when resumed.
     pub resumed_from: Option<usize>,
 }
 
@@ -210,9 +234,11 @@ pub fn predict(net: &L2wNet, set: &SynthSet, idx: &[usize]) -> Vec<f32> {
 /// Errors of predicted weights against a set's weights.
 #[derive(Clone, Copy, Debug, Serialize, Deserialize, PartialEq)]
 pub struct WeightErrors {
+    /// Samples compared.
     pub samples: usize,
     /// Mean over samples and targets of the squared error.
     pub mse: f64,
+    /// Mean over samples and targets of the absolute error.
     pub mae: f64,
     /// §4.2's loss on these samples.
     pub loss: f64,
@@ -220,6 +246,7 @@ pub struct WeightErrors {
     pub worst_rms: f64,
 }
 
+/// The errors of `pred` (samples `idx` of `set`, in order, every target) against the set's weights.
 pub fn weight_errors(set: &SynthSet, idx: &[usize], pred: &[f32]) -> WeightErrors {
     let t = set.targets.len();
     let (mut se, mut ae, mut se_a, mut n_a, mut worst) = (0f64, 0f64, 0f64, 0u64, 0f64);
@@ -416,28 +443,48 @@ pub fn export(net: &L2wNet, props: &[(String, String)]) -> Result<Vec<u8>> {
 const PARITY_SAMPLES: usize = 64;
 pub use crate::onnx::PARITY_TOLERANCE;
 
+/// What `facereel train l2w` did.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// The ONNX file written.
     pub model: PathBuf,
+    /// Its SHA-256.
     pub sha256: String,
+    /// Its size.
     pub bytes: u64,
+    /// The network's parameters.
     pub parameters: usize,
+    /// The settings.
     pub config: L2wConfig,
+    /// The synthetic data set's folder.
     pub dataset: PathBuf,
+    /// Its hash.
     pub dataset_hash: String,
+    /// The character's name.
     pub character: String,
+    /// The character's hash.
     pub character_hash: String,
+    /// The grouping table's hash.
     pub grouping_hash: String,
+    /// Sample ranges of train, validation and test.
     pub splits: [[usize; 2]; 3],
+    /// The epoch kept (1-based).
     pub best_epoch: usize,
+    /// Epochs run.
     pub epochs_run: usize,
+    /// Whether early stopping ended the run.
     pub stopped_early: bool,
+    /// The epochs a checkpoint already held, when resumed.
     pub resumed_from: Option<usize>,
+    /// Every epoch.
     pub history: Vec<EpochReport>,
     /// Held-out (test split) weight errors of the best epoch, through burn.
     pub test: Option<WeightErrors>,
+    /// Largest difference between the ONNX model through ort and burn.
     pub parity_max_abs_diff: f64,
+    /// Samples that parity was measured on.
     pub parity_samples: usize,
+    /// Wall time.
     pub seconds: f64,
 }
 

@@ -234,6 +234,8 @@ impl Mlp {
     }
 }
 
+/// A group's layer: its regions' features, concatenated, through one
+/// fully connected layer.
 #[derive(Module, Debug)]
 pub struct GroupMlp {
     fc: Linear,
@@ -241,6 +243,7 @@ pub struct GroupMlp {
     regions: Vec<usize>,
 }
 
+/// The landmarks-to-weights network of one variant (paper Fig. 3).
 #[derive(Module, Debug)]
 pub struct L2wNet {
     /// `[1, 136]`, constant: the template's points, flat.
@@ -354,6 +357,7 @@ impl L2wNet {
         }
     }
 
+    /// How many weights it outputs.
     pub fn targets(&self) -> usize {
         self.targets
     }
