@@ -94,7 +94,12 @@ fn real_footage_blink_weights_follow_closed_and_open_eyes() {
 
     let o = env.run(&["retarget", "2", "--format", "fbx"]);
     assert!(!o.status.success());
-    assert!(String::from_utf8_lossy(&o.stderr).contains("jsonl, csv or livelink"));
+    // clap names the values it takes.
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("[possible values: jsonl, csv, livelink]"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
 
     // Without calibration (the prior's centroids only) the eyes still read right.
     let off = ["--calibration", "off"];

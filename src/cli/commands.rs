@@ -39,8 +39,7 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
                 solver: crate::l2w::solver::Solver::parse(&solver)?,
                 neutral: crate::l2w::solver::Neutral::parse(&neutral)?,
             };
-            let mode = crate::tui::ImageMode::parse(&images)?;
-            return crate::tui::run(&db, mode, models, character.as_deref());
+            return crate::tui::run(&db, images, models, character.as_deref());
         }
         Command::Init { labels, min_takes } => {
             let set = match labels {
@@ -277,17 +276,17 @@ pub fn dispatch(cli: Cli) -> Result<i32> {
             neutral,
             json,
         } => {
-            use super::retarget_cmd::{CalibrationScope, Format, Options};
+            use super::retarget_cmd::Options;
             let opts = stage_options(&stage);
             return super::retarget_cmd::retarget_cmd(
                 &db,
                 &targets,
                 Options {
-                    format: Format::parse(&format)?,
+                    format,
                     out,
                     ema,
                     landmarks,
-                    calibration: CalibrationScope::parse(&calibration)?,
+                    calibration,
                     analyzers: Box::new(move || FaceStage::per_worker(workers, opts)),
                     blink_model,
                     special_model,

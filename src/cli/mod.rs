@@ -130,8 +130,8 @@ pub enum Command {
         #[arg(required = true)]
         targets: Vec<String>,
         /// jsonl, csv or livelink (Live Link Face's CSV take layout).
-        #[arg(long, default_value = "jsonl")]
-        format: String,
+        #[arg(long, value_enum, default_value_t = retarget_cmd::Format::Jsonl)]
+        format: retarget_cmd::Format,
         /// Write to this file instead of standard output (with a progress bar).
         #[arg(long)]
         out: Option<PathBuf>,
@@ -141,8 +141,8 @@ pub enum Command {
         /// Eye calibration (the lids' K-means, the gaze's primary position and
         /// range): clip (start over for each target), actor (clips of one
         /// actor, in the order given, share it) or off (the priors only).
-        #[arg(long, default_value = "clip", value_parser = ["clip", "actor", "off"])]
-        calibration: String,
+        #[arg(long, value_enum, default_value_t = retarget_cmd::CalibrationScope::Clip)]
+        calibration: retarget_cmd::CalibrationScope,
         /// Add the face box, the 68 points and the iris centres per frame, in image pixels.
         #[arg(long)]
         landmarks: bool,
@@ -287,8 +287,8 @@ pub enum Command {
     Tui {
         /// How frames are drawn: auto (kitty or sixel where the terminal has
         /// them, else half blocks) or halfblocks (any terminal, any SSH).
-        #[arg(long, env = "FACEREEL_IMAGES", default_value = "auto")]
-        images: String,
+        #[arg(long, env = "FACEREEL_IMAGES", value_enum, default_value_t = crate::tui::ImageMode::Auto)]
+        images: crate::tui::ImageMode,
         /// The player's blink weights from this blink model (as `retarget --blink-model`).
         #[arg(long)]
         blink_model: Option<PathBuf>,

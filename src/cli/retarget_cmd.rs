@@ -21,26 +21,20 @@ use serde::Serialize;
 /// Face rows read per query: a clip streams through in pages.
 const PAGE: u32 = 1000;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+/// `--format`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum Format {
+    /// One JSON object per frame.
     Jsonl,
+    /// One row per frame.
     Csv,
+    /// Live Link Face's CSV take layout.
+    #[value(name = "livelink")]
     LiveLink,
 }
 
-impl Format {
-    pub fn parse(s: &str) -> Result<Format> {
-        match s {
-            "jsonl" => Ok(Format::Jsonl),
-            "csv" => Ok(Format::Csv),
-            "livelink" => Ok(Format::LiveLink),
-            _ => bail!("unknown --format {s:?}: use jsonl, csv or livelink"),
-        }
-    }
-}
-
 /// Whose frames the eyelid calibration learns from before it starts over.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum CalibrationScope {
     /// Each clip or video starts from the prior.
     Clip,
@@ -48,17 +42,6 @@ pub enum CalibrationScope {
     Actor,
     /// No calibration: the prior's centroids throughout.
     Off,
-}
-
-impl CalibrationScope {
-    pub fn parse(s: &str) -> Result<CalibrationScope> {
-        match s {
-            "clip" => Ok(CalibrationScope::Clip),
-            "actor" => Ok(CalibrationScope::Actor),
-            "off" => Ok(CalibrationScope::Off),
-            _ => bail!("unknown --calibration {s:?}: use clip, actor or off"),
-        }
-    }
 }
 
 pub struct Options {

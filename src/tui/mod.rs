@@ -33,22 +33,12 @@ pub use worker::TrackModels;
 use worker::{Reply, Request};
 
 /// How pictures reach the terminal.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum ImageMode {
     /// Ask the terminal: kitty or sixel where it has them, half blocks otherwise.
     Auto,
     /// Unicode half blocks: two pixels per cell, works over any SSH session.
     Halfblocks,
-}
-
-impl ImageMode {
-    pub fn parse(s: &str) -> Result<ImageMode> {
-        match s {
-            "auto" => Ok(ImageMode::Auto),
-            "halfblocks" => Ok(ImageMode::Halfblocks),
-            _ => bail!("--images {s:?}: use auto or halfblocks"),
-        }
-    }
 }
 
 /// Where the Models view looks for model files.
