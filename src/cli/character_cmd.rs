@@ -157,7 +157,7 @@ pub fn run(cmd: CharacterCmd) -> Result<i32> {
             };
             let s = summary(&c);
             if json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
+                super::table::print_json(&s)?;
             } else {
                 print_summary(&s, true);
             }
@@ -209,7 +209,7 @@ pub fn run(cmd: CharacterCmd) -> Result<i32> {
             crate::atomic::write(&out, c.to_pretty_json().as_bytes())?;
             let s = summary(&c);
             if json {
-                println!("{}", serde_json::to_string_pretty(&s)?);
+                super::table::print_json(&s)?;
             } else {
                 println!("wrote {}", out.display());
                 print_summary(&s, false);

@@ -239,7 +239,7 @@ pub fn run(
         format!("stored as eval run {id} in {}", db.display())
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        super::table::print_json(&report)?;
         return Ok(0);
     }
     println!(

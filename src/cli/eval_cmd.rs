@@ -200,7 +200,7 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
             dataset: &set.provenance,
             metrics: &m,
         };
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        super::table::print_json(&r)?;
         return Ok(0);
     }
     println!(

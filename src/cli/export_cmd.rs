@@ -64,7 +64,7 @@ pub fn run(db: &Path, a: ExportArgs) -> Result<i32> {
     progress.finish();
     let outcome = outcome?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&outcome)?);
+        super::table::print_json(&outcome)?;
         return Ok(0);
     }
     for (kind, per) in &outcome.samples {

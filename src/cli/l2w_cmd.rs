@@ -287,7 +287,7 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
             summary,
             comparison,
         };
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        super::table::print_json(&r)?;
         return Ok(0);
     }
     print!("{}", comparison_table(&comparison));
@@ -398,7 +398,7 @@ pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
         &mut epoch_events("samples", config.epochs, l2w_epoch_line),
     )?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&s)?);
+        super::table::print_json(&s)?;
         return Ok(0);
     }
     println!(
@@ -663,7 +663,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
         });
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        super::table::print_json(&rows)?;
         return Ok(0);
     }
     let mut t = Table::new(&[

@@ -158,7 +158,7 @@ pub fn run(db: &Path, cmd: ModelsCmd) -> Result<i32> {
             }
             let bad = rows.iter().filter(|r| !r.info.ok).count();
             if json {
-                println!("{}", serde_json::to_string_pretty(&rows)?);
+                super::table::print_json(&rows)?;
             } else if rows.is_empty() {
                 println!(
                     "no models in {} (train one: facereel train blink)",

@@ -35,7 +35,7 @@ pub fn show_cmd(
         let face = face.ok_or_else(|| {
             anyhow!("clip {clip} frame {idx} has no face record: run `facereel faces {clip}`")
         })?;
-        println!("{}", serde_json::to_string_pretty(&face)?);
+        super::table::print_json(&face)?;
         return Ok(0);
     }
     let frame = frame_image(&cat, clip, idx)?;

@@ -392,7 +392,7 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
     progress.finish();
     let outcome = outcome?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&outcome)?);
+        super::table::print_json(&outcome)?;
     } else {
         // Measured expressions can have many targets on: only the counts
         // that occur are listed.

@@ -205,7 +205,7 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
         &mut epoch_events("crops", config.epochs, line),
     )?;
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        super::table::print_json(&summary)?;
         return Ok(0);
     }
     let mut t = Table::new(&[
