@@ -79,6 +79,59 @@ pub fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
         .with_context(|| format!("cannot rename {} to {}", tmp.display(), out.display()))
 }
 
+/// Write a folder whole: `fill` writes into a fresh temporary folder beside
+/// `out`, which then takes `out`'s place ([`replace_dir`]). On any failure
+/// the temporary folder is removed and `out` keeps what it held. Temporary
+/// folders left beside `out` by runs that were killed are removed first.
+pub fn write_dir<T>(out: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result<T> {
+    remove_dead_temps(out);
+    let tmp = beside(out, "tmp");
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp)
+            .with_context(|| format!("cannot clear the stale {}", tmp.display()))?;
+    }
+    std::fs::create_dir(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+    let done = fill(&tmp).and_then(|v| replace_dir(&tmp, out).map(|()| v));
+    if done.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    done
+}
+
+/// Remove the `.NAME.tmp-PID` folders beside `path` whose process is gone
+/// (a run killed with `kill -9`). Best effort: one that cannot be removed
+/// only costs space.
+fn remove_dead_temps(path: &Path) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let (Some(parent), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let parent = if parent.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        parent
+    };
+    let prefix = format!(".{}.tmp-", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(parent) else {
+        return;
+    };
+    for e in entries.flatten() {
+        let file = e.file_name();
+        let Some(pid) = file
+            .to_str()
+            .and_then(|f| f.strip_prefix(&prefix))
+            .and_then(|p| p.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -143,6 +196,31 @@ mod tests {
             );
             assert_eq!(names(d.path()), ["set"], "{prepare}");
         }
+    }
+
+    #[test]
+    fn write_dir_fills_a_fresh_folder_and_cleans_up_after_a_failure() {
+        let d = tempfile::tempdir().unwrap();
+        let out = d.path().join("set");
+        // A dead run's leftover (no process has pid u32::MAX - 1).
+        let dead = d.path().join(format!(".set.tmp-{}", u32::MAX - 1));
+        std::fs::create_dir(&dead).unwrap();
+        let n = write_dir(&out, |tmp| {
+            std::fs::write(tmp.join("a"), b"1")?;
+            Ok(7)
+        })
+        .unwrap();
+        assert_eq!(n, 7);
+        assert_eq!(std::fs::read(out.join("a")).unwrap(), b"1");
+        assert_eq!(names(d.path()), ["set"]);
+        let e = write_dir(&out, |tmp| -> Result<()> {
+            std::fs::write(tmp.join("b"), b"2")?;
+            anyhow::bail!("stopped half-way")
+        })
+        .unwrap_err();
+        assert!(e.to_string().contains("half-way"), "{e}");
+        assert_eq!(names(d.path()), ["set"]);
+        assert_eq!(names(&out), ["a"]);
     }
 
     #[test]

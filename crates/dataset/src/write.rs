@@ -98,11 +98,8 @@ pub fn write(
     force: bool,
     on_file: &mut dyn FnMut(u64),
 ) -> Result<Outcome> {
-    let name = out
-        .file_name()
-        .ok_or_else(|| anyhow!("--out {}: name a folder", out.display()))?
-        .to_string_lossy()
-        .into_owned();
+    out.file_name()
+        .ok_or_else(|| anyhow!("--out {}: name a folder", out.display()))?;
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
@@ -133,27 +130,9 @@ pub fn write(
             );
         }
     }
-    let pid = std::process::id();
-    remove_stale_temps(&parent, &name, pid);
-    let tmp = parent.join(format!(".{name}.tmp-{pid}"));
-    if tmp.exists() {
-        std::fs::remove_dir_all(&tmp)
-            .with_context(|| format!("cannot clear the stale {}", tmp.display()))?;
-    }
-    std::fs::create_dir(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    let result = write_all(cat, plan, &tmp, on_file);
-    let (files, samples) = match result {
-        Ok(v) => v,
-        Err(e) => {
-            // Leave nothing behind: the target was never touched.
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    if let Err(e) = facereel_core::atomic::replace_dir(&tmp, out) {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
+    // Nothing is left behind on failure: the target is never touched.
+    let (files, samples) =
+        facereel_core::atomic::write_dir(out, |tmp| write_all(cat, plan, tmp, on_file))?;
     Ok(Outcome {
         out: out.to_path_buf(),
         files,
@@ -167,33 +146,6 @@ pub fn write(
         skipped: plan.skipped.clone(),
         catalog_hash: plan.catalog_hash.clone(),
     })
-}
-
-/// Remove the temp folders of earlier exports to the same target whose
-/// process is gone (killed mid-export). Only where `/proc` tells live
-/// processes from dead ones; a live export's folder is never touched.
-fn remove_stale_temps(parent: &Path, name: &str, own: u32) {
-    if !Path::new("/proc/self").exists() {
-        return;
-    }
-    let prefix = format!(".{name}.tmp-");
-    let Ok(entries) = std::fs::read_dir(parent) else {
-        return;
-    };
-    for e in entries.flatten() {
-        let file = e.file_name();
-        let Some(pid) = file
-            .to_str()
-            .and_then(|f| f.strip_prefix(&prefix))
-            .and_then(|p| p.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        if pid != own && !Path::new("/proc").join(pid.to_string()).exists() {
-            // Best effort: a folder that cannot be removed only costs space.
-            let _ = std::fs::remove_dir_all(e.path());
-        }
-    }
 }
 
 #[derive(PartialEq, Clone, Copy)]

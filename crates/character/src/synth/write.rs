@@ -97,29 +97,6 @@ impl ArrayWriter {
     }
 }
 
-fn pid_alive(pid: u32) -> bool {
-    Path::new(&format!("/proc/{pid}")).exists()
-}
-
-/// Remove temp folders of runs that died (kill -9) for the same target.
-fn clean_dead_temps(parent: &Path, stem: &str) {
-    let Ok(rd) = std::fs::read_dir(parent) else {
-        return;
-    };
-    let prefix = format!(".{stem}.tmp-");
-    for e in rd.flatten() {
-        let name = e.file_name().to_string_lossy().into_owned();
-        if let Some(pid) = name
-            .strip_prefix(&prefix)
-            .and_then(|p| p.parse::<u32>().ok())
-        {
-            if pid != std::process::id() && !pid_alive(pid) {
-                let _ = std::fs::remove_dir_all(e.path());
-            }
-        }
-    }
-}
-
 /// Where the poses and the landmark noise of a set came from, in words,
 /// for its manifest.
 #[derive(Clone, Copy, Debug)]
@@ -157,9 +134,7 @@ pub fn write(
             out.display()
         );
     }
-    let name = out
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
+    out.file_name()
         .ok_or_else(|| anyhow::anyhow!("--out {} has no folder name", out.display()))?;
     let parent = match out.parent() {
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
@@ -168,22 +143,9 @@ pub fn write(
     if !parent.is_dir() {
         bail!("{} does not exist: create it first", parent.display());
     }
-    clean_dead_temps(&parent, &name);
-    let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&tmp);
-    std::fs::create_dir(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    let result = write_into(gen, &tmp, count, seed, from, progress);
-    let (files, active_counts) = match result {
-        Ok(v) => v,
-        Err(e) => {
-            let _ = std::fs::remove_dir_all(&tmp);
-            return Err(e);
-        }
-    };
-    if let Err(e) = facereel_core::atomic::replace_dir(&tmp, out) {
-        let _ = std::fs::remove_dir_all(&tmp);
-        return Err(e);
-    }
+    let (files, active_counts) = facereel_core::atomic::write_dir(out, |tmp| {
+        write_into(gen, tmp, count, seed, from, progress)
+    })?;
     Ok(Outcome {
         out: out.to_path_buf(),
         samples: count,
