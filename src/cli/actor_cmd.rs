@@ -1,10 +1,12 @@
-//! `facereel actor neutral`: show, set, fix or clear an actor's neutral face.
+//! `facereel actor`: add and list actors; show, set, fix or clear an
+//! actor's neutral face.
 
 use anyhow::{bail, Result};
+use clap::{Args, Subcommand};
 use serde::Serialize;
 use std::path::Path;
 
-use super::table::print_json;
+use super::table::{print_json, Table};
 use crate::catalog::{Catalog, NeutralMethod, NewNeutral};
 use crate::character::fit::{mean_sq, median_shape, Fitter};
 use crate::character::Character;
@@ -12,14 +14,67 @@ use crate::face::align::Template;
 use crate::face::TemplatePoint;
 use crate::l2w::solver::{catalog_neutral, estimated_neutral, usable_faces};
 
-/// What `actor neutral` is asked to do.
+/// `facereel actor`.
+#[derive(Subcommand, Debug)]
+pub enum ActorCmd {
+    Add {
+        name: String,
+        #[arg(long, default_value = "")]
+        notes: String,
+    },
+    List {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Show or set the actor's neutral face, the rest their expressions are
+    /// measured from (default: an estimate over their takes).
+    Neutral(NeutralArgs),
+}
+
+/// `facereel actor neutral`.
+#[derive(Args, Debug)]
 pub struct NeutralArgs {
-    pub actor: String,
-    pub clip: Option<i64>,
-    pub frame: Option<u32>,
-    pub estimate: bool,
-    pub clear: bool,
-    pub json: bool,
+    actor: String,
+    /// A take recorded at rest: the median of its usable faces (or, with
+    /// --frame, that one frame).
+    #[arg(long)]
+    clip: Option<i64>,
+    /// One frame of --clip.
+    #[arg(long, requires = "clip")]
+    frame: Option<u32>,
+    /// Store the estimate over the actor's takes as it is now, so new
+    /// takes do not move it.
+    #[arg(long, conflicts_with_all = ["clip", "clear"])]
+    estimate: bool,
+    /// Forget the stored neutral; the estimate is used again.
+    #[arg(long, conflicts_with = "clip")]
+    clear: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+/// Add or list actors, or see to one's neutral.
+pub fn run(db: &Path, cmd: ActorCmd) -> Result<i32> {
+    match cmd {
+        ActorCmd::Add { name, notes } => {
+            let id = Catalog::open(db)?.add_actor(&name, &notes)?;
+            println!("actor {name} added (id {id})");
+        }
+        ActorCmd::List { json } => {
+            let actors = Catalog::open_read(db)?.actors()?;
+            if json {
+                print_json(&actors)?;
+                return Ok(0);
+            }
+            let mut t = Table::new(&["id", "actor", "clips", "notes"]);
+            for a in actors {
+                t.row(vec![a.id.to_string(), a.name, a.clips.to_string(), a.notes]);
+            }
+            print!("{}", t.render());
+        }
+        ActorCmd::Neutral(a) => neutral(db, a)?,
+    }
+    Ok(0)
 }
 
 impl NeutralArgs {
@@ -55,7 +110,7 @@ fn aligned_to(points: &[TemplatePoint], to: &[TemplatePoint]) -> Result<Vec<Temp
     Ok(pts.iter().map(|p| s.apply(*p)).collect())
 }
 
-pub fn run(db: &Path, a: NeutralArgs) -> Result<()> {
+fn neutral(db: &Path, a: NeutralArgs) -> Result<()> {
     let cat = if a.writes() {
         Catalog::open(db)?
     } else {

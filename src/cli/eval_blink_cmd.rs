@@ -9,8 +9,8 @@ use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
 use super::retarget_cmd::{each_frame, resolve, Source};
+use super::stage::StageArgs;
 use super::table::Table;
-use super::StageArgs;
 use crate::catalog::{Catalog, NewEvalRun, StoredPrediction};
 use crate::eval::blink::{corner_error, read_truth, score, BlinkScore, Truth};
 use crate::face::record::FaceRecord;
@@ -39,8 +39,8 @@ pub struct EvalBlinkArgs {
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f32,
     /// clip (learn the calibration from the video) or off (the priors only).
-    #[arg(long, default_value = "clip", value_parser = ["clip", "off"])]
-    pub calibration: String,
+    #[arg(long, value_enum, default_value_t = BlinkCalibration::Clip)]
+    pub calibration: BlinkCalibration,
     /// Face-stage worker threads for a video file (default: one per core).
     #[arg(long)]
     pub workers: Option<usize>,
@@ -51,6 +51,15 @@ pub struct EvalBlinkArgs {
     pub no_store: bool,
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--calibration`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum BlinkCalibration {
+    /// Learn the eyelid calibration from the video.
+    Clip,
+    /// The priors only.
+    Off,
 }
 
 #[derive(Serialize)]
@@ -105,11 +114,8 @@ fn remap(truth: &Truth, fps: f64) -> Truth {
     t
 }
 
-pub fn run(
-    db: &Path,
-    args: EvalBlinkArgs,
-    stage: crate::face::pipeline::StageOptions,
-) -> Result<i32> {
+pub fn run(db: &Path, args: EvalBlinkArgs) -> Result<i32> {
+    let stage = args.stage.options();
     if args.threshold.is_nan() || args.threshold <= 0.0 || args.threshold > 1.0 {
         bail!("--threshold must be in (0, 1], got {}", args.threshold);
     }
@@ -136,7 +142,7 @@ pub fn run(
     let mut models = Classifiers::load(args.blink_model.as_deref(), None)?;
     let cfg = RetargetConfig {
         ema_alpha: 1.0,
-        calibrate: args.calibration != "off",
+        calibrate: args.calibration == BlinkCalibration::Clip,
         ..Default::default()
     };
     let mut rt = Retargeter::new(cfg, ReasonableArray::default_array()?);

@@ -10,8 +10,10 @@ use super::progress::Progress;
 use super::table::Table;
 use crate::catalog::Catalog;
 use crate::dataset::kind::ModelKind;
-use crate::dataset::memory::{self, split_index, Provenance, Selection};
-use crate::dataset::{self, Options, SplitBy};
+use crate::dataset::memory::{self, Provenance, Selection};
+use crate::dataset::split::Split;
+use crate::dataset::{self, SplitBy};
+use crate::eval::split::{trained_split, SplitOverrides};
 use crate::eval::{self, metrics::Metrics};
 use crate::models::infer::{self, Classifier};
 
@@ -21,11 +23,11 @@ pub struct EvalArgs {
     #[arg(long)]
     pub model: PathBuf,
     /// blink or special, for a model whose metadata does not say.
-    #[arg(long)]
-    pub kind: Option<String>,
+    #[arg(long, value_enum)]
+    pub kind: Option<ModelKind>,
     /// train, validation or test.
-    #[arg(long, default_value = "test", conflicts_with = "clip")]
-    pub split: String,
+    #[arg(long, value_enum, default_value_t = Split::Test, conflicts_with = "clip")]
+    pub split: Split,
     /// Evaluate on every frame of this clip instead of a split.
     #[arg(long)]
     pub clip: Option<i64>,
@@ -36,8 +38,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0.5)]
     pub threshold: f64,
     /// Split rules (catalog only); default: those the model was trained with.
-    #[arg(long)]
-    pub split_by: Option<String>,
+    #[arg(long, value_enum)]
+    pub split_by: Option<SplitBy>,
     #[arg(long)]
     pub ratios: Option<String>,
     #[arg(long)]
@@ -70,23 +72,16 @@ fn fmt(v: Option<f64>) -> String {
     v.map_or("-".to_string(), |v| format!("{v:.3}"))
 }
 
-/// The split rules the model was trained with, from its metadata.
-fn model_split(meta: &std::collections::BTreeMap<String, String>) -> Option<serde_json::Value> {
-    meta.get("facereel.split")
-        .and_then(|s| serde_json::from_str(s).ok())
-}
-
 pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
     if !(0.0..=1.0).contains(&a.threshold) {
         bail!("--threshold must be in [0, 1], got {}", a.threshold);
     }
-    let kind = a.kind.as_deref().map(ModelKind::parse).transpose()?;
     let threads = a.threads.unwrap_or_else(|| {
         std::thread::available_parallelism()
             .map(|n| n.get())
             .unwrap_or(1)
     });
-    let mut model = Classifier::load(&a.model, kind, threads)?;
+    let mut model = Classifier::load(&a.model, a.kind, threads)?;
     let kind = model.kind;
     let meta = infer::metadata(&infer::open_session(&a.model, 1)?)?;
     let sha = crate::hash::sha256_file(&a.model)?.0;
@@ -100,10 +95,10 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
         ),
         None => (
             Selection {
-                splits: vec![split_index(&a.split)?],
+                splits: vec![a.split.index()],
                 clip: None,
             },
-            a.split.clone(),
+            a.split.name().to_string(),
         ),
     };
     let cat = if a.no_store && a.from_export.is_some() {
@@ -125,40 +120,12 @@ pub fn run(db: &Path, a: EvalArgs) -> Result<i32> {
     let set = match (&a.from_export, &cat) {
         (Some(dir), _) => memory::from_export(dir, kind, &sel)?,
         (None, Some(cat)) => {
-            let trained = model_split(&meta);
-            let split_by = match &a.split_by {
-                Some(s) => SplitBy::parse(s)?,
-                None => match trained.as_ref().and_then(|t| t["split_by"].as_str()) {
-                    Some(s) => SplitBy::parse(s)?,
-                    None => SplitBy::Actor,
-                },
+            let overrides = SplitOverrides {
+                split_by: a.split_by,
+                ratios: a.ratios.as_deref().map(dataset::parse_ratios).transpose()?,
+                seed: a.split_seed,
             };
-            let ratios = match &a.ratios {
-                Some(r) => dataset::parse_ratios(r)?,
-                None => match trained.as_ref().and_then(|t| t["ratios"].as_array()) {
-                    Some(r) if r.len() == 3 => {
-                        let v: Vec<f64> = r.iter().filter_map(|x| x.as_f64()).collect();
-                        dataset::parse_ratios(
-                            &v.iter()
-                                .map(|x| x.to_string())
-                                .collect::<Vec<_>>()
-                                .join(","),
-                        )?
-                    }
-                    _ => Options::default().ratios,
-                },
-            };
-            let seed = a
-                .split_seed
-                .or_else(|| trained.as_ref().and_then(|t| t["seed"].as_u64()))
-                .unwrap_or(0);
-            let options = Options {
-                kind: kind.export_kind(),
-                split_by,
-                ratios,
-                seed,
-                include_excluded: false,
-            };
+            let options = trained_split(&meta, kind, &overrides)?;
             eprintln!(
                 "reading the {kind} crops of split {split_name} from {}",
                 db.display()

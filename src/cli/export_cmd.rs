@@ -14,11 +14,11 @@ pub struct ExportArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Which crops: blink (16x40 eye crops), special (128x128 face crops) or all.
-    #[arg(long, default_value = "all")]
-    pub kind: String,
+    #[arg(long, value_enum, default_value_t = Kind::All)]
+    pub kind: Kind,
     /// Keep whole actors (or sessions) in one split.
-    #[arg(long, default_value = "actor")]
-    pub split_by: String,
+    #[arg(long, value_enum, default_value_t = SplitBy::Actor)]
+    pub split_by: SplitBy,
     /// train,validation,test shares of the actors (or sessions); 0 leaves a split out.
     #[arg(long, default_value = "0.7,0.15,0.15")]
     pub ratios: String,
@@ -37,8 +37,8 @@ pub struct ExportArgs {
 
 pub fn run(db: &Path, a: ExportArgs) -> Result<i32> {
     let options = Options {
-        kind: Kind::parse(&a.kind)?,
-        split_by: SplitBy::parse(&a.split_by)?,
+        kind: a.kind,
+        split_by: a.split_by,
         ratios: dataset::parse_ratios(&a.ratios)?,
         seed: a.seed,
         include_excluded: a.include_excluded,

@@ -1,6 +1,6 @@
-//! `facereel train l2w`, `facereel eval-retarget` and `facereel l2w-ablation`:
-//! the landmarks-to-weights network's training, its landmark-similarity
-//! evaluation on a catalog's footage, and the paper's ablation (Table 2).
+//! `facereel eval-retarget` and `facereel l2w-ablation`: the
+//! landmarks-to-weights network's landmark-similarity evaluation on a
+//! catalog's footage, and the paper's ablation (Table 2).
 
 use anyhow::{bail, Result};
 use clap::Args;
@@ -36,8 +36,8 @@ pub struct EvalRetargetArgs {
     /// What the weights are relative to: each actor's neutral (the one
     /// stored with `facereel actor neutral`, else estimated from their
     /// frames), one learnt along each clip (online), or none.
-    #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
-    pub neutral: String,
+    #[arg(long, value_enum, default_value_t = Neutral::Actor)]
+    pub neutral: Neutral,
     /// Do not store the run in the catalog.
     #[arg(long)]
     pub no_store: bool,
@@ -66,8 +66,8 @@ pub struct AblationArgs {
     pub retrain: bool,
     /// What the networks' inputs are relative to on the real footage (as
     /// `eval-retarget --neutral`).
-    #[arg(long, default_value = "actor", value_parser = ["actor", "online", "off"])]
-    pub neutral: String,
+    #[arg(long, value_enum, default_value_t = Neutral::Actor)]
+    pub neutral: Neutral,
     #[arg(long)]
     pub json: bool,
 }
@@ -198,7 +198,7 @@ pub fn comparison_table(c: &Comparison) -> String {
 pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
     // The model first: a wrong file is refused before any footage is read.
     Landmarks2Weights::load(&a.l2w_model)?;
-    let neutral = Neutral::parse(&a.neutral)?;
+    let neutral = a.neutral;
     let cat = if a.no_store {
         Catalog::open_read(db)?
     } else {
@@ -307,7 +307,7 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
             .overall
             .share_expression
             .map_or("-".into(), |x| format!("{:.0}%", 100.0 * x)),
-        a.neutral,
+        a.neutral.name(),
         run_id.map_or(String::new(), |id| format!(
             "; stored as evaluation run {id}"
         ))
@@ -318,113 +318,6 @@ pub fn eval_retarget(db: &Path, a: EvalRetargetArgs) -> Result<i32> {
 #[cfg(not(feature = "train"))]
 pub fn ablation(_db: &Path, _a: AblationArgs) -> Result<i32> {
     bail!("this facereel was built without training (cargo feature `train`): build it with `cargo build --release`")
-}
-
-/// One line per finished epoch of an l2w run.
-#[cfg(feature = "train")]
-fn l2w_epoch_line(r: &crate::train::fit::EpochReport) -> String {
-    format!(
-        "lr {:.2e}, train loss {:.5}, validation loss {}, weight MAE {}, {:.0} samples/s, {:.1} s",
-        r.lr,
-        r.train_loss,
-        r.val_loss.map_or("-".into(), |v| format!("{v:.5}")),
-        r.val_mae.map_or("-".into(), |v| format!("{v:.4}")),
-        r.samples_per_s,
-        r.seconds
-    )
-}
-
-#[cfg(feature = "train")]
-pub fn train(a: super::train_cmd::TrainArgs) -> Result<i32> {
-    use crate::l2w::data::SynthSet;
-    use crate::l2w::grouping::Grouping;
-    use crate::l2w::Variant;
-    use crate::train::fit::default_checkpoint_dir;
-    use crate::train::l2w::{train_l2w, L2wConfig, Prepared, DEFAULT_LR, DEFAULT_LR_HALVE_EVERY};
-    use anyhow::Context;
-
-    let Some(data) = &a.data else {
-        bail!("train l2w needs --data DIR, a synthetic data set (`facereel synth --out DIR`)");
-    };
-    let variant = Variant::parse(&a.variant)?;
-    let out = a.out.clone().unwrap_or_else(|| match variant {
-        Variant::Full => PathBuf::from("models/l2w-default.onnx"),
-        v => PathBuf::from(format!("models/l2w-{v}.onnx")),
-    });
-    let ckpt = a
-        .checkpoint_dir
-        .clone()
-        .unwrap_or_else(|| default_checkpoint_dir(&out));
-    if a.restart && ckpt.exists() {
-        std::fs::remove_dir_all(&ckpt)
-            .with_context(|| format!("cannot remove {}", ckpt.display()))?;
-    }
-    let set = SynthSet::load(data)?;
-    let grouping = match &a.grouping {
-        Some(p) => Grouping::load(p)?,
-        None => Grouping::default_grouping()?,
-    };
-    let config = L2wConfig {
-        variant,
-        epochs: a.epochs,
-        batch: a.batch,
-        lr: a.lr.unwrap_or(DEFAULT_LR),
-        lr_halve_every: a.lr_halve_every.unwrap_or(DEFAULT_LR_HALVE_EVERY),
-        beta1: a.beta1,
-        beta2: a.beta2,
-        eps: a.eps,
-        weight_decay: a.weight_decay,
-        seed: a.seed,
-        patience: a.patience,
-        ratios: crate::dataset::parse_ratios(&a.ratios)?,
-        ..L2wConfig::new(variant)
-    };
-    let p = Prepared::new(&set, &grouping, config.ratios)?;
-    eprintln!(
-        "training a {} l2w network on {} train and {} validation samples of {} ({} targets); checkpoints in {}",
-        variant.title(),
-        p.splits[0].len(),
-        p.splits[1].len(),
-        data.display(),
-        set.targets.len(),
-        ckpt.display()
-    );
-    let s = train_l2w(
-        &p,
-        &config,
-        &out,
-        &ckpt,
-        a.resume,
-        &mut epoch_events("samples", config.epochs, l2w_epoch_line),
-    )?;
-    if a.json {
-        super::table::print_json(&s)?;
-        return Ok(0);
-    }
-    println!(
-        "wrote {} ({} l2w model, {} parameters, {} KB; best epoch {} of {}{}; sha256 {}); burn and ONNX Runtime agree within {:.1e} on {} held-out samples",
-        s.model.display(),
-        variant.title(),
-        s.parameters,
-        s.bytes / 1024,
-        s.best_epoch,
-        s.epochs_run,
-        if s.stopped_early { ", stopped early" } else { "" },
-        &s.sha256[..12],
-        s.parity_max_abs_diff,
-        s.parity_samples
-    );
-    if let Some(t) = &s.test {
-        println!(
-            "held-out test split ({} samples): weight MSE {:.5}, MAE {:.4}",
-            t.samples, t.mse, t.mae
-        );
-    }
-    println!(
-        "score it on real footage: facereel eval-retarget --all --l2w-model {}",
-        s.model.display()
-    );
-    Ok(0)
 }
 
 #[cfg(feature = "train")]
@@ -547,7 +440,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
     if character.hash() != set.character_hash {
         bail!("{} was made from another character than the default one; the ablation scores the default character", a.data.display());
     }
-    let neutral = Neutral::parse(&a.neutral)?;
+    let neutral = a.neutral;
     let (faces, stored) = if db.exists() {
         let cat = Catalog::open_read(db)?;
         let faces = eval::catalog_faces(&cat, &a.clips)?;
@@ -589,7 +482,7 @@ pub fn ablation(db: &Path, a: AblationArgs) -> Result<i32> {
                     &out,
                     &ckpt,
                     false,
-                    &mut epoch_events("samples", config.epochs, l2w_epoch_line),
+                    &mut epoch_events("samples", config.epochs, super::train_cmd::l2w_epoch_line),
                 )?
                 .parameters,
             )

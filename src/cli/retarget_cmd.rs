@@ -7,7 +7,9 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::progress::Progress;
+use super::stage::StageArgs;
 use crate::catalog::Catalog;
+use crate::face::pipeline::FaceStage;
 use crate::face::record::FaceRecord;
 use crate::face::Analyzer;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
@@ -44,6 +46,87 @@ pub enum CalibrationScope {
     Off,
 }
 
+/// `facereel retarget`.
+#[derive(clap::Args, Debug)]
+pub struct RetargetArgs {
+    /// Clip ids, or video files (run through the face stage at 30 fps).
+    #[arg(required = true)]
+    targets: Vec<String>,
+    /// jsonl, csv or livelink (Live Link Face's CSV take layout).
+    #[arg(long, value_enum, default_value_t = Format::Jsonl)]
+    format: Format,
+    /// Write to this file instead of standard output (with a progress bar).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// EMA smoothing factor in (0, 1]; 1 = none.
+    #[arg(long, default_value_t = 0.5)]
+    ema: f32,
+    /// Eye calibration (the lids' K-means, the gaze's primary position and
+    /// range): clip (start over for each target), actor (clips of one
+    /// actor, in the order given, share it) or off (the priors only).
+    #[arg(long, value_enum, default_value_t = CalibrationScope::Clip)]
+    calibration: CalibrationScope,
+    /// Add the face box, the 68 points and the iris centres per frame, in image pixels.
+    #[arg(long)]
+    landmarks: bool,
+    /// Face-stage worker threads for video files (default: one per core).
+    #[arg(long)]
+    workers: Option<usize>,
+    #[command(flatten)]
+    stage: StageArgs,
+    /// Blink weights from this blink model (`facereel train blink`), re-ranged
+    /// by the eyelid calibration and fused with the eyelid geometry (the
+    /// model's share falls where the two disagree on this clip).
+    #[arg(long)]
+    blink_model: Option<PathBuf>,
+    /// Puff and sneer (cheekPuff, noseSneerLeft/Right) from this
+    /// puff/sneer model (`facereel train special`).
+    #[arg(long)]
+    special_model: Option<PathBuf>,
+    /// Every other target from this landmarks-to-weights model (`facereel train l2w`).
+    #[arg(long)]
+    l2w_model: Option<PathBuf>,
+    /// network (the --l2w-model) or fit: the per-frame least-squares fit
+    /// of the character's targets, which needs no model.
+    #[arg(long, value_enum, default_value_t = Solver::Network)]
+    solver: Solver,
+    /// What the expression is relative to: the actor's neutral (from the
+    /// catalog; a video file learns one online), online (from the clip's
+    /// first seconds) or off.
+    #[arg(long, value_enum, default_value_t = Neutral::Actor)]
+    neutral: Neutral,
+    /// The closing per-target summary (closed frames, blinks, downward
+    /// looks, model/geometry disagreement) as JSON: on standard output
+    /// with --out, else on standard error.
+    #[arg(long)]
+    json: bool,
+}
+
+/// Retarget the targets the command line names.
+pub fn run(db: &Path, a: RetargetArgs) -> Result<i32> {
+    let stage = a.stage.options();
+    let workers = a.workers;
+    retarget_cmd(
+        db,
+        &a.targets,
+        Options {
+            format: a.format,
+            out: a.out,
+            ema: a.ema,
+            landmarks: a.landmarks,
+            calibration: a.calibration,
+            analyzers: Box::new(move || FaceStage::per_worker(workers, stage)),
+            blink_model: a.blink_model,
+            special_model: a.special_model,
+            l2w_model: a.l2w_model,
+            solver: a.solver,
+            neutral: a.neutral,
+            json: a.json,
+        },
+    )
+}
+
+/// What one `retarget` run is asked for, its targets aside.
 pub struct Options {
     pub format: Format,
     pub out: Option<PathBuf>,

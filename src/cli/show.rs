@@ -4,7 +4,7 @@
 
 use anyhow::{anyhow, Context, Result};
 use std::io::IsTerminal;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use crate::catalog::Catalog;
 use crate::face::{align::Template, draw};
@@ -21,14 +21,26 @@ fn parse_target(s: &str) -> Result<(i64, u32)> {
     Ok((clip, frame))
 }
 
-pub fn show_cmd(
-    db: &Path,
-    target: &str,
+/// `facereel show`.
+#[derive(clap::Args, Debug)]
+pub struct ShowArgs {
+    /// CLIP:FRAME, e.g. 3:120.
+    target: String,
+    /// Print the frame's face record as JSON instead.
+    #[arg(long)]
     json: bool,
-    png: Option<&Path>,
+    /// Also write the picture to this PNG file.
+    #[arg(long)]
+    png: Option<PathBuf>,
+    /// Width in terminal cells (default: the terminal's).
+    #[arg(long)]
     width: Option<u32>,
-) -> Result<i32> {
-    let (clip, idx) = parse_target(target)?;
+}
+
+/// Draw one frame with its face.
+pub fn run(db: &Path, a: ShowArgs) -> Result<i32> {
+    let (json, png, width) = (a.json, a.png.as_deref(), a.width);
+    let (clip, idx) = parse_target(&a.target)?;
     let cat = Catalog::open_read(db)?;
     let face = cat.faces(clip, idx, 1)?.into_iter().find(|f| f.idx == idx);
     if json {

@@ -26,8 +26,8 @@ pub struct SynthArgs {
     pub character: Option<PathBuf>,
     /// Head poses: auto (the catalog's face records if it has any, else the
     /// default), catalog (require them) or default.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "catalog", "default"])]
-    pub pose: String,
+    #[arg(long, value_enum, default_value_t = PoseFrom::Auto)]
+    pub pose: PoseFrom,
     /// Landmark noise: mean point error over the eye-corner distance (NME).
     /// Default: measured on the catalog's footage (the face stage's
     /// frame-to-frame jitter), else 0.01.
@@ -37,19 +37,54 @@ pub struct SynthArgs {
     /// differ, seen through the run-time neutral correction): auto (spreads
     /// measured on the catalog's actors if it has faces, else the default),
     /// catalog (require them), default, or off (the character's own face).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "catalog", "default", "off"])]
-    pub identities: String,
+    #[arg(long, value_enum, default_value_t = IdentitiesFrom::Auto)]
+    pub identities: IdentitiesFrom,
     /// Expressions: auto (mixed where the catalog has usable faces, else
     /// paper), paper (k <= 5 random targets, §3.3.2) or mixed (half of the
     /// samples take the per-frame fit's weights of one of the catalog's real
     /// faces, varied; the other half the paper's).
-    #[arg(long, default_value = "auto", value_parser = ["auto", "paper", "mixed"])]
-    pub expressions: String,
+    #[arg(long, value_enum, default_value_t = ExpressionsFrom::Auto)]
+    pub expressions: ExpressionsFrom,
     /// Replace a non-empty --out, once the new set is complete.
     #[arg(long)]
     pub force: bool,
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--pose`: where head poses come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum PoseFrom {
+    /// The catalog's face records if it has any, else the default.
+    Auto,
+    /// The catalog's face records, required.
+    Catalog,
+    /// The built-in spread.
+    Default,
+}
+
+/// `--identities`: where the synthetic identities come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum IdentitiesFrom {
+    /// Measured on the catalog's actors if it has faces, else the default.
+    Auto,
+    /// Measured on the catalog's actors, required.
+    Catalog,
+    /// The built-in spreads.
+    Default,
+    /// The character's own face only.
+    Off,
+}
+
+/// `--expressions`: how the samples' weights are drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExpressionsFrom {
+    /// Mixed where the catalog has usable faces, else paper.
+    Auto,
+    /// k <= 5 random targets (§3.3.2).
+    Paper,
+    /// Half from the per-frame fit of the catalog's real faces.
+    Mixed,
 }
 
 /// What synth takes from the catalog's footage, read in one pass over the
@@ -261,13 +296,13 @@ fn catalog_expressions(
 fn identities_for(
     db: &Path,
     known: Option<&Known>,
-    mode: &str,
+    mode: IdentitiesFrom,
     character: &Character,
 ) -> Result<Option<Identities>> {
-    if mode == "off" {
+    if mode == IdentitiesFrom::Off {
         return Ok(None);
     }
-    if mode == "default" {
+    if mode == IdentitiesFrom::Default {
         return Ok(Some(default_identities()));
     }
     let measured = if let Some(known) = known {
@@ -291,7 +326,7 @@ fn identities_for(
             })?;
             Ok(Some(m))
         }
-        None if mode == "catalog" => bail!(
+        None if mode == IdentitiesFrom::Catalog => bail!(
             "the catalog {} has no actor with usable faces to measure identities on: decode \
              clips with the face stage (`facereel decode`), or use --identities default",
             db.display()
@@ -305,13 +340,13 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         Some(p) => Character::load(p)?,
         None => Character::default_character()?,
     };
-    let footage = if db.exists() && (a.pose != "default" || a.noise_nme.is_none()) {
+    let footage = if db.exists() && (a.pose != PoseFrom::Default || a.noise_nme.is_none()) {
         Some(catalog_footage(db)?)
     } else {
         None
     };
-    let (poses, pose_from) = match a.pose.as_str() {
-        "default" => (
+    let (poses, pose_from) = match a.pose {
+        PoseFrom::Default => (
             PoseSource::default_source(),
             "the built-in default (asked for)".to_string(),
         ),
@@ -321,7 +356,7 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
                     let (n, clips) = (f.poses.len(), f.pose_clips);
                     (PoseSource::from_poses(f.poses.clone())?, format!("the catalog: {n} face records in {clips} clips"))
                 }
-                _ if mode == "catalog" => bail!(
+                _ if mode == PoseFrom::Catalog => bail!(
                     "the catalog {} has no face records to take head poses from: decode clips with the face stage (`facereel decode`), or use --pose default",
                     db.display()
                 ),
@@ -336,16 +371,17 @@ pub fn run(db: &Path, a: SynthArgs) -> Result<i32> {
         }
     };
     let (noise, noise_from) = noise_for(footage.as_ref(), a.noise_nme)?;
-    let measures = !matches!(a.identities.as_str(), "off" | "default") || a.expressions != "paper";
+    let measures = !matches!(a.identities, IdentitiesFrom::Off | IdentitiesFrom::Default)
+        || a.expressions != ExpressionsFrom::Paper;
     let known = if db.exists() && measures {
         Some(Known::read(db, &character)?)
     } else {
         None
     };
-    let identities = identities_for(db, known.as_ref(), &a.identities, &character)?;
-    let pool = match a.expressions.as_str() {
-        "mixed" => Some(catalog_expressions(db, known.as_ref(), &character)?),
-        "auto" if known.is_some() => {
+    let identities = identities_for(db, known.as_ref(), a.identities, &character)?;
+    let pool = match a.expressions {
+        ExpressionsFrom::Mixed => Some(catalog_expressions(db, known.as_ref(), &character)?),
+        ExpressionsFrom::Auto if known.is_some() => {
             let p = catalog_expressions(db, known.as_ref(), &character).ok();
             if p.is_none() {
                 eprintln!(

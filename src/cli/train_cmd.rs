@@ -1,115 +1,149 @@
-//! `facereel train blink|special`: read the labelled crops (catalog or
-//! export), train with a progress bar, export to ONNX, report.
+//! `facereel train blink|special|l2w`: read the labelled crops (catalog or
+//! export) or a synthetic set, train with a progress bar, export to ONNX,
+//! report.
 
 use anyhow::Result;
-use clap::Args;
+use clap::{Args, Subcommand};
+
+use crate::dataset::SplitBy;
+use crate::l2w::Variant;
 use std::path::{Path, PathBuf};
 
+/// `facereel train`.
+#[derive(Subcommand, Debug)]
+pub enum TrainCmd {
+    /// The blink classifier: 16x40 eye crops -> blink_left, blink_right.
+    Blink(ClassifierArgs),
+    /// The puff/sneer classifier: 128x128 face crops -> puff, sneer.
+    Special(ClassifierArgs),
+    /// The landmarks-to-weights network: aligned landmarks of a `facereel
+    /// synth` set -> the character's weights.
+    L2w(L2wArgs),
+}
+
+/// What every training run takes: the files, the optimiser, the stopping rule.
 #[derive(Args, Debug)]
-pub struct TrainArgs {
-    /// blink (16x40 eye crops -> blink_left, blink_right), special (128x128
-    /// face crops -> puff, sneer) or l2w (aligned landmarks of a `facereel
-    /// synth` set -> the character's weights; needs --data).
-    pub kind: String,
-    /// l2w: the synthetic data set (`facereel synth --out DIR`).
+pub struct FitArgs {
+    /// The ONNX model to write (default: models/blink.onnx, models/special.onnx,
+    /// models/l2w-default.onnx for the full l2w network, models/l2w-VARIANT.onnx
+    /// for the others).
     #[arg(long)]
-    pub data: Option<PathBuf>,
-    /// l2w: full (per-region convolutions, group MLPs, per-target heads),
-    /// conv (per-region convolutions, one MLP) or none (one MLP).
-    #[arg(long, default_value = "full", value_parser = ["full", "conv", "none"])]
-    pub variant: String,
-    /// l2w: the grouping table (default: the built-in models/l2w-grouping.json).
-    #[arg(long)]
-    pub grouping: Option<PathBuf>,
-    /// The ONNX model to write (default models/<kind>.onnx).
-    #[arg(long)]
-    pub out: Option<PathBuf>,
-    /// Train from an exported data set (`facereel export`) instead of the catalog.
-    #[arg(long)]
-    pub from_export: Option<PathBuf>,
+    out: Option<PathBuf>,
     /// Checkpoint folder (default: the model path with .ckpt appended).
     #[arg(long)]
-    pub checkpoint_dir: Option<PathBuf>,
+    checkpoint_dir: Option<PathBuf>,
     /// Continue the checkpoint of a run that was stopped.
     #[arg(long)]
-    pub resume: bool,
+    resume: bool,
     /// Start over: remove an existing checkpoint folder first.
     #[arg(long, conflicts_with = "resume")]
-    pub restart: bool,
-    /// Channels of the first ResNet stage (64 = ResNet-18; smaller trains faster).
-    #[arg(long, default_value_t = 64)]
-    pub width: usize,
+    restart: bool,
     #[arg(long, default_value_t = 30)]
-    pub epochs: usize,
+    epochs: usize,
     #[arg(long, default_value_t = 16)]
-    pub batch: usize,
+    batch: usize,
     /// Learning rate (default 5e-5 as §4.2 for the classifiers, 1e-3 for l2w).
     #[arg(long)]
-    pub lr: Option<f64>,
+    lr: Option<f64>,
     /// Halve the learning rate every N epochs (0: never; default 3 as §4.2
     /// for the classifiers, 6 for l2w).
     #[arg(long)]
-    pub lr_halve_every: Option<usize>,
+    lr_halve_every: Option<usize>,
     #[arg(long, default_value_t = 0.5)]
-    pub beta1: f32,
+    beta1: f32,
     #[arg(long, default_value_t = 0.999)]
-    pub beta2: f32,
+    beta2: f32,
     #[arg(long, default_value_t = 1e-10)]
-    pub eps: f32,
+    eps: f32,
     #[arg(long, default_value_t = 1e-7)]
-    pub weight_decay: f32,
+    weight_decay: f32,
     /// Seed of the initial weights, the order and the augmentation.
     #[arg(long, default_value_t = 0)]
-    pub seed: u64,
+    seed: u64,
     /// Stop after N epochs without a better validation loss (0: never).
     #[arg(long, default_value_t = 5)]
-    pub patience: usize,
-    /// Train without brightness, contrast and shift augmentation.
-    #[arg(long)]
-    pub no_augment: bool,
-    /// Split as `facereel export` does (catalog only): by actor or session.
-    #[arg(long, default_value = "actor")]
-    pub split_by: String,
+    patience: usize,
     /// Train, validation and test shares (for l2w: of the synthetic samples, by index).
     #[arg(long, default_value = "0.7,0.15,0.15")]
-    pub ratios: String,
-    /// Seed of the split assignment (export's --seed).
-    #[arg(long, default_value_t = 0)]
-    pub split_seed: u64,
+    ratios: String,
     #[arg(long)]
-    pub json: bool,
+    json: bool,
 }
 
-impl TrainArgs {
-    pub fn out_path(&self) -> PathBuf {
-        self.out
-            .clone()
-            .unwrap_or_else(|| PathBuf::from(format!("models/{}.onnx", self.kind)))
-    }
+/// `facereel train blink|special`.
+#[derive(Args, Debug)]
+pub struct ClassifierArgs {
+    #[command(flatten)]
+    fit: FitArgs,
+    /// Train from an exported data set (`facereel export`) instead of the catalog.
+    #[arg(long)]
+    from_export: Option<PathBuf>,
+    /// Channels of the first ResNet stage (64 = ResNet-18; smaller trains faster).
+    #[arg(long, default_value_t = 64)]
+    width: usize,
+    /// Train without brightness, contrast and shift augmentation.
+    #[arg(long)]
+    no_augment: bool,
+    /// Split as `facereel export` does (catalog only): by actor or session.
+    #[arg(long, value_enum, default_value_t = SplitBy::Actor)]
+    split_by: SplitBy,
+    /// Seed of the split assignment (export's --seed).
+    #[arg(long, default_value_t = 0)]
+    split_seed: u64,
+}
+
+/// `facereel train l2w`.
+#[derive(Args, Debug)]
+pub struct L2wArgs {
+    #[command(flatten)]
+    fit: FitArgs,
+    /// The synthetic data set (`facereel synth --out DIR`).
+    #[arg(long)]
+    data: PathBuf,
+    /// full (per-region convolutions, group MLPs, per-target heads),
+    /// conv (per-region convolutions, one MLP) or none (one MLP).
+    #[arg(long, value_enum, default_value_t = Variant::Full)]
+    variant: Variant,
+    /// The grouping table (default: the built-in models/l2w-grouping.json).
+    #[arg(long)]
+    grouping: Option<PathBuf>,
 }
 
 #[cfg(not(feature = "train"))]
-pub fn run(_db: &Path, _a: TrainArgs) -> Result<i32> {
+pub fn run(_db: &Path, _cmd: TrainCmd) -> Result<i32> {
     anyhow::bail!(
         "this facereel was built without training (cargo feature `train`): build it with `cargo build --release` (the feature is on by default)"
     )
 }
 
+/// Train the model the subcommand names.
 #[cfg(feature = "train")]
-pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
+pub fn run(db: &Path, cmd: TrainCmd) -> Result<i32> {
+    use crate::dataset::kind::ModelKind;
+    match cmd {
+        TrainCmd::Blink(a) => classifier(db, ModelKind::Blink, a),
+        TrainCmd::Special(a) => classifier(db, ModelKind::Special, a),
+        TrainCmd::L2w(a) => l2w(a),
+    }
+}
+
+#[cfg(feature = "train")]
+fn classifier(db: &Path, kind: crate::dataset::kind::ModelKind, c: ClassifierArgs) -> Result<i32> {
     use super::progress::epoch_events;
     use super::progress::Progress;
     use super::table::Table;
     use crate::catalog::Catalog;
-    use crate::dataset::kind::ModelKind;
     use crate::dataset::memory::{self, Selection};
-    use crate::dataset::{self, Options, SplitBy};
+    use crate::dataset::{self, Options};
     use crate::train::fit::{default_checkpoint_dir, TrainConfig};
     use crate::train::run::train_model;
     use anyhow::Context;
 
-    let kind = ModelKind::parse(&a.kind)?;
-    let out = a.out_path();
+    let a = &c.fit;
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("models/{kind}.onnx")));
     let ckpt = a
         .checkpoint_dir
         .clone()
@@ -120,7 +154,7 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
     }
     let config = TrainConfig {
         kind,
-        width: a.width,
+        width: c.width,
         epochs: a.epochs,
         batch: a.batch,
         lr: a.lr.unwrap_or(5e-5),
@@ -131,14 +165,14 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
         weight_decay: a.weight_decay,
         seed: a.seed,
         patience: a.patience,
-        augment: !a.no_augment,
+        augment: !c.no_augment,
     };
     let sel = Selection {
         splits: vec![0, 1],
         clip: None,
     };
     // The test split's size only picks which split the closing hint suggests.
-    let (set, test_frames) = match &a.from_export {
+    let (set, test_frames) = match &c.from_export {
         Some(dir) => (
             memory::from_export(dir, kind, &sel)?,
             memory::export_frames_per_split(dir, kind)?[2],
@@ -147,9 +181,9 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
             let cat = Catalog::open_read(db)?;
             let options = Options {
                 kind: kind.export_kind(),
-                split_by: SplitBy::parse(&a.split_by)?,
+                split_by: c.split_by,
                 ratios: dataset::parse_ratios(&a.ratios)?,
-                seed: a.split_seed,
+                seed: c.split_seed,
                 include_excluded: false,
             };
             let plan = dataset::plan(&cat, &options)?;
@@ -251,9 +285,113 @@ pub fn run(db: &Path, a: TrainArgs) -> Result<i32> {
     );
     println!(
         "{}",
-        eval_hint(&summary.model, a.from_export.as_deref(), test_frames, val_n)
+        eval_hint(&summary.model, c.from_export.as_deref(), test_frames, val_n)
     );
     Ok(0)
+}
+
+#[cfg(feature = "train")]
+fn l2w(a: L2wArgs) -> Result<i32> {
+    use super::progress::epoch_events;
+    use crate::l2w::data::SynthSet;
+    use crate::l2w::grouping::Grouping;
+    use crate::train::fit::default_checkpoint_dir;
+    use crate::train::l2w::{train_l2w, L2wConfig, Prepared, DEFAULT_LR, DEFAULT_LR_HALVE_EVERY};
+    use anyhow::Context;
+
+    let (data, variant, grouping, a) = (&a.data, a.variant, a.grouping, a.fit);
+    let out = a.out.clone().unwrap_or_else(|| match variant {
+        Variant::Full => PathBuf::from("models/l2w-default.onnx"),
+        v => PathBuf::from(format!("models/l2w-{v}.onnx")),
+    });
+    let ckpt = a
+        .checkpoint_dir
+        .clone()
+        .unwrap_or_else(|| default_checkpoint_dir(&out));
+    if a.restart && ckpt.exists() {
+        std::fs::remove_dir_all(&ckpt)
+            .with_context(|| format!("cannot remove {}", ckpt.display()))?;
+    }
+    let set = SynthSet::load(data)?;
+    let grouping = match &grouping {
+        Some(p) => Grouping::load(p)?,
+        None => Grouping::default_grouping()?,
+    };
+    let config = L2wConfig {
+        variant,
+        epochs: a.epochs,
+        batch: a.batch,
+        lr: a.lr.unwrap_or(DEFAULT_LR),
+        lr_halve_every: a.lr_halve_every.unwrap_or(DEFAULT_LR_HALVE_EVERY),
+        beta1: a.beta1,
+        beta2: a.beta2,
+        eps: a.eps,
+        weight_decay: a.weight_decay,
+        seed: a.seed,
+        patience: a.patience,
+        ratios: crate::dataset::parse_ratios(&a.ratios)?,
+        ..L2wConfig::new(variant)
+    };
+    let p = Prepared::new(&set, &grouping, config.ratios)?;
+    eprintln!(
+        "training a {} l2w network on {} train and {} validation samples of {} ({} targets); checkpoints in {}",
+        variant.title(),
+        p.splits[0].len(),
+        p.splits[1].len(),
+        data.display(),
+        set.targets.len(),
+        ckpt.display()
+    );
+    let s = train_l2w(
+        &p,
+        &config,
+        &out,
+        &ckpt,
+        a.resume,
+        &mut epoch_events("samples", config.epochs, l2w_epoch_line),
+    )?;
+    if a.json {
+        super::table::print_json(&s)?;
+        return Ok(0);
+    }
+    println!(
+        "wrote {} ({} l2w model, {} parameters, {} KB; best epoch {} of {}{}; sha256 {}); burn and ONNX Runtime agree within {:.1e} on {} held-out samples",
+        s.model.display(),
+        variant.title(),
+        s.parameters,
+        s.bytes / 1024,
+        s.best_epoch,
+        s.epochs_run,
+        if s.stopped_early { ", stopped early" } else { "" },
+        &s.sha256[..12],
+        s.parity_max_abs_diff,
+        s.parity_samples
+    );
+    if let Some(t) = &s.test {
+        println!(
+            "held-out test split ({} samples): weight MSE {:.5}, MAE {:.4}",
+            t.samples, t.mse, t.mae
+        );
+    }
+    println!(
+        "score it on real footage: facereel eval-retarget --all --l2w-model {}",
+        s.model.display()
+    );
+    Ok(0)
+}
+
+/// One line per finished epoch of an l2w run.
+#[cfg(feature = "train")]
+pub(super) fn l2w_epoch_line(r: &crate::train::fit::EpochReport) -> String {
+    format!(
+        "lr {:.2e}, train loss {:.5}, validation loss {}, weight MAE {}, {:.0} samples/s, {:.1} s",
+        r.lr,
+        r.train_loss,
+        r.val_loss.map_or("-".into(), |v| format!("{v:.5}")),
+        r.val_mae.map_or("-".into(), |v| format!("{v:.4}")),
+        r.samples_per_s,
+        r.seconds
+    )
 }
 
 #[cfg(feature = "train")]

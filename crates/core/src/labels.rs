@@ -40,12 +40,15 @@ pub enum DontCare {
 }
 
 /// Which eye a sided label (wink) is about: the actor's own left or right.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum Side {
     /// The actor's own left.
+    #[cfg_attr(feature = "clap", value(alias = "l"))]
     Left,
     /// The actor's own right.
+    #[cfg_attr(feature = "clap", value(alias = "r"))]
     Right,
 }
 

@@ -20,6 +20,7 @@ use serde::{Deserialize, Serialize};
 use facereel_core::ort_env::{ModelSpec, TensorSpec};
 
 /// The two classifier kinds.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, PartialOrd, Ord)]
 #[serde(rename_all = "snake_case")]
 pub enum ModelKind {

@@ -60,6 +60,7 @@ pub const ROW_SCHEMA: &str = include_str!("../../../schemas/dataset-row.schema.j
 pub const FAIL_AFTER_ENV: &str = "FACEREEL_EXPORT_FAIL_AFTER";
 
 /// Which crops an export writes (`--kind`).
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Kind {
@@ -90,6 +91,7 @@ impl Kind {
 }
 
 /// What stays together in one split (`--split-by`).
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SplitBy {

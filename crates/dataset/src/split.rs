@@ -17,6 +17,29 @@ use std::collections::{BTreeMap, BTreeSet};
 /// The splits, in index order.
 pub const SPLITS: [&str; 3] = ["train", "validation", "test"];
 
+/// One of the three splits, as the command line names it.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Split {
+    /// What a model learns from.
+    Train,
+    /// What picks the best epoch and stops training early.
+    Validation,
+    /// Held out from both.
+    Test,
+}
+
+impl Split {
+    /// Its index into [`SPLITS`] and the per-split counts.
+    pub fn index(self) -> usize {
+        self as usize
+    }
+    /// Its name in [`SPLITS`].
+    pub fn name(self) -> &'static str {
+        SPLITS[self.index()]
+    }
+}
+
 /// Where a group's hash falls in [0, 1).
 pub fn unit(seed: u64, group: &str) -> f64 {
     let d = Sha256::digest(format!("{seed}\u{0}{group}").as_bytes());

@@ -6,6 +6,7 @@
 
 pub mod blink;
 pub mod metrics;
+pub mod split;
 
 use anyhow::Result;
 use std::path::Path;

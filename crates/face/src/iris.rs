@@ -153,6 +153,7 @@ pub struct IrisModel {
 }
 
 /// Which iris model the face stage runs.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum IrisPrecision {

@@ -57,6 +57,7 @@ impl BoxMapping {
 }
 
 /// Which face a frame keeps when the detector finds several.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Pick {

@@ -35,6 +35,7 @@ use super::landmarks::DlibRect;
 use super::Point;
 
 /// How the face stage finds the box of each frame's face.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DetectMode {

@@ -41,6 +41,7 @@ pub const SCALE: f32 = 4.0;
 pub const NORMALISATION: &str = "inside the network: u = (p - t) / 4 per coordinate, p the aligned landmark and t its position in models/template68.json, both template pixels of the 128x128 frame; feed aligned landmarks as they are";
 
 /// Which of the paper's ablation networks (§4.3.4, Table 2).
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Variant {

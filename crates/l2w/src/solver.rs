@@ -43,6 +43,7 @@ pub fn carry(face: &Aligned, actor: &[TemplatePoint], character: &[TemplatePoint
 }
 
 /// Which solver turns landmarks into weights.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum Solver {
     /// The landmarks-to-weights network.
@@ -72,6 +73,7 @@ impl Solver {
 }
 
 /// Where the neutral the weights are relative to comes from.
+#[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Neutral {

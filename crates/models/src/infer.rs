@@ -15,6 +15,9 @@ pub const KIND_KEY: &str = "facereel.kind";
 /// The actors and labels a model was trained on (JSON: `actors` and
 /// `labels`, each name to its training frames).
 pub const TRAINED_ON_KEY: &str = "facereel.trained_on";
+/// Metadata key of the split rules a model was trained with: JSON with
+/// `split_by`, `ratios` and `seed`, as `facereel export` takes them.
+pub const SPLIT_KEY: &str = "facereel.split";
 
 /// A blink or puff/sneer classifier open in ONNX Runtime, with its input
 /// buffer kept between batches.

@@ -12,7 +12,7 @@ use super::net::BlinkPair;
 use super::onnx::{accept_export, export, Exportable};
 use facereel_dataset::kind::{ModelKind, NORMALISATION};
 use facereel_dataset::memory::{CropSet, FrameSample, Provenance};
-use facereel_models::infer::{Classifier, KIND_KEY, TRAINED_ON_KEY};
+use facereel_models::infer::{Classifier, KIND_KEY, SPLIT_KEY, TRAINED_ON_KEY};
 
 /// Frames run through both burn and ort before a model is accepted.
 const PARITY_FRAMES: usize = 32;
@@ -114,7 +114,7 @@ pub fn metadata(
             "facereel.dataset_source",
             format!("{} {}", set.provenance.source, set.provenance.path),
         ),
-        v("facereel.split", split.to_string()),
+        v(SPLIT_KEY, split.to_string()),
         v("facereel.training", training.to_string()),
     ])
 }
