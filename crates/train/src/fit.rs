@@ -1,10 +1,11 @@
-//! The training loop: Adam as §4.2 sets it, the learning rate halved every
-//! few epochs, validation after every epoch, the best epoch kept, early
-//! stopping, and a checkpoint after every epoch so a killed run resumes
-//! where its last finished epoch left off.
+//! The classifiers' trainer: ResNet-18 batches of eye or face crops with
+//! Adam as §4.2 sets it, run through the shared epoch loop
+//! (`train::epochs`: the halving learning rate, validation after every
+//! epoch, the best epoch kept, early stopping, and a checkpoint after every
+//! epoch so a killed run resumes where its last finished epoch left off).
 //!
 //! Reproducible: the initial weights come from the seeded device, and the
-//! order and augmentation of every epoch from a generator derived from
+//! order and augmentation of every epoch from generators derived from
 //! (seed, epoch), so a resumed run draws exactly what the uninterrupted one
 //! would have.
 
@@ -18,8 +19,10 @@ use std::time::Instant;
 
 use super::adam::FusedAdam;
 use super::augment::{augment, Rng};
-use super::checkpoint::{self, read_state, Progress, RunState};
 pub use super::checkpoint::{read_record, save_module, EpochReport};
+use super::checkpoint::{read_state, Progress, RunState};
+use super::epochs::{self, Schedule, Trainer, Validation};
+pub use super::epochs::{lr_at, Event, ABORT_AFTER_ENV};
 use super::net::{BlinkPair, NetShape, ResNet18};
 use facereel_dataset::kind::ModelKind;
 use facereel_dataset::memory::{CropSet, FrameSample};
@@ -129,33 +132,6 @@ impl RunState for State {
     }
 }
 
-/// Progress of a run, for a bar or a log.
-pub enum Event<'a> {
-    /// A checkpoint was found and the run goes on from it.
-    Resumed {
-        /// Epochs it already held.
-        epochs_done: usize,
-    },
-    /// An epoch begins.
-    EpochStart {
-        /// Its number (1-based).
-        epoch: usize,
-        /// Its batches.
-        batches: u64,
-        /// Its training items.
-        items: u64,
-    },
-    /// A batch is done.
-    Batch {
-        /// Batches done in this epoch.
-        done: u64,
-        /// The batch's loss.
-        loss: f64,
-    },
-    /// An epoch is done.
-    EpochEnd(&'a EpochReport),
-}
-
 /// The result of [`fit`]: the best network, ready for export.
 pub struct Fitted {
     /// The settings it ran with.
@@ -175,10 +151,6 @@ pub struct Fitted {
     /// Validation frames.
     pub val_frames: u64,
 }
-
-/// A test hook (`facereel_core::fault`): abort the process (as `kill -9`
-/// would, with no cleanup) after this many training batches in this process.
-pub const ABORT_AFTER_ENV: &str = "FACEREEL_TRAIN_ABORT_AFTER_BATCHES";
 
 /// Training items: (sample index, eye channel) for blink, where each eye is
 /// its own item; (sample index, 0) for special.
@@ -255,14 +227,6 @@ fn make_batch(
         active: Tensor::from_data(TensorData::new(a, [n, outs]), device),
         n_care,
         n_active,
-    }
-}
-
-/// §4.2's schedule: `lr` halved every `halve_every` epochs (0: never); `epoch` is 0-based.
-pub fn lr_at(lr: f64, halve_every: usize, epoch: usize) -> f64 {
-    match halve_every {
-        0 => lr,
-        n => lr * 0.5f64.powi((epoch / n) as i32),
     }
 }
 
@@ -425,6 +389,98 @@ pub fn load_best(dir: &Path) -> Result<(TrainConfig, ResNet18)> {
     Ok((state.config, net.valid()))
 }
 
+/// The classifier's part of the shared epoch loop.
+struct CropTrainer<'a> {
+    config: &'a TrainConfig,
+    dataset_hash: &'a str,
+    train: Vec<&'a FrameSample>,
+    val: Vec<&'a FrameSample>,
+    device: Device,
+}
+
+impl Trainer for CropTrainer<'_> {
+    type Net = ResNet18;
+    type Item = (usize, usize);
+    type State = State;
+
+    fn fresh_state(&self) -> State {
+        State {
+            config: self.config.clone(),
+            dataset_hash: self.dataset_hash.to_string(),
+            progress: Progress::default(),
+        }
+    }
+
+    fn other_run(&self, s: &State) -> Option<String> {
+        (!s.config.same_run(self.config) || s.dataset_hash != self.dataset_hash).then(|| {
+            format!(
+                "other settings or data: {}",
+                serde_json::to_string(&s.config).unwrap_or_default()
+            )
+        })
+    }
+
+    fn resumed(&self, s: State) -> State {
+        State {
+            config: self.config.clone(),
+            ..s
+        }
+    }
+
+    fn load(&self, path: &Path, device: &Device) -> Result<ResNet18> {
+        load_module(self.config, path, device)
+    }
+
+    fn step(
+        &mut self,
+        net: ResNet18,
+        optim: &mut ModuleOptimizer,
+        picked: &[(usize, usize)],
+        lr: f64,
+        rng: &mut Rng,
+    ) -> (ResNet18, f64) {
+        let b = make_batch(
+            self.config.kind,
+            &self.train,
+            picked,
+            self.config.augment.then_some(rng),
+            &self.device,
+        );
+        step(net, optim, &b, lr)
+    }
+
+    fn validate(&self, net: &ResNet18) -> Validation {
+        if self.val.is_empty() {
+            return Validation::default();
+        }
+        let preds = predict_frames(&net.valid(), self.config.kind, &self.val, 64);
+        let m = metrics::compute(self.config.kind, &preds, 0.5);
+        let mean = |f: &dyn Fn(&metrics::OutputMetrics) -> Option<f64>| {
+            let v: Vec<f64> = m.outputs.iter().filter_map(f).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
+        Validation {
+            loss: loss_value(&preds),
+            mae: mean(&|o| o.mae),
+            accuracy: mean(&|o| o.accuracy),
+        }
+    }
+}
+
+impl TrainConfig {
+    /// The settings the shared epoch loop reads.
+    pub fn schedule(&self) -> Schedule {
+        Schedule {
+            epochs: self.epochs,
+            batch: self.batch,
+            lr: self.lr,
+            lr_halve_every: self.lr_halve_every,
+            seed: self.seed,
+            patience: self.patience,
+        }
+    }
+}
+
 /// Train on `set`'s train split, validating on its validation split, with
 /// checkpoints in `ckpt`. With `resume`, a checkpoint there is continued
 /// (it must come from the same settings and data); without, an existing
@@ -439,12 +495,11 @@ pub fn fit(
     if config.kind != set.kind {
         bail!("a {} model cannot train on {} crops", config.kind, set.kind);
     }
-    if config.batch == 0 || config.width == 0 || config.epochs == 0 {
-        bail!("--batch, --width and --epochs must be at least 1");
+    if config.width == 0 {
+        bail!("--width must be at least 1");
     }
-    if !(config.lr > 0.0 && config.lr.is_finite()) {
-        bail!("--lr must be a positive number");
-    }
+    let schedule = config.schedule();
+    schedule.check()?;
     let train: Vec<&FrameSample> = set.split(0).collect();
     let val: Vec<&FrameSample> = set.split(1).collect();
     let train_items = items(config.kind, &train);
@@ -457,130 +512,37 @@ pub fn fit(
     super::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
-    let mut net = ResNet18::new(config.shape(), &device);
-    let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
-
-    let resumed = checkpoint::open(ckpt, resume, |s: &State| {
-        (!s.config.same_run(config) || s.dataset_hash != set.provenance.dataset_hash).then(|| {
-            format!(
-                "other settings or data: {}",
-                serde_json::to_string(&s.config).unwrap_or_default()
-            )
-        })
-    })?;
-    let mut state = match resumed {
-        Some(s) => {
-            net = load_module(config, &ckpt.join(&s.progress.model_file), &device)?;
-            optim = checkpoint::load_optimizer(optim, ckpt, &s.progress)?;
-            on(Event::Resumed {
-                epochs_done: s.progress.epochs_done,
-            });
-            State {
-                config: config.clone(),
-                ..s
-            }
-        }
-        None => State {
-            config: config.clone(),
-            dataset_hash: set.provenance.dataset_hash.clone(),
-            progress: Progress::default(),
-        },
-    };
-    let done = state.progress.epochs_done;
-    let resumed_from = (done > 0).then_some(done);
-    let abort_after: Option<u64> =
-        facereel_core::fault::setting(ABORT_AFTER_ENV).and_then(|v| v.parse().ok());
-    let mut batches_here = 0u64;
-
-    while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {
-        let epoch = state.progress.epochs_done;
-        let lr = config.lr_at(epoch);
-        let mut order = train_items.clone();
-        Rng::derive(config.seed, epoch as u64, 1).shuffle(&mut order);
-        let mut aug = Rng::derive(config.seed, epoch as u64, 2);
-        let n_batches = order.len().div_ceil(config.batch) as u64;
-        on(Event::EpochStart {
-            epoch: epoch + 1,
-            batches: n_batches,
-            items: order.len() as u64,
-        });
-        let t0 = Instant::now();
-        let (mut sum, mut count) = (0.0f64, 0u64);
-        for (bi, picked) in order.chunks(config.batch).enumerate() {
-            let b = make_batch(
-                config.kind,
-                &train,
-                picked,
-                config.augment.then_some(&mut aug),
-                &device,
-            );
-            let (stepped, value) = step(net, &mut optim, &b, lr);
-            net = stepped;
-            if !value.is_finite() {
-                bail!("the loss became {value} in epoch {}: lower --lr", epoch + 1);
-            }
-            sum += value * picked.len() as f64;
-            count += picked.len() as u64;
-            on(Event::Batch {
-                done: bi as u64 + 1,
-                loss: sum / count as f64,
-            });
-            batches_here += 1;
-            if abort_after.is_some_and(|n| batches_here >= n) {
-                std::process::abort();
-            }
-        }
-        let seconds = t0.elapsed().as_secs_f64();
-        let valid = net.valid();
-        let (val_loss, val_mae, val_accuracy) = if val.is_empty() {
-            (None, None, None)
-        } else {
-            let preds = predict_frames(&valid, config.kind, &val, 64);
-            let m = metrics::compute(config.kind, &preds, 0.5);
-            let mean = |f: &dyn Fn(&metrics::OutputMetrics) -> Option<f64>| {
-                let v: Vec<f64> = m.outputs.iter().filter_map(f).collect();
-                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
-            };
-            (loss_value(&preds), mean(&|o| o.mae), mean(&|o| o.accuracy))
-        };
-        let report = EpochReport {
-            epoch: epoch + 1,
-            lr,
-            train_loss: sum / count.max(1) as f64,
-            samples_per_s: count as f64 / seconds.max(1e-9),
-            seconds,
-            val_loss,
-            val_mae,
-            val_accuracy,
-        };
-        checkpoint::commit_epoch(
-            ckpt,
-            &mut state,
-            &net,
-            &optim,
-            report.clone(),
-            config.patience,
-        )?;
-        on(Event::EpochEnd(&report));
-    }
-    let best = load_module(
+    let net = ResNet18::new(config.shape(), &device);
+    let optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
+    let val_frames = val.len() as u64;
+    let mut trainer = CropTrainer {
         config,
-        &ckpt.join(state.progress.best_model()),
-        &Device::flex(),
-    )?
-    .valid();
+        dataset_hash: &set.provenance.dataset_hash,
+        train,
+        val,
+        device: device.clone(),
+    };
+    let end = epochs::run(
+        &mut trainer,
+        &train_items,
+        &schedule,
+        (net, optim),
+        &device,
+        ckpt,
+        resume,
+        on,
+    )?;
+    let p = end.state.progress;
+    let best = load_module(config, &ckpt.join(p.best_model()), &Device::flex())?.valid();
     Ok(Fitted {
         config: config.clone(),
         net: best,
-        best_epoch: state
-            .progress
-            .best_epoch
-            .unwrap_or(state.progress.epochs_done),
-        history: state.progress.history,
-        stopped_early: state.progress.stopped_early,
-        resumed_from,
+        best_epoch: p.best_epoch.unwrap_or(p.epochs_done),
+        history: p.history,
+        stopped_early: p.stopped_early,
+        resumed_from: end.resumed_from,
         train_items: train_items.len() as u64,
-        val_frames: val.len() as u64,
+        val_frames,
     })
 }
 

@@ -4,22 +4,23 @@
 
 #![warn(missing_docs)]
 
-pub mod adam;
-pub mod augment;
-pub mod checkpoint;
+mod adam;
+mod augment;
+mod checkpoint;
 pub mod conv;
+mod epochs;
 pub mod fit;
-pub mod flex;
-pub mod inference;
+mod flex;
+mod inference;
 pub mod l2w;
 mod matmul;
 pub mod net;
-pub mod norm;
+mod norm;
 pub mod onnx;
-pub mod onnx_fuse;
-pub mod pool;
+mod onnx_fuse;
+mod pool;
 pub mod run;
-pub mod winograd;
+mod winograd;
 
 /// Keep freed memory in the process for the next training step.
 ///

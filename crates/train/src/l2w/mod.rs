@@ -1,16 +1,16 @@
 //! Training the landmarks-to-weights network (paper §3.4, §4.2) on a
 //! synthetic data set, and exporting it to ONNX for ort.
 //!
-//! The loss, Adam, the learning-rate schedule and checkpoint writing are the
-//! classifier trainer's (`train::fit`). Like it, a run writes a checkpoint
-//! after every epoch (`state.json` is the commit point), keeps the epoch with
-//! the best validation loss, stops early after `patience` epochs without a
-//! better one, and `--resume` continues a stopped run from its last
+//! The loss and Adam are the classifier trainer's (`train::fit`), and the
+//! epochs run through the same loop (`train::epochs`): a checkpoint after
+//! every epoch (`state.json` is the commit point), the epoch with the best
+//! validation loss kept, early stopping after `patience` epochs without a
+//! better one, and `--resume` continuing a stopped run from its last
 //! finished epoch, drawing what the uninterrupted run would have drawn.
 
 pub mod net;
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, Context, Result};
 use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor, TensorData};
@@ -22,8 +22,9 @@ use std::time::Instant;
 
 use self::net::{Dims, L2wNet};
 use crate::augment::Rng;
-use crate::checkpoint::{self, Progress, RunState};
-use crate::fit::{adam, lr_at, paper_loss, read_record, EpochReport, Event};
+use crate::checkpoint::{Progress, RunState};
+use crate::epochs::{self, Event, Schedule, Trainer, Validation};
+use crate::fit::{adam, paper_loss, read_record, EpochReport};
 use crate::onnx::accept_export;
 use facereel_l2w::data::{split, SynthSet};
 use facereel_l2w::grouping::{Grouping, Source};
@@ -291,6 +292,101 @@ fn load_net(p: &Prepared<'_>, config: &L2wConfig, path: &Path, device: &Device) 
         })
 }
 
+impl L2wConfig {
+    /// The settings the shared epoch loop reads.
+    pub fn schedule(&self) -> Schedule {
+        Schedule {
+            epochs: self.epochs,
+            batch: self.batch,
+            lr: self.lr,
+            lr_halve_every: self.lr_halve_every,
+            seed: self.seed,
+            patience: self.patience,
+        }
+    }
+}
+
+/// The l2w network's part of the shared epoch loop.
+struct WeightTrainer<'a, 'p> {
+    p: &'a Prepared<'p>,
+    config: &'a L2wConfig,
+    val: Vec<usize>,
+    device: Device,
+}
+
+impl Trainer for WeightTrainer<'_, '_> {
+    type Net = L2wNet;
+    type Item = usize;
+    type State = State;
+
+    fn fresh_state(&self) -> State {
+        State {
+            config: self.config.clone(),
+            dataset_hash: self.p.set.dataset_hash.clone(),
+            grouping_hash: self.p.grouping.hash.clone(),
+            progress: Progress::default(),
+        }
+    }
+
+    fn other_run(&self, s: &State) -> Option<String> {
+        (!s.config.same_run(self.config)
+            || s.dataset_hash != self.p.set.dataset_hash
+            || s.grouping_hash != self.p.grouping.hash)
+            .then(|| "other settings, data set or grouping table".to_string())
+    }
+
+    fn resumed(&self, s: State) -> State {
+        State {
+            config: self.config.clone(),
+            ..s
+        }
+    }
+
+    fn load(&self, path: &Path, device: &Device) -> Result<L2wNet> {
+        load_net(self.p, self.config, path, device)
+    }
+
+    fn step(
+        &mut self,
+        net: L2wNet,
+        optim: &mut burn::optim::ModuleOptimizer,
+        idx: &[usize],
+        lr: f64,
+        _rng: &mut Rng,
+    ) -> (L2wNet, f64) {
+        let t = self.p.set.targets.len();
+        let (x, y, active, n_active) = batch_tensors(self.p.set, idx, &self.device);
+        let care = Tensor::ones([idx.len(), t], &self.device);
+        let l = paper_loss(
+            net.forward(x),
+            y,
+            care,
+            active,
+            (idx.len() * t) as f32,
+            n_active,
+        );
+        let value = scalar(l.clone());
+        let grads = GradientsParams::from_grads(l.backward(), &net);
+        (optim.step(lr, net, grads), value)
+    }
+
+    fn validate(&self, net: &L2wNet) -> Validation {
+        if self.val.is_empty() {
+            return Validation::default();
+        }
+        let e = weight_errors(
+            self.p.set,
+            &self.val,
+            &predict(&net.valid(), self.p.set, &self.val),
+        );
+        Validation {
+            loss: Some(e.loss),
+            mae: Some(e.mae),
+            accuracy: None,
+        }
+    }
+}
+
 /// Train on the train split, validating on the validation split, with
 /// checkpoints in `ckpt`.
 pub fn fit(
@@ -300,125 +396,44 @@ pub fn fit(
     resume: bool,
     on: &mut dyn FnMut(Event<'_>),
 ) -> Result<Fitted> {
-    if config.batch == 0 || config.epochs == 0 {
-        bail!("--batch and --epochs must be at least 1");
-    }
-    if !(config.lr > 0.0 && config.lr.is_finite()) {
-        bail!("--lr must be a positive number");
-    }
+    let schedule = config.schedule();
+    schedule.check()?;
     let train: Vec<usize> = p.splits[0].clone().collect();
-    let val: Vec<usize> = p.splits[1].clone().collect();
     crate::keep_freed_memory();
     let device = Device::flex().autodiff();
     device.seed(config.seed);
-    let mut net = p.net(config, &device);
-    let mut optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
-    let resumed = checkpoint::open(ckpt, resume, |s: &State| {
-        (!s.config.same_run(config)
-            || s.dataset_hash != p.set.dataset_hash
-            || s.grouping_hash != p.grouping.hash)
-            .then(|| "other settings, data set or grouping table".to_string())
-    })?;
-    let mut state = match resumed {
-        Some(s) => {
-            net = load_net(p, config, &ckpt.join(&s.progress.model_file), &device)?;
-            optim = checkpoint::load_optimizer(optim, ckpt, &s.progress)?;
-            on(Event::Resumed {
-                epochs_done: s.progress.epochs_done,
-            });
-            State {
-                config: config.clone(),
-                ..s
-            }
-        }
-        None => State {
-            config: config.clone(),
-            dataset_hash: p.set.dataset_hash.clone(),
-            grouping_hash: p.grouping.hash.clone(),
-            progress: Progress::default(),
-        },
+    let net = p.net(config, &device);
+    let optim = adam(config.beta1, config.beta2, config.eps, config.weight_decay);
+    let mut trainer = WeightTrainer {
+        p,
+        config,
+        val: p.splits[1].clone().collect(),
+        device: device.clone(),
     };
-    let done = state.progress.epochs_done;
-    let resumed_from = (done > 0).then_some(done);
-    let t = p.set.targets.len();
-    while state.progress.epochs_done < config.epochs && !state.progress.stopped_early {
-        let epoch = state.progress.epochs_done;
-        let lr = lr_at(config.lr, config.lr_halve_every, epoch);
-        let mut order = train.clone();
-        Rng::derive(config.seed, epoch as u64, 1).shuffle(&mut order);
-        let n_batches = order.len().div_ceil(config.batch) as u64;
-        on(Event::EpochStart {
-            epoch: epoch + 1,
-            batches: n_batches,
-            items: order.len() as u64,
-        });
-        let t0 = Instant::now();
-        let (mut sum, mut count) = (0f64, 0u64);
-        for (bi, idx) in order.chunks(config.batch).enumerate() {
-            let (x, y, active, n_active) = batch_tensors(p.set, idx, &device);
-            let care = Tensor::ones([idx.len(), t], &device);
-            let l = paper_loss(
-                net.forward(x),
-                y,
-                care,
-                active,
-                (idx.len() * t) as f32,
-                n_active,
-            );
-            let value = scalar(l.clone());
-            if !value.is_finite() {
-                bail!("the loss became {value} in epoch {}: lower --lr", epoch + 1);
-            }
-            let grads = GradientsParams::from_grads(l.backward(), &net);
-            net = optim.step(lr, net, grads);
-            sum += value * idx.len() as f64;
-            count += idx.len() as u64;
-            on(Event::Batch {
-                done: bi as u64 + 1,
-                loss: sum / count as f64,
-            });
-        }
-        let seconds = t0.elapsed().as_secs_f64();
-        let errs = (!val.is_empty()).then(|| {
-            let valid = net.valid();
-            weight_errors(p.set, &val, &predict(&valid, p.set, &val))
-        });
-        let report = EpochReport {
-            epoch: epoch + 1,
-            lr,
-            train_loss: sum / count.max(1) as f64,
-            samples_per_s: count as f64 / seconds.max(1e-9),
-            seconds,
-            val_loss: errs.map(|e| e.loss),
-            val_mae: errs.map(|e| e.mae),
-            val_accuracy: None,
-        };
-        checkpoint::commit_epoch(
-            ckpt,
-            &mut state,
-            &net,
-            &optim,
-            report.clone(),
-            config.patience,
-        )?;
-        on(Event::EpochEnd(&report));
-    }
+    let end = epochs::run(
+        &mut trainer,
+        &train,
+        &schedule,
+        (net, optim),
+        &device,
+        ckpt,
+        resume,
+        on,
+    )?;
+    let progress = end.state.progress;
     let net = load_net(
         p,
         config,
-        &ckpt.join(state.progress.best_model()),
+        &ckpt.join(progress.best_model()),
         &Device::flex(),
     )?
     .valid();
     Ok(Fitted {
         net,
-        best_epoch: state
-            .progress
-            .best_epoch
-            .unwrap_or(state.progress.epochs_done),
-        history: state.progress.history,
-        stopped_early: state.progress.stopped_early,
-        resumed_from,
+        best_epoch: progress.best_epoch.unwrap_or(progress.epochs_done),
+        history: progress.history,
+        stopped_early: progress.stopped_early,
+        resumed_from: end.resumed_from,
     })
 }
 
