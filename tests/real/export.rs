@@ -6,7 +6,7 @@
 //! exclusions, and never writes outside its folder whatever the names are.
 //! Every test here uses real footage except the sanitiser one.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

@@ -12,25 +12,13 @@
 //! with a pixel grid), never copied from the code's output; tolerances are
 //! a few pixels on faces about 90 px wide.
 
+use crate::common::real_in;
 use facereel::face::detect::{Detection, Detector, DetectorConfig};
 use facereel::face::iris::IrisModel;
 use facereel::face::Point;
 use facereel::media::{Fps30Decoder, RgbConverter, Window};
 use image::RgbImage;
 use std::path::{Path, PathBuf};
-
-fn data(pkg: &str, name: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join(".cache/data")
-        .join(pkg)
-        .join(name);
-    assert!(
-        p.is_file(),
-        "{} is missing: run `bash scripts/setup.sh`",
-        p.display()
-    );
-    p
-}
 
 fn model(path: PathBuf) -> PathBuf {
     assert!(
@@ -42,7 +30,7 @@ fn model(path: PathBuf) -> PathBuf {
 }
 
 fn photo(pkg: &str, name: &str) -> RgbImage {
-    image::open(data(pkg, name))
+    image::open(real_in(pkg, name))
         .expect("test photo decodes")
         .to_rgb8()
 }
@@ -174,7 +162,7 @@ fn detect_video(video: &Path) -> Vec<Vec<Detection>> {
 /// from frames 0, 71, 118 and 189: about (450, 270), well inside x 300..600,
 /// y 100..400); the cartoon and black frames hold none.
 fn check_video(name: &str, frames: usize, man: std::ops::RangeInclusive<usize>) {
-    let dets = detect_video(&data("py-feat", name));
+    let dets = detect_video(&real_in("py-feat", name));
     assert_eq!(dets.len(), frames, "{name}: 30 fps frame count");
     let mut with_face = 0;
     for (i, d) in dets.iter().enumerate() {
@@ -382,16 +370,19 @@ fn child_load_without_runtime() {
     assert!(e.contains("/nonexistent/libonnxruntime.so"), "{e}");
 }
 
+/// `child_load_without_runtime`'s name as the test harness lists it: its
+/// module path inside the test binary.
+fn child_test_name() -> String {
+    let path = module_path!();
+    let inside = path.split_once("::").map_or(path, |(_, rest)| rest);
+    format!("{inside}::child_load_without_runtime")
+}
+
 #[test]
 fn missing_runtime_library_is_an_error() {
     // The runtime is loaded once per process, so the failure is shown in a fresh one.
     let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args([
-            "--exact",
-            "child_load_without_runtime",
-            "--ignored",
-            "--nocapture",
-        ])
+        .args(["--exact", &child_test_name(), "--ignored", "--nocapture"])
         .env("ORT_DYLIB_PATH", "/nonexistent/libonnxruntime.so")
         .env("FACEREEL_TEST_CHILD", "1")
         .output()
@@ -449,8 +440,8 @@ fn real_footage_iris_batch_and_int8_models_against_the_float_model() {
     let mut batch = IrisModel::load(&model(dir.join(IRIS_BATCH_MODEL))).unwrap();
     let mut int8 = IrisModel::load(&model(IrisModel::path_for(IrisPrecision::Int8))).unwrap();
     assert!(!single.batched() && batch.batched() && int8.batched());
-    let mut faces = eyes_of(&data("py-feat", "face_noface.mov"), 3);
-    faces.extend(eyes_of(&data("py-feat", "WolfgangLanger_Pexels.mp4"), 7));
+    let mut faces = eyes_of(&real_in("py-feat", "face_noface.mov"), 3);
+    faces.extend(eyes_of(&real_in("py-feat", "WolfgangLanger_Pexels.mp4"), 7));
     assert!(faces.len() >= 80, "{} faces", faces.len());
     let (mut worst_batch, mut d8) = (0.0f32, vec![]);
     for (img, right, left) in &faces {

@@ -6,22 +6,14 @@
 //! against a neutral stretch, the landmark-similarity evaluation and the
 //! ablation table recomputed from its models.
 
-mod common;
+use crate::common;
 
-use common::{real, Env};
+use common::{floats, real, Env};
 use facereel::l2w::Aligned;
 use facereel::models::l2w::Landmarks2Weights;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
-
-fn floats(p: &Path) -> Vec<f32> {
-    std::fs::read(p)
-        .unwrap()
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
-}
 
 struct Trained {
     env: Env,

@@ -9,7 +9,7 @@
 //! (Feeding each side its own JPEG decoder would compare decoders, not predictors: libjpeg
 //! and the `image` crate differ by a grey level here and there, which moves points.)
 //!
-//! `cargo test --release --test landmarks_parity -- --ignored --nocapture` also times both.
+//! `cargo test --release --test tests -- landmarks_parity --ignored --nocapture` also times both.
 
 use facereel::face::landmarks::{rgb_to_gray_like_dlib, DlibRect, ShapePredictor};
 use serde::Deserialize;

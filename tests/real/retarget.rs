@@ -2,7 +2,7 @@
 //! a closed-eye and an open-eye stretch): geometric blink follows the eyes,
 //! weights stay in [0, 1], both formats are well formed, smoothing is EMA.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;
@@ -168,12 +168,6 @@ fn real_footage_blink_weights_follow_closed_and_open_eyes() {
     assert!((blink_ll - open[10]["weights"]["eyeBlinkLeft"].as_f64().unwrap()).abs() < 1e-3);
     let o = env.run(&["retarget", "1", "2", "--format", "livelink"]);
     assert!(!o.status.success());
-}
-
-fn rows_of(text: &str) -> Vec<Value> {
-    text.lines()
-        .map(|l| serde_json::from_str(l).unwrap())
-        .collect()
 }
 
 #[test]

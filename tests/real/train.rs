@@ -15,7 +15,7 @@
 //! same real crops; a killed run resumes to the same result; bad models are
 //! refused with clear errors.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

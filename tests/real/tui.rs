@@ -6,7 +6,7 @@
 //! 80x24 and 160x48; one test runs the real binary inside tmux. The picture
 //! seek test also uses a synthetic 720p clip (ffmpeg's testsrc2).
 
-mod common;
+use crate::common;
 
 use common::*;
 use crossterm::event::{KeyCode, KeyEvent, KeyModifiers};

@@ -2,7 +2,7 @@
 //! flags, pattern and plan; bookkeeping; edits with audit; bad input;
 //! relink; schema migration. Synthetic clips unless a test says real footage.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::Value;

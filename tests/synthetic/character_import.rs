@@ -4,7 +4,7 @@
 //! and the bad inputs: a missing morph target, an out-of-range index, the
 //! wrong number of indices, a broken file.
 
-mod common;
+use crate::common;
 
 use common::*;
 use serde_json::{json, Value};

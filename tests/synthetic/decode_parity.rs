@@ -2,7 +2,7 @@
 //! Synthetic clips (lavfi test pattern, made here with the ffmpeg CLI) cover
 //! every source rate, VFR and rotation; one test uses real footage.
 
-mod common;
+use crate::common;
 
 use common::*;
 use facereel::media::{self, Fps30Decoder, RgbConverter, Window};

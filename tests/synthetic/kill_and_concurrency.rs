@@ -2,7 +2,7 @@
 //! redone by the next decode; several processes writing one catalog at once
 //! all succeed and lose nothing. Synthetic clips.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::io::{BufRead, BufReader};

@@ -286,3 +286,32 @@ fn the_circle_check_finds_planted_circles() {
     assert_eq!(found.len(), 2, "{found:?}");
     assert!(found.iter().any(|c| c.len() == 3), "{found:?}");
 }
+
+/// Every integration test sits in one of the two tiers `scripts/test.sh`
+/// runs (`synthetic::` or `real::`; tests/tests.rs), so none is left out of
+/// CI by a filter.
+#[test]
+fn every_integration_test_is_in_a_tier() {
+    let out = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--list", "--format", "terse", "--ignored"])
+        .output()
+        .unwrap();
+    let all = std::process::Command::new(std::env::current_exe().unwrap())
+        .args(["--list", "--format", "terse"])
+        .output()
+        .unwrap();
+    assert!(out.status.success() && all.status.success());
+    let text =
+        String::from_utf8_lossy(&all.stdout).to_string() + &String::from_utf8_lossy(&out.stdout);
+    let names: Vec<&str> = text
+        .lines()
+        .filter_map(|l| l.strip_suffix(": test"))
+        .collect();
+    assert!(names.len() > 100, "{text}");
+    assert!(names.contains(&"synthetic::layering::every_integration_test_is_in_a_tier"));
+    let outside: Vec<&&str> = names
+        .iter()
+        .filter(|n| !n.starts_with("synthetic::") && !n.starts_with("real::"))
+        .collect();
+    assert!(outside.is_empty(), "tests outside both tiers: {outside:?}");
+}

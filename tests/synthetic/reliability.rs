@@ -5,7 +5,7 @@
 //! two decodes share the work. Synthetic clips (FFmpeg's test patterns)
 //! unless a test says otherwise.
 
-mod common;
+use crate::common;
 
 use common::*;
 use std::path::{Path, PathBuf};

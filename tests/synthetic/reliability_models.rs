@@ -3,7 +3,7 @@
 //! weights) exported through the real ONNX path and run through ONNX Runtime.
 #![cfg(feature = "train")]
 
-mod common;
+use crate::common;
 
 use common::*;
 use facereel::dataset::kind::ModelKind;

@@ -5,21 +5,13 @@
 //! taken from the catalog, and aligned synthetic landmarks that look like
 //! the real ones.
 
-mod common;
+use crate::common;
 
 use common::*;
 use facereel::character::Character;
 use facereel::synth::{Camera, Generator, Noise, PoseSource};
 use serde_json::Value;
 use std::path::Path;
-
-fn floats(p: &Path) -> Vec<f32> {
-    std::fs::read(p)
-        .unwrap()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
-}
 
 fn manifest(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap()
