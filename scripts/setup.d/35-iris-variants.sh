@@ -6,7 +6,7 @@
 #     depend only on the float model and the pins, so it is checked by SHA-256;
 #   - iris_landmark_int8.onnx: quantised on calibration crops of the sample footage. Calibration
 #     runs the float model, whose last bits may differ between CPUs, so this file is not pinned
-#     by checksum: tests/face_models.rs measures it against the float model on real footage.
+#     by checksum: tests/real/face_models.rs measures it against the float model on real footage.
 # Run by scripts/setup.sh, which sets CACHE and ROOT. Idempotent: finished steps are skipped.
 set -euo pipefail
 : "${CACHE:?run through scripts/setup.sh}" "${ROOT:?run through scripts/setup.sh}"

@@ -5,12 +5,12 @@
 
 #![warn(missing_docs)]
 
-pub mod calibration;
+mod calibration;
 pub mod classifiers;
 pub mod eyes;
 pub mod gaze;
 pub mod runtime;
-pub mod smoothing;
+mod smoothing;
 pub mod stats;
 pub mod video;
 
