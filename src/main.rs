@@ -1,7 +1,5 @@
-use clap::Parser;
-
 fn main() {
     facereel::cli::quiet_broken_pipe();
-    let cli = facereel::cli::Cli::parse();
+    let cli = facereel::cli::parse_or_exit();
     std::process::exit(facereel::cli::run(cli));
 }

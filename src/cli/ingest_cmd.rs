@@ -1,7 +1,7 @@
 //! Bringing footage in: `probe`, `import`, `decode`, `faces` (the face
 //! stage again), `face` (on still images) and `relink`.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use clap::Args;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -576,78 +576,40 @@ fn walk_folders(paths: &[PathBuf], follow_links: bool) -> Result<ingest::Walk> {
     Ok(walk)
 }
 
-#[derive(Serialize)]
-struct Relinked {
-    file_id: i64,
-    old: String,
-    new: String,
-}
-
 fn relink_cmd(db: &Path, folders: Vec<PathBuf>, follow_links: bool, json: bool) -> Result<i32> {
     let cat = Catalog::open(db)?;
     if folders.is_empty() {
         bail!("give the folders to search for moved files");
     }
-    // Missing, and also present but changed (replaced by other content).
-    let lost: Vec<_> = cat
-        .files()?
-        .into_iter()
-        .filter(|f| !ingest::media_matches(f))
-        .collect();
-    let mut done = Vec::new();
-    if !lost.is_empty() {
-        let candidates = walk_folders(&folders, follow_links)?.files;
-        let progress = Progress::new(candidates.len() as u64, "files");
-        for p in candidates {
-            progress.inc(1);
-            let Ok(meta) = std::fs::metadata(&p) else {
-                continue;
-            };
-            // Only files of a matching size are worth hashing.
-            if !lost.iter().any(|f| {
-                f.size as u64 == meta.len() && !done.iter().any(|d: &Relinked| d.file_id == f.id)
-            }) {
-                continue;
-            }
-            let (sha, _) = crate::hash::sha256_file(&p).with_context(|| p.display().to_string())?;
-            if let Some(f) = lost.iter().find(|f| f.sha256 == sha) {
-                let new = std::fs::canonicalize(&p)
-                    .unwrap_or(p.clone())
-                    .display()
-                    .to_string();
-                cat.set_file_path(f.id, &new)?;
-                if let Ok(m) = std::fs::metadata(&p) {
-                    cat.set_file_mtime(f.id, ingest::import::mtime_ns(&m))?;
-                }
-                done.push(Relinked {
-                    file_id: f.id,
-                    old: f.path.clone(),
-                    new,
-                });
-            }
-        }
-        progress.finish();
-    }
-    let still: Vec<String> = lost
-        .iter()
-        .filter(|f| !done.iter().any(|d| d.file_id == f.id))
-        .map(|f| f.path.clone())
-        .collect();
+    let lost = ingest::lost_files(&cat)?;
+    let candidates = if lost.is_empty() {
+        Vec::new()
+    } else {
+        walk_folders(&folders, follow_links)?.files
+    };
+    let progress = Progress::new(candidates.len() as u64, "files");
+    let found = ingest::relink(&cat, &lost, &candidates, &mut || progress.inc(1));
+    progress.finish();
+    let found = found?;
     if json {
-        print_json(&serde_json::json!({ "relinked": done, "still_missing": still }))?;
+        print_json(&found)?;
     } else {
         let safe = crate::text::terminal_safe;
-        for d in &done {
+        for d in &found.relinked {
             println!("relinked {} -> {}", safe(&d.old), safe(&d.new));
         }
-        for s in &still {
+        for s in &found.still_missing {
             println!("still missing or changed: {}", safe(s));
         }
         println!(
             "relink: {} found, {} still missing or changed",
-            done.len(),
-            still.len()
+            found.relinked.len(),
+            found.still_missing.len()
         );
     }
-    Ok(if still.is_empty() { 0 } else { EXIT_PARTIAL })
+    Ok(if found.still_missing.is_empty() {
+        0
+    } else {
+        EXIT_PARTIAL
+    })
 }

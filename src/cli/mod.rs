@@ -180,6 +180,29 @@ fn dispatch(cli: Cli) -> Result<i32> {
 /// Exit code of a command stopped by Ctrl-C (128 + SIGINT, as shells report it).
 pub const EXIT_INTERRUPTED: i32 = 130;
 
+/// The command line of this process; on a usage error (an unknown flag, a
+/// value outside a flag's set) clap's message, and the process ends.
+pub fn parse_or_exit() -> Cli {
+    match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let _ = e.print();
+            std::process::exit(usage_exit_code(&e));
+        }
+    }
+}
+
+/// The exit code of a command line clap did not accept: 0 for `--help` and
+/// `--version`, else 1, "the command failed". (clap's own 2 would read as
+/// [`EXIT_PARTIAL`], a batch that partly went through.)
+pub fn usage_exit_code(e: &clap::Error) -> i32 {
+    if e.use_stderr() {
+        1
+    } else {
+        0
+    }
+}
+
 /// Run the CLI; returns the process exit code.
 pub fn run(cli: Cli) -> i32 {
     // Ctrl-C stops long work between steps; the TUI reads it as a key.
@@ -221,4 +244,122 @@ pub fn quiet_broken_pipe() {
         }
         default(info);
     }));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn code(args: &[&str]) -> i32 {
+        match Cli::try_parse_from(args) {
+            Ok(_) => -1,
+            Err(e) => usage_exit_code(&e),
+        }
+    }
+
+    #[test]
+    fn a_usage_error_exits_1_and_help_exits_0() {
+        assert_eq!(
+            code(&["facereel", "export", "--out", "x", "--kind", "eyes"]),
+            1
+        );
+        assert_eq!(code(&["facereel", "clips", "--no-such-flag"]), 1);
+        assert_eq!(code(&["facereel", "train", "l2w"]), 1, "--data is required");
+        assert_eq!(code(&["facereel", "--help"]), 0);
+        assert_eq!(code(&["facereel", "--version"]), 0);
+        assert_eq!(
+            code(&["facereel", "export", "--out", "x", "--kind", "special"]),
+            -1
+        );
+    }
+
+    #[test]
+    fn the_old_spellings_still_parse() {
+        for args in [
+            &[
+                "facereel",
+                "train",
+                "blink",
+                "--epochs",
+                "2",
+                "--split-by",
+                "session",
+            ][..],
+            &[
+                "facereel",
+                "train",
+                "special",
+                "--from-export",
+                "d",
+                "--width",
+                "8",
+            ],
+            &[
+                "facereel",
+                "train",
+                "l2w",
+                "--data",
+                "d",
+                "--variant",
+                "conv",
+            ],
+            &["facereel", "import", "a.mp4", "--side", "L"],
+            &["facereel", "label", "3", "wink", "--side", "right"],
+            &[
+                "facereel",
+                "decode",
+                "--detect",
+                "every-frame",
+                "--iris",
+                "int8",
+                "--pick",
+                "largest",
+            ],
+            &[
+                "facereel",
+                "retarget",
+                "1",
+                "--solver",
+                "fit",
+                "--neutral",
+                "online",
+                "--format",
+                "livelink",
+            ],
+            &[
+                "facereel",
+                "eval",
+                "--model",
+                "m.onnx",
+                "--split",
+                "validation",
+                "--kind",
+                "blink",
+            ],
+            &[
+                "facereel",
+                "synth",
+                "--out",
+                "d",
+                "--pose",
+                "default",
+                "--identities",
+                "off",
+                "--expressions",
+                "paper",
+            ],
+            &[
+                "facereel",
+                "eval-blink",
+                "v.mp4",
+                "--truth",
+                "t.csv",
+                "--calibration",
+                "off",
+            ],
+            &["facereel", "clips", "--status", "failed"],
+        ] {
+            assert!(Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+    }
 }

@@ -396,6 +396,89 @@ fn synthetic_720p_player_pictures_equal_the_sequential_decode() {
     pictures_match(&env.db(), 1, &[0, 179, 91, 3, 150, 151, 152, 60, 2]);
 }
 
+/// The worker thread, as the TUI runs it, answers as the protocol does
+/// inline (`worker::Server`, which the snapshot tests use): the same track
+/// and the same picture; of picture requests that queue up while it works
+/// only the last is answered; a clip that does not exist is answered in
+/// words; the thread ends when the UI hangs up.
+#[test]
+fn real_footage_the_worker_thread_answers_as_the_inline_server() {
+    use facereel::l2w::solver::Solver;
+    use facereel::tui::state::Look;
+    use facereel::tui::worker::{spawn, Reply, Request, Server, TrackModels};
+    let (_dir, db) = copy();
+    let models = TrackModels {
+        solver: Solver::Fit,
+        ..TrackModels::default()
+    };
+    let picture = |idx: u32| Request::Picture {
+        clip: 2,
+        idx,
+        cells: (40, 10),
+        px: (320, 180),
+        look: Look::default(),
+    };
+    let cat = Catalog::open(&db).unwrap();
+    let mut inline = Server::default();
+    let Reply::Track(want_track) = inline.reply(&cat, Request::Track(2), &models) else {
+        panic!("the inline server gave no track");
+    };
+    let Reply::Picture { image: want, .. } = inline.reply(&cat, picture(20), &models) else {
+        panic!("the inline server gave no picture");
+    };
+
+    let (tx, rx) = spawn(db.clone(), models.clone());
+    let wait = || rx.recv_timeout(Duration::from_secs(120)).unwrap();
+    // The pictures are queued before the track is done: only idx 20 counts.
+    tx.send(Request::Track(2)).unwrap();
+    for idx in [0, 10, 20] {
+        tx.send(picture(idx)).unwrap();
+    }
+    let Reply::Track(track) = wait() else {
+        panic!("the worker did not answer the track first");
+    };
+    assert_eq!(track.clip, 2);
+    assert_eq!(track.frames.len(), want_track.frames.len());
+    for (got, want) in track.frames.iter().zip(&want_track.frames) {
+        assert_eq!(got.weights, want.weights);
+    }
+    assert_eq!(track.look, want_track.look);
+    assert_eq!(track.eyes, want_track.eyes);
+    let Reply::Picture {
+        clip,
+        idx,
+        cells,
+        image,
+        ..
+    } = wait()
+    else {
+        panic!("the worker did not answer the picture");
+    };
+    assert_eq!(
+        (clip, idx, cells),
+        (2, 20, (40, 10)),
+        "only the last picture request"
+    );
+    assert!(
+        image == want,
+        "the thread drew another picture than the inline server"
+    );
+    assert!(
+        rx.recv_timeout(Duration::from_millis(500)).is_err(),
+        "the superseded picture requests were answered too"
+    );
+    tx.send(Request::Track(9999)).unwrap();
+    match wait() {
+        Reply::Failed(text) => assert!(text.contains("9999"), "{text}"),
+        _ => panic!("a clip that does not exist was not answered as a failure"),
+    }
+    drop(tx);
+    assert!(matches!(
+        rx.recv_timeout(Duration::from_secs(30)),
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected)
+    ));
+}
+
 #[test]
 fn a_label_key_the_tui_needs_is_refused() {
     let dir = tempfile::tempdir().unwrap();
