@@ -358,7 +358,7 @@ impl Catalog {
     /// Remember that file `id` had its imported content at modification
     /// time `mtime_ns`, so the next check need not hash it. A cache, not an
     /// edit: no audit row, and nothing is done on a read-only catalog.
-    pub fn set_file_mtime(&self, id: i64, mtime_ns: i64) -> Result<()> {
+    pub(crate) fn set_file_mtime(&self, id: i64, mtime_ns: i64) -> Result<()> {
         if self.read_only {
             return Ok(());
         }
@@ -372,7 +372,7 @@ impl Catalog {
     }
 
     /// Point a file at a new path (after `relink` found it by hash).
-    pub fn set_file_path(&self, id: i64, path: &str) -> Result<()> {
+    pub(crate) fn set_file_path(&self, id: i64, path: &str) -> Result<()> {
         let who = super::current_user();
         self.write(|tx| {
             let old: String =
@@ -668,7 +668,7 @@ impl Catalog {
     }
 
     /// Drop this process's claim on `clip` (after a decode that kept nothing).
-    pub fn release_claim(&self, clip: i64) -> Result<()> {
+    pub(crate) fn release_claim(&self, clip: i64) -> Result<()> {
         self.write(|tx| {
             tx.execute(
                 "UPDATE clips SET claimed_by = NULL WHERE id = ?1 AND claimed_by = ?2",

@@ -123,7 +123,7 @@ impl Catalog {
     }
 
     /// Start replacing the face rows of an already decoded clip (`facereel faces`).
-    pub fn face_writer(&self, clip: i64) -> Result<FrameWriter<'_>> {
+    pub(crate) fn face_writer(&self, clip: i64) -> Result<FrameWriter<'_>> {
         let status: String =
             self.conn
                 .query_row("SELECT status FROM clips WHERE id = ?1", [clip], |r| {
@@ -230,7 +230,7 @@ impl FrameWriter<'_> {
     }
 
     /// Which models made the faces (names and hashes), recorded on the clip.
-    pub fn set_face_models(&mut self, models: String) {
+    pub(crate) fn set_face_models(&mut self, models: String) {
         self.face_models = Some(models);
     }
 

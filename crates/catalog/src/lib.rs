@@ -47,7 +47,7 @@ pub struct Catalog {
 
 /// `PRAGMA application_id` of a facereel catalog ("FREL"): with the schema
 /// version, it is how a catalog is told from any other SQLite file.
-pub const APPLICATION_ID: i32 = 0x4652_454C;
+pub(crate) const APPLICATION_ID: i32 = 0x4652_454C;
 
 /// The last schema version written before catalogs carried [`APPLICATION_ID`];
 /// such a catalog is known by its `meta` table's label set instead.
@@ -654,7 +654,7 @@ fn disk_nearly_full(path: &Path) -> bool {
 }
 
 /// An IO error's cause in words, for the errors a user can act on.
-pub fn io_words(io: &std::io::Error) -> Option<String> {
+pub(crate) fn io_words(io: &std::io::Error) -> Option<String> {
     use std::io::ErrorKind as K;
     Some(match io.kind() {
         K::StorageFull => "the disk is full: free some space and run the command again".into(),

@@ -37,7 +37,7 @@ pub struct Session {
 }
 
 /// Names end up in file paths of exports and in plans typed by hand: keep them plain.
-pub fn check_name(kind: &str, name: &str) -> Result<()> {
+pub(crate) fn check_name(kind: &str, name: &str) -> Result<()> {
     let ok = !name.is_empty()
         && name.len() <= 64
         && name

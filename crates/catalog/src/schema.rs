@@ -3,7 +3,7 @@
 //! its own transaction. Append new steps; never edit a released one.
 
 /// The steps, in order: step i takes a catalog from version i to i + 1.
-pub const MIGRATIONS: &[&str] = &[
+pub(crate) const MIGRATIONS: &[&str] = &[
     // 1: people, files, clips, frames.
     r#"
     CREATE TABLE meta (

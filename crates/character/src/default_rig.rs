@@ -27,7 +27,7 @@ use anyhow::{bail, Result};
 use super::{Blendshape, Character, LANDMARKS, P3};
 
 /// The viseme targets, in file order after ARKit's 52.
-pub const VISEMES: [&str; 14] = [
+pub(crate) const VISEMES: [&str; 14] = [
     "viseme_PP",
     "viseme_FF",
     "viseme_TH",
@@ -46,7 +46,7 @@ pub const VISEMES: [&str; 14] = [
 
 /// MediaPipe canonical-mesh vertex of iBUG points, for the fit (MediaPipe's
 /// documented indices: 33/133 and 362/263 eye corners, 61/291 mouth corners, 1 nose tip, 152 chin).
-pub const ANCHORS: [(usize, usize); 8] = [
+pub(crate) const ANCHORS: [(usize, usize); 8] = [
     (36, 33),
     (39, 133),
     (42, 362),

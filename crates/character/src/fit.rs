@@ -43,11 +43,11 @@ use facereel_face::{Point, TemplatePoint};
 /// and 0.016, with the same landmark similarity on the sample catalog
 /// (12.95 px² against 12.89) and a broad smile still at 0.98. Above it the
 /// fit starts to shrink real expressions (1.0: the smile at 0.57).
-pub const LAMBDA: f64 = 0.1;
+pub(crate) const LAMBDA: f64 = 0.1;
 /// The penalty on a disallowed pair both on, relative to the same scale.
-pub const MU: f64 = 2.0;
+pub(crate) const MU: f64 = 2.0;
 /// Coordinate-descent sweeps.
-pub const SWEEPS: usize = 60;
+pub(crate) const SWEEPS: usize = 60;
 
 /// The character prepared for fitting: its neutral and deltas in the
 /// template's frame, and the normal equations' matrix.
@@ -272,11 +272,11 @@ pub fn median_shape(frames: &[&Vec<TemplatePoint>]) -> Option<Vec<TemplatePoint>
 /// under the solver's stronger ridge the shape of a face unlike the
 /// character's costs more weight than a broad smile on it (single_face's
 /// estimate then picked its smiling frames).
-pub const RANK_LAMBDA: f64 = 1e-3;
+pub(crate) const RANK_LAMBDA: f64 = 1e-3;
 
 /// The share of an actor's frames the neutral is the median of: those the
 /// fit explains with the least expression.
-pub const NEUTRAL_SHARE: f64 = 0.25;
+pub(crate) const NEUTRAL_SHARE: f64 = 0.25;
 
 impl Fitter {
     /// An actor's neutral from their frames' aligned landmarks: the per-point
@@ -311,7 +311,7 @@ impl Fitter {
 }
 
 /// Rounds of aligning the frame to the fitted face and solving again.
-pub const ALIGN_ROUNDS: usize = 8;
+pub(crate) const ALIGN_ROUNDS: usize = 8;
 
 #[cfg(test)]
 mod tests {

@@ -28,10 +28,11 @@ use std::collections::BTreeSet;
 use std::path::Path;
 
 /// The schema of a character file.
-pub const CHARACTER_SCHEMA: &str = include_str!("../../../schemas/character.schema.json");
+pub(crate) const CHARACTER_SCHEMA: &str = include_str!("../../../schemas/character.schema.json");
 
 /// The character shipped in `models/character-default.json`.
-pub const DEFAULT_CHARACTER_JSON: &str = include_str!("../../../models/character-default.json");
+pub(crate) const DEFAULT_CHARACTER_JSON: &str =
+    include_str!("../../../models/character-default.json");
 
 /// Number of landmarks a character carries (iBUG 68).
 pub const LANDMARKS: usize = 68;

@@ -48,7 +48,7 @@ pub fn replace_file(tmp: &Path, out: &Path) -> Result<()> {
 /// be missing or an empty folder. A folder with content is moved aside
 /// first, put back if the rename fails, and removed only once the new one is
 /// in place.
-pub fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
+pub(crate) fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
     let empty = std::fs::read_dir(out).map(|mut d| d.next().is_none());
     match empty {
         Err(_) => {}

@@ -10,7 +10,7 @@ use std::fmt;
 use std::path::Path;
 
 /// The JSON Schema every label set is checked against (`schemas/label-set.schema.json`).
-pub const SCHEMA: &str = include_str!("../../../schemas/label-set.schema.json");
+pub(crate) const SCHEMA: &str = include_str!("../../../schemas/label-set.schema.json");
 /// The label set a new catalog gets (`labels/default.toml`).
 pub const DEFAULT_TOML: &str = include_str!("../../../labels/default.toml");
 
@@ -114,7 +114,7 @@ pub struct Label {
 /// range for a target at either end (0 or 1), and half the distance to the
 /// nearer end for a mid-range one, so a `partial` (0.5) frame read fully
 /// open or fully shut disagrees.
-pub fn default_tolerance(target: f64) -> f64 {
+pub(crate) fn default_tolerance(target: f64) -> f64 {
     let to_end = target.min(1.0 - target).max(0.0);
     if to_end < 1e-6 {
         0.5
@@ -149,7 +149,7 @@ impl LabelSet {
     }
 
     /// Parse and check a label set written as TOML.
-    pub fn from_toml(text: &str) -> Result<LabelSet> {
+    pub(crate) fn from_toml(text: &str) -> Result<LabelSet> {
         let value: toml::Value =
             toml::from_str(text).map_err(|e| anyhow!("not valid TOML: {e}"))?;
         let json = serde_json::to_value(value)?;

@@ -26,7 +26,7 @@ use std::sync::OnceLock;
 const LOCAL_DYLIB: &str = ".cache/onnxruntime/libonnxruntime.so";
 
 /// Where the ONNX Runtime library is expected, and why that place was chosen.
-pub fn dylib_path() -> Result<PathBuf> {
+pub(crate) fn dylib_path() -> Result<PathBuf> {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         // An explicit setting wins, even when it is wrong: silently falling back
         // would hide a misconfiguration.
@@ -62,7 +62,7 @@ pub fn dylib_path() -> Result<PathBuf> {
 
 /// The process-wide environment, created on first use. A failure is remembered:
 /// the library cannot be loaded twice, so later calls report the same cause.
-pub fn environment() -> Result<&'static Environment> {
+pub(crate) fn environment() -> Result<&'static Environment> {
     static ENV: OnceLock<std::result::Result<Environment, String>> = OnceLock::new();
     ENV.get_or_init(|| {
         let path = dylib_path().map_err(|e| format!("{e:#}"))?;
@@ -81,7 +81,7 @@ pub fn environment() -> Result<&'static Environment> {
 /// thread, so that decode threads and per-frame models do not fight for the
 /// cores (frames are processed in parallel at a higher level, if at all), and
 /// full graph optimisation.
-pub fn session_builder() -> Result<SessionBuilder> {
+pub(crate) fn session_builder() -> Result<SessionBuilder> {
     session_builder_with_threads(1)
 }
 

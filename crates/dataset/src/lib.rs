@@ -50,14 +50,14 @@ pub use split::SPLITS;
 pub use write::{write, Outcome};
 
 /// The manifest's `schema_version`.
-pub const SCHEMA_VERSION: u32 = 1;
+pub(crate) const SCHEMA_VERSION: u32 = 1;
 /// The schema of `dataset.json`.
 pub const MANIFEST_SCHEMA: &str = include_str!("../../../schemas/dataset.schema.json");
 /// The schema of one sample row.
-pub const ROW_SCHEMA: &str = include_str!("../../../schemas/dataset-row.schema.json");
+pub(crate) const ROW_SCHEMA: &str = include_str!("../../../schemas/dataset-row.schema.json");
 /// A test hook (`facereel_core::fault`): fail after writing this many files,
 /// as an interrupted export would.
-pub const FAIL_AFTER_ENV: &str = "FACEREEL_EXPORT_FAIL_AFTER";
+pub(crate) const FAIL_AFTER_ENV: &str = "FACEREEL_EXPORT_FAIL_AFTER";
 
 /// Which crops an export writes (`--kind`).
 #[cfg_attr(feature = "clap", derive(clap::ValueEnum))]
@@ -243,7 +243,7 @@ impl Plan {
 }
 
 /// The class of an eye crop from its eye's target; `None` for don't-care.
-pub fn eye_class(t: Option<&Target>) -> Option<&'static str> {
+pub(crate) fn eye_class(t: Option<&Target>) -> Option<&'static str> {
     match t {
         Some(Target::Value(v)) if *v >= 1.0 => Some("closed"),
         Some(Target::Value(v)) if *v <= 0.0 => Some("open"),

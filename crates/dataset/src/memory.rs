@@ -102,7 +102,7 @@ impl Selection {
 }
 
 /// `train`, `validation` or `test` as an index into `SPLITS`.
-pub fn split_index(name: &str) -> Result<usize> {
+pub(crate) fn split_index(name: &str) -> Result<usize> {
     SPLITS
         .iter()
         .position(|s| *s == name)

@@ -50,7 +50,7 @@ pub fn unit(seed: u64, group: &str) -> f64 {
 
 /// The split of one group by its hash alone. `ratios` are normalised, at
 /// least one positive.
-pub fn by_hash(seed: u64, group: &str, ratios: &[f64; 3]) -> usize {
+pub(crate) fn by_hash(seed: u64, group: &str, ratios: &[f64; 3]) -> usize {
     let x = unit(seed, group);
     let mut cum = 0.0;
     let mut last = 0;
@@ -69,7 +69,7 @@ pub fn by_hash(seed: u64, group: &str, ratios: &[f64; 3]) -> usize {
 }
 
 /// Groups assigned to splits.
-pub struct Assignment {
+pub(crate) struct Assignment {
     /// Group -> split.
     pub split_of: BTreeMap<String, usize>,
     /// What the user should know about the assignment.
@@ -78,7 +78,7 @@ pub struct Assignment {
 
 /// Assign every group (name -> the labels it has samples of) to a split.
 /// `noun` names a group in warnings ("actor", "session").
-pub fn assign(
+pub(crate) fn assign(
     groups: &BTreeMap<String, BTreeSet<String>>,
     ratios: &[f64; 3],
     seed: u64,

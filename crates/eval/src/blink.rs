@@ -116,7 +116,7 @@ pub fn read_truth(path: &Path) -> Result<Truth> {
 }
 
 /// Parse Eyeblink8's `.tag` text.
-pub fn parse_tag(text: &str) -> Result<Truth> {
+pub(crate) fn parse_tag(text: &str) -> Result<Truth> {
     let has_start = text.lines().any(|l| l.trim() == "#start");
     let mut inside = !has_start;
     let mut frames = BTreeMap::new();

@@ -17,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use super::{Point, TemplatePoint};
 
 /// Side of the aligned face crop, pixels (the puff/sneer input).
-pub const FACE_SIZE: u32 = 128;
+pub(crate) const FACE_SIZE: u32 = 128;
 /// Width of an eye crop, pixels (the blink input).
 pub const EYE_W: u32 = 40;
 /// Height of an eye crop, pixels.

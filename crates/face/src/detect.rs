@@ -27,9 +27,9 @@ use super::{BoxPx, Point};
 use facereel_core::ort_env::{self, ModelSpec, TensorSpec};
 
 /// File name of the short-range model in the models folder.
-pub const FRONT_MODEL: &str = "face_detection_front_128x128_barracuda.onnx";
+pub(crate) const FRONT_MODEL: &str = "face_detection_front_128x128_barracuda.onnx";
 /// File name of the far-face model in the models folder.
-pub const BACK_MODEL: &str = "face_detection_back_256x256_barracuda.onnx";
+pub(crate) const BACK_MODEL: &str = "face_detection_back_256x256_barracuda.onnx";
 
 /// Names of the six keypoints, in order. "Right" is the person's own right
 /// (the eye on the image's left in an unmirrored photo).

@@ -32,7 +32,7 @@ fn rect(img: &mut RgbImage, x0: f32, y0: f32, x1: f32, y1: f32, c: Rgb<u8>, t: i
 
 /// The frame with the detector box (green), the landmark box (yellow), the 68
 /// landmarks (red) and the iris centres (cyan) drawn on it.
-pub fn overlay(frame: &RgbImage, face: &FaceRecord) -> RgbImage {
+pub(crate) fn overlay(frame: &RgbImage, face: &FaceRecord) -> RgbImage {
     let mut img = frame.clone();
     let t = (frame.width().max(frame.height()) / 400).max(1) as i64;
     let b = face.bbox;

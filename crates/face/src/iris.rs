@@ -26,23 +26,23 @@ use super::Point;
 use facereel_core::ort_env::{self, ModelSpec, TensorSpec};
 
 /// File name of the converted model in the models folder.
-pub const IRIS_MODEL: &str = "iris_landmark.onnx";
+pub(crate) const IRIS_MODEL: &str = "iris_landmark.onnx";
 /// The same model taking a batch of crops (both eyes in one inference), made by setup.
 pub const IRIS_BATCH_MODEL: &str = "iris_landmark_batch.onnx";
 /// The batch model quantised to int8 by setup, on calibration crops of the sample footage.
-pub const IRIS_INT8_MODEL: &str = "iris_landmark_int8.onnx";
+pub(crate) const IRIS_INT8_MODEL: &str = "iris_landmark_int8.onnx";
 /// Side of the model's input crop, in pixels.
-pub const CROP: usize = 64;
+pub(crate) const CROP: usize = 64;
 /// Crop side over eye-corner distance (MediaPipe's `scale_x`/`scale_y`).
-pub const CROP_SCALE: f32 = 2.3;
+pub(crate) const CROP_SCALE: f32 = 2.3;
 /// Number of eyelid and brow contour points.
-pub const CONTOUR_POINTS: usize = 71;
+pub(crate) const CONTOUR_POINTS: usize = 71;
 /// The first points of the contour trace the eyelids: a corner (0), the
 /// lower lid (1-7), the other corner (8), the upper lid (9-15), each lid
 /// from the first corner's side (MediaPipe's mapping of these points onto
 /// its face mesh: 33, 7, 163, 144, 145, 153, 154, 155, 133, 246, 161, 160,
 /// 159, 158, 157, 173 for the eye read unmirrored).
-pub const LID_POINTS: usize = 16;
+pub(crate) const LID_POINTS: usize = 16;
 
 /// tflite2onnx moves the channels first; a channels-last conversion of the
 /// same model is accepted too.
@@ -105,7 +105,7 @@ pub struct EyeCrop {
 
 impl EyeCrop {
     /// The crop for an eye with corner points `a` and `b` (either order).
-    pub fn from_corners(a: Point, b: Point, mirror: bool) -> Result<EyeCrop> {
+    pub(crate) fn from_corners(a: Point, b: Point, mirror: bool) -> Result<EyeCrop> {
         let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
         let dist = (dx * dx + dy * dy).sqrt();
         if !dist.is_finite() || dist < 1.0 {
@@ -228,7 +228,7 @@ impl IrisModel {
     }
 
     /// As [`IrisModel::predict`], also returning the crop that was used.
-    pub fn predict_with_crop(
+    pub(crate) fn predict_with_crop(
         &mut self,
         img: &RgbImage,
         corners: (Point, Point),

@@ -9,7 +9,7 @@ use super::{BoxPx, Point};
 /// Quality flags of a face record (bits).
 pub mod flags {
     /// More than one face was found; the most confident was kept.
-    pub const SEVERAL_FACES: u32 = 1;
+    pub(crate) const SEVERAL_FACES: u32 = 1;
     /// The face box touches the frame's border: landmarks there are guesses.
     pub const AT_BORDER: u32 = 2;
     /// The landmarks fit the template badly (large alignment residual).
@@ -19,7 +19,7 @@ pub mod flags {
     /// The box came from the previous frame's landmarks, not from the
     /// detector; score, box and keypoints are the last detection's, carried
     /// along with the face.
-    pub const TRACKED: u32 = 16;
+    pub(crate) const TRACKED: u32 = 16;
 }
 
 /// The face of one frame: everything later stages read, in image pixels

@@ -54,21 +54,21 @@ pub const CHECK_EVERY: u32 = 10;
 /// Alignment residual, in template pixels, above which a tracked fit is
 /// not trusted. Faces with strong expressions on the sample footage reach
 /// about 4; POOR_FIT starts at 6.
-pub const MAX_FIT_RMS: f32 = 5.0;
+pub(crate) const MAX_FIT_RMS: f32 = 5.0;
 /// How far (a share of the box's side) the landmarks may move the box's centre in one frame.
-pub const MAX_SHIFT: f32 = 0.08;
+pub(crate) const MAX_SHIFT: f32 = 0.08;
 /// How much (a share) the landmarks may change the box's size in one frame.
-pub const MAX_SCALE: f32 = 0.08;
+pub(crate) const MAX_SCALE: f32 = 0.08;
 /// When the landmarks found place their own box this far (a share of the
 /// side) from the one they were found in, the face moved: they are found
 /// again in their own box, up to [`REFINE_PASSES`] times. The landmark
 /// model corrects only part of a shift of its box, so one pass lags a
 /// moving face.
-pub const REFINE_SHIFT: f32 = 0.015;
+pub(crate) const REFINE_SHIFT: f32 = 0.015;
 /// At most this many passes of finding the landmarks again (see [`REFINE_SHIFT`]).
-pub const REFINE_PASSES: usize = 2;
+pub(crate) const REFINE_PASSES: usize = 2;
 /// Mean absolute difference, in grey levels, of the box's thumbnail between frames.
-pub const MAX_CHANGE: f32 = 40.0;
+pub(crate) const MAX_CHANGE: f32 = 40.0;
 
 const THUMB: usize = 16;
 
@@ -231,7 +231,7 @@ impl Track {
 }
 
 /// A 16x16 grey thumbnail of the box (nearest samples, clamped to the frame).
-pub fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
+pub(crate) fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
     let (w, h) = (img.width() as i64, img.height() as i64);
     if w == 0 || h == 0 {
         // Nothing to compare: the change gate reads an empty thumbnail as a cut.
@@ -251,7 +251,7 @@ pub fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
 }
 
 /// Mean absolute difference of two thumbnails (infinite when their sizes differ).
-pub fn thumb_change(a: &[u8], b: &[u8]) -> f32 {
+pub(crate) fn thumb_change(a: &[u8], b: &[u8]) -> f32 {
     if a.len() != b.len() || a.is_empty() {
         return f32::INFINITY;
     }

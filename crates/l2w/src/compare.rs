@@ -132,7 +132,7 @@ pub struct Comparison {
 }
 
 /// The fraction of each actor's frames counted as their neutral frames.
-pub const NEUTRAL_FRACTION: f64 = 0.1;
+pub(crate) const NEUTRAL_FRACTION: f64 = 0.1;
 
 /// Score `faces` (in clip and frame order) three ways; `net` is optional
 /// (the fit and zero weights need no model). `stored` holds the neutrals

@@ -12,13 +12,13 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 /// The schema of a grouping table.
-pub const GROUPING_SCHEMA: &str = include_str!("../../../schemas/l2w-grouping.schema.json");
+pub(crate) const GROUPING_SCHEMA: &str = include_str!("../../../schemas/l2w-grouping.schema.json");
 
 /// The table for the default character (`models/l2w-grouping.json`).
-pub const DEFAULT_GROUPING_JSON: &str = include_str!("../../../models/l2w-grouping.json");
+pub(crate) const DEFAULT_GROUPING_JSON: &str = include_str!("../../../models/l2w-grouping.json");
 
 /// The eight regions, in the order the network lays them out.
-pub const REGION_NAMES: [&str; 8] = [
+pub(crate) const REGION_NAMES: [&str; 8] = [
     "eyebrow_left",
     "eyebrow_right",
     "eye_left",

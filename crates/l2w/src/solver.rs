@@ -108,11 +108,11 @@ impl Neutral {
 }
 
 /// Faces before the online neutral is used at all.
-pub const ONLINE_MIN: usize = 10;
+pub(crate) const ONLINE_MIN: usize = 10;
 /// Faces between two online estimates.
-pub const ONLINE_EVERY: usize = 10;
+pub(crate) const ONLINE_EVERY: usize = 10;
 /// Faces after which the online neutral is fixed.
-pub const ONLINE_FRAMES: usize = 90;
+pub(crate) const ONLINE_FRAMES: usize = 90;
 
 /// The neutral learnt from a clip's first faces.
 #[derive(Clone, Debug, Default)]

@@ -33,13 +33,13 @@ impl Rational {
 }
 
 /// The output time base: one tick is one frame at 30 fps.
-pub const OUT_TB: Rational = Rational::new(1, 30);
+pub(crate) const OUT_TB: Rational = Rational::new(1, 30);
 /// FFmpeg's internal microsecond time base (`AV_TIME_BASE_Q`).
-pub const MICROS_TB: Rational = Rational::new(1, 1_000_000);
+pub(crate) const MICROS_TB: Rational = Rational::new(1, 1_000_000);
 
 /// `a * from / to`, rounded to the nearest integer, halves away from zero
 /// (libavutil's `av_rescale_q_rnd` with `AV_ROUND_NEAR_INF`).
-pub fn rescale_near(a: i64, from: Rational, to: Rational) -> i64 {
+pub(crate) fn rescale_near(a: i64, from: Rational, to: Rational) -> i64 {
     let num = a as i128 * from.num as i128 * to.den as i128;
     let den = from.den as i128 * to.num as i128;
     if den == 0 {
@@ -69,7 +69,7 @@ impl Frame30 {
 /// presentation order; it answers which 30 fps slots the *previous* frame
 /// fills. This mirrors the filter's two-frame queue.
 #[derive(Debug, Default, Clone)]
-pub struct Fps30Selector {
+pub(crate) struct Fps30Selector {
     /// Grid position (in 1/30 s ticks of the file timeline) of the next slot to fill.
     next: Option<i64>,
     /// Grid position of the first slot; slot indices count from here.

@@ -70,7 +70,7 @@ pub fn open_session(path: &Path, threads: usize) -> Result<Session> {
 }
 
 /// The kind a model declares in its metadata, if any.
-pub fn declared_kind(meta: &BTreeMap<String, String>) -> Result<Option<ModelKind>> {
+pub(crate) fn declared_kind(meta: &BTreeMap<String, String>) -> Result<Option<ModelKind>> {
     meta.get(KIND_KEY).map(|k| ModelKind::parse(k)).transpose()
 }
 

@@ -82,7 +82,7 @@ impl Landmarks2Weights {
     }
 
     /// [`Landmarks2Weights::load`] with `threads` intra-op threads.
-    pub fn load_with_threads(path: &Path, threads: usize) -> Result<Landmarks2Weights> {
+    pub(crate) fn load_with_threads(path: &Path, threads: usize) -> Result<Landmarks2Weights> {
         let session = open_session(path, threads)?;
         let targets = check(&session, path)?;
         let meta = metadata(&session)?;

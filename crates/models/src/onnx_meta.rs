@@ -28,7 +28,7 @@ fn string_field(tag: u8, s: &str, out: &mut Vec<u8>) {
 
 /// The bytes of `metadata_props` entries for `props`, to append to a
 /// serialized `ModelProto`.
-pub fn encode_props(props: &[(String, String)]) -> Vec<u8> {
+pub(crate) fn encode_props(props: &[(String, String)]) -> Vec<u8> {
     let mut out = Vec::new();
     for (k, v) in props {
         let mut entry = Vec::new();

@@ -41,7 +41,7 @@ impl Default for CalibrationConfig {
 
 /// Two-cluster online K-means over one eye's openness.
 #[derive(Clone, Debug, PartialEq)]
-pub struct EyeCalibration {
+pub(crate) struct EyeCalibration {
     cfg: CalibrationConfig,
     open: f32,
     closed: f32,
@@ -100,7 +100,7 @@ impl EyeCalibration {
     }
 
     /// The low edge of the blink range for this eye.
-    pub fn low_edge(&self) -> f32 {
+    pub(crate) fn low_edge(&self) -> f32 {
         if self.open.is_nan() {
             return 0.0;
         }
@@ -109,7 +109,7 @@ impl EyeCalibration {
     }
 
     /// A blink model's weight, re-ranged to this eye.
-    pub fn adjust(&self, blink: f32) -> f32 {
+    pub(crate) fn adjust(&self, blink: f32) -> f32 {
         let low = self.low_edge();
         ((blink - low) / (1.0 - low)).clamp(0.0, 1.0)
     }

@@ -199,7 +199,7 @@ fn planes(img: &RgbImage) -> Vec<u8> {
 }
 
 /// The crops of one frame for the models that want them.
-pub fn crops_of(
+pub(crate) fn crops_of(
     img: &RgbImage,
     rec: &FaceRecord,
     template: &Template,

@@ -62,60 +62,60 @@ use facereel_face::record::FaceRecord;
 use facereel_face::Point;
 
 /// Open-eye samples the running statistics keep (15 s at 30 fps).
-pub const WINDOW: usize = 450;
+pub(crate) const WINDOW: usize = 450;
 /// How many frames a prior is worth: the data take over within about a second.
-pub const PRIOR_FRAMES: f32 = 30.0;
+pub(crate) const PRIOR_FRAMES: f32 = 30.0;
 /// A frame feeds the gaze and lid statistics when its closure is under this.
-pub const OPEN_GATE: f32 = 0.35;
+pub(crate) const OPEN_GATE: f32 = 0.35;
 /// Gaze prior: the primary position is on the corner line's mid-point,
 /// horizontally, and above the line vertically (the corners sit low: on real
 /// faces looking at the camera the iris centre is 0.05-0.14 eye lengths above).
-pub const PRIMARY_H: f32 = 0.0;
+pub(crate) const PRIMARY_H: f32 = 0.0;
 /// The vertical primary position (eye lengths, negative is up); see [`PRIMARY_H`].
-pub const PRIMARY_V: f32 = -0.10;
+pub(crate) const PRIMARY_V: f32 = -0.10;
 /// Prior spreads of the offsets on open-eye frames, in eye lengths.
-pub const SPREAD_H: f32 = 0.02;
+pub(crate) const SPREAD_H: f32 = 0.02;
 /// The vertical prior spread; see [`SPREAD_H`].
-pub const SPREAD_V: f32 = 0.015;
+pub(crate) const SPREAD_V: f32 = 0.015;
 /// The dead zone of the primary position, in spreads, and never under this (eye lengths).
-pub const DEAD_SPREADS: f32 = 1.5;
+pub(crate) const DEAD_SPREADS: f32 = 1.5;
 /// The dead zone's least half-width, eye lengths; see [`DEAD_SPREADS`].
-pub const DEAD_MIN: f32 = 0.01;
+pub(crate) const DEAD_MIN: f32 = 0.01;
 /// A full look is this far from the primary position (eye lengths), at least,
 /// or `FULL_SPREADS` spreads where the actor's gaze ranges wider.
-pub const FULL_H: f32 = 0.12;
+pub(crate) const FULL_H: f32 = 0.12;
 /// The vertical full look; see [`FULL_H`].
-pub const FULL_V: f32 = 0.07;
+pub(crate) const FULL_V: f32 = 0.07;
 /// A full look is at least this many of the actor's spreads away; see [`FULL_H`].
-pub const FULL_SPREADS: f32 = 4.0;
+pub(crate) const FULL_SPREADS: f32 = 4.0;
 /// Iris offset per radian of head pitch or yaw away from its running centre.
-pub const PITCH_GAIN: f32 = 0.15;
+pub(crate) const PITCH_GAIN: f32 = 0.15;
 /// The same for yaw; see [`PITCH_GAIN`].
-pub const YAW_GAIN: f32 = 0.15;
+pub(crate) const YAW_GAIN: f32 = 0.15;
 /// A held gaze eases to neutral with this time constant (seconds).
-pub const HOLD_TAU_S: f32 = 0.5;
+pub(crate) const HOLD_TAU_S: f32 = 0.5;
 /// The gaze holds while the blink weight is at or above this.
-pub const HOLD_AT: f32 = 0.5;
+pub(crate) const HOLD_AT: f32 = 0.5;
 /// Look evidence ramps (from, to): the iris below primary and the lower
 /// lid below its open position in eye lengths, the head pitched down in degrees.
-pub const LOOK_IRIS: (f32, f32) = (0.02, 0.06);
+pub(crate) const LOOK_IRIS: (f32, f32) = (0.02, 0.06);
 /// The lower lid's ramp; see [`LOOK_IRIS`].
-pub const LOOK_LID: (f32, f32) = (0.02, 0.06);
+pub(crate) const LOOK_LID: (f32, f32) = (0.02, 0.06);
 /// The head pitch's ramp, degrees; see [`LOOK_IRIS`].
-pub const LOOK_PITCH: (f32, f32) = (4.0, 12.0);
+pub(crate) const LOOK_PITCH: (f32, f32) = (4.0, 12.0);
 /// A head pitched down by `LOOK_PITCH` raises the look evidence by up to this share.
-pub const PITCH_BOOST: f32 = 0.3;
+pub(crate) const PITCH_BOOST: f32 = 0.3;
 /// How much a clear look takes off the blink weight.
-pub const LOOK_CAP: f32 = 0.7;
+pub(crate) const LOOK_CAP: f32 = 0.7;
 /// Fusion: the model's share while model and geometry agree, and the
 /// disagreement (fraction of eye readings) where the share starts to fall and where it is gone.
-pub const MODEL_SHARE: f32 = 0.5;
+pub(crate) const MODEL_SHARE: f32 = 0.5;
 /// The disagreement below which the model keeps its full share; see [`MODEL_SHARE`].
-pub const AGREE: f32 = 0.10;
+pub(crate) const AGREE: f32 = 0.10;
 /// The disagreement at which the model's share is gone; see [`MODEL_SHARE`].
-pub const DISAGREE: f32 = 0.30;
+pub(crate) const DISAGREE: f32 = 0.30;
 /// Frames before the disagreement is trusted (before that it counts as none).
-pub const FUSION_WARMUP: u32 = 15;
+pub(crate) const FUSION_WARMUP: u32 = 15;
 
 fn ramp(x: f32, (from, to): (f32, f32)) -> f32 {
     ((x - from) / (to - from)).clamp(0.0, 1.0)
@@ -136,7 +136,7 @@ fn lid_positions(a: Point, b: Point, upper: &[Point], lower: &[Point]) -> Option
 
 /// What the face record says about one eye.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct EyeObs {
+pub(crate) struct EyeObs {
     /// Eye aspect ratio of the 68 points.
     pub openness: f32,
     /// The iris model's lid gap over the eye length, if the record has the contour.
@@ -282,9 +282,9 @@ fn prior(centre: f32, spread: f32) -> Prior {
 }
 
 /// Typical open gap of the iris model's lid contour, over the eye length.
-pub const CONTOUR_OPEN: f32 = 0.30;
+pub(crate) const CONTOUR_OPEN: f32 = 0.30;
 /// Typical lower lid of an open eye below the corner line (eye lengths).
-pub const LOWER_LID: f32 = 0.06;
+pub(crate) const LOWER_LID: f32 = 0.06;
 
 impl Eye {
     fn new(cal: CalibrationConfig) -> Eye {
@@ -352,28 +352,28 @@ pub struct Eyes {
 /// A closure episode starts when the mean closure reaches `ONSET_TO`; its
 /// onset is the number of frames since it was last under `ONSET_FROM`, and
 /// it ends when the closure falls back under `ONSET_FROM`.
-pub const ONSET_FROM: f32 = 0.15;
+pub(crate) const ONSET_FROM: f32 = 0.15;
 /// The closure that starts an episode; see [`ONSET_FROM`].
-pub const ONSET_TO: f32 = 0.65;
+pub(crate) const ONSET_TO: f32 = 0.65;
 /// A closure that came on within this many frames (67 ms at 30 fps) is a blink (or a deliberate
 /// closure): the look evidence is dropped for the episode.
-pub const FAST_ONSET: u32 = 2;
+pub(crate) const FAST_ONSET: u32 = 2;
 /// The onset of an episode under way when the clip (or the face) began.
 const ONSET_UNKNOWN: u32 = u32::MAX;
 /// An onset this slow (frames, from, to) is the lids following a look down.
-pub const SLOW_ONSET: (f32, f32) = (6.0, 14.0);
+pub(crate) const SLOW_ONSET: (f32, f32) = (6.0, 14.0);
 /// The iris reading is trusted for the look while the closure is under the
 /// first value, not at all above the second.
-pub const TRUST: (f32, f32) = (0.4, 0.75);
+pub(crate) const TRUST: (f32, f32) = (0.4, 0.75);
 /// Untrusted frames let the look evidence fade with this time constant (s)
 /// while the lids are lowered, and with `SHUT_TAU_S` once they are fully
 /// shut (closure at or above `SHUT`): a look lowers the lids nearly shut, a
 /// closure shuts them.
-pub const LOOK_TAU_S: f32 = 8.0;
+pub(crate) const LOOK_TAU_S: f32 = 8.0;
 /// The look evidence's fade once the lids are shut (s); see [`LOOK_TAU_S`].
-pub const SHUT_TAU_S: f32 = 0.3;
+pub(crate) const SHUT_TAU_S: f32 = 0.3;
 /// The closure at which the lids count as shut; see [`LOOK_TAU_S`].
-pub const SHUT: f32 = 0.95;
+pub(crate) const SHUT: f32 = 0.95;
 
 impl Eyes {
     /// `learn = false` keeps every prior (`--calibration off`).
@@ -411,7 +411,7 @@ impl Eyes {
     }
 
     /// Count a frame without a face.
-    pub fn no_face(&mut self) {
+    pub(crate) fn no_face(&mut self) {
         self.summary.frames += 1;
         self.was_closed = false;
         self.lost();
@@ -423,7 +423,7 @@ impl Eyes {
     }
 
     /// Start the fusion's count over (a new clip of the same actor keeps the calibration).
-    pub fn reset_fusion(&mut self) {
+    pub(crate) fn reset_fusion(&mut self) {
         self.fusion = FusionStats {
             model_share: self.model_share,
             ..Default::default()
@@ -658,7 +658,7 @@ impl Eye {
 }
 
 /// How much the lower lid alone can say for a look (the iris says more).
-pub const LID_SHARE: f32 = 0.6;
+pub(crate) const LID_SHARE: f32 = 0.6;
 
 /// An offset from the primary position in full looks, signed, after the dead zone.
 fn calibrated(d: f32, spread: f32, full_min: f32) -> f32 {

@@ -47,7 +47,7 @@ impl Default for GazeConfig {
 /// Where an iris sits in its eye, in eye lengths: `horizontal > 0` toward the
 /// image's right, `vertical > 0` below the eye line.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-pub struct EyeOffsets {
+pub(crate) struct EyeOffsets {
     /// Along the corner line, from its mid-point.
     pub horizontal: f32,
     /// Across it.
@@ -56,7 +56,7 @@ pub struct EyeOffsets {
 
 /// The iris centre's offsets in the eye whose corners are `a` and `b` (in
 /// either order); `None` when the corners coincide.
-pub fn eye_offsets(a: Point, b: Point, iris: Point) -> Option<EyeOffsets> {
+pub(crate) fn eye_offsets(a: Point, b: Point, iris: Point) -> Option<EyeOffsets> {
     // Orient the line from the image-left corner to the image-right one.
     let (l, r) = if a[0] <= b[0] { (a, b) } else { (b, a) };
     let (dx, dy) = (r[0] - l[0], r[1] - l[1]);

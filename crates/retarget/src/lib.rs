@@ -20,9 +20,11 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
 /// The schema of a blendshape-set file.
-pub const BLENDSHAPE_SCHEMA: &str = include_str!("../../../schemas/blendshape-set.schema.json");
+pub(crate) const BLENDSHAPE_SCHEMA: &str =
+    include_str!("../../../schemas/blendshape-set.schema.json");
 /// The schema of a Reasonable-Array file.
-pub const REASONABLE_SCHEMA: &str = include_str!("../../../schemas/reasonable-array.schema.json");
+pub(crate) const REASONABLE_SCHEMA: &str =
+    include_str!("../../../schemas/reasonable-array.schema.json");
 
 fn validated<T: for<'de> Deserialize<'de>>(
     text: &str,

@@ -127,7 +127,7 @@ impl Retargeter {
     /// As [`frame`](Self::frame), with a blink model's `[blink_left,
     /// blink_right]` for the frame: re-ranged by each eye's calibrated low
     /// edge, they replace the geometric blink.
-    pub fn frame_with_blink(
+    pub(crate) fn frame_with_blink(
         &mut self,
         face: Option<&FaceRecord>,
         model_blink: Option<[f32; 2]>,

@@ -3,7 +3,7 @@
 
 /// `s = alpha * x + (1 - alpha) * s`; alpha in (0, 1], 1 = no smoothing.
 #[derive(Clone, Debug)]
-pub struct Ema {
+pub(crate) struct Ema {
     alpha: f32,
     state: Option<Vec<f32>>,
 }

@@ -14,7 +14,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 /// Adam with L2 weight decay added to the gradient, as burn's
 /// `AdamConfig::with_weight_decay` does.
 #[derive(Clone, Debug)]
-pub struct FusedAdam {
+pub(crate) struct FusedAdam {
     /// First-moment decay.
     pub beta1: f32,
     /// Second-moment decay.
@@ -27,7 +27,7 @@ pub struct FusedAdam {
 
 impl FusedAdam {
     /// As burn's optimizer type.
-    pub fn into_optimizer(self) -> ModuleOptimizer {
+    pub(crate) fn into_optimizer(self) -> ModuleOptimizer {
         ModuleOptimizer::from(self)
     }
 }

@@ -53,7 +53,7 @@ impl Rng {
     }
 
     /// Shuffle `v` in place (Fisher-Yates).
-    pub fn shuffle<T>(&mut self, v: &mut [T]) {
+    pub(crate) fn shuffle<T>(&mut self, v: &mut [T]) {
         for i in (1..v.len()).rev() {
             let j = (self.next_u64() % (i as u64 + 1)) as usize;
             v.swap(i, j);
@@ -62,7 +62,7 @@ impl Rng {
 }
 
 /// Largest shift in pixels for a crop of height `h`.
-pub fn max_shift(h: usize) -> i64 {
+pub(crate) fn max_shift(h: usize) -> i64 {
     if h <= 16 {
         1
     } else {

@@ -81,13 +81,13 @@ pub struct Progress {
 
 impl Progress {
     /// The file of the network to export: the best epoch's, else the last.
-    pub fn best_model(&self) -> &str {
+    pub(crate) fn best_model(&self) -> &str {
         self.best_file.as_deref().unwrap_or(&self.model_file)
     }
 }
 
 /// A trainer's `state.json`.
-pub trait RunState: Serialize + DeserializeOwned {
+pub(crate) trait RunState: Serialize + DeserializeOwned {
     /// Where the run stands.
     fn progress(&self) -> &Progress;
     /// The same, to update.
@@ -95,7 +95,7 @@ pub trait RunState: Serialize + DeserializeOwned {
 }
 
 /// A checkpoint folder's state, if it has one.
-pub fn read_state<S: DeserializeOwned>(dir: &Path) -> Result<Option<S>> {
+pub(crate) fn read_state<S: DeserializeOwned>(dir: &Path) -> Result<Option<S>> {
     let p = dir.join("state.json");
     match std::fs::read(&p) {
         Ok(b) => Ok(Some(serde_json::from_slice(&b).with_context(|| {
@@ -136,7 +136,11 @@ pub fn open<S: RunState>(
 }
 
 /// The optimiser state of the last finished epoch, loaded into `optim`.
-pub fn load_optimizer(optim: ModuleOptimizer, dir: &Path, p: &Progress) -> Result<ModuleOptimizer> {
+pub(crate) fn load_optimizer(
+    optim: ModuleOptimizer,
+    dir: &Path,
+    p: &Progress,
+) -> Result<ModuleOptimizer> {
     let bytes = std::fs::read(dir.join(&p.optim_file))
         .with_context(|| format!("cannot read {}", p.optim_file))?;
     optim
@@ -148,7 +152,7 @@ pub fn load_optimizer(optim: ModuleOptimizer, dir: &Path, p: &Progress) -> Resul
 /// then the state with the epoch's report, the best epoch (lowest
 /// validation loss; without a validation split, training loss) and early stopping after `patience` epochs without a better one (0:
 /// never); last, files the state no longer names are removed.
-pub fn commit_epoch<S: RunState, M: Module>(
+pub(crate) fn commit_epoch<S: RunState, M: Module>(
     dir: &Path,
     state: &mut S,
     net: &M,

@@ -56,7 +56,7 @@ impl ConvGeometry {
 
 /// The training convolution, as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
-pub trait TrainConv: Backend {
+pub(crate) trait TrainConv: Backend {
     /// `x` `[n, cin, h, w]` convolved with `weight` `[cout, cin, k, k]`.
     fn conv2d_train(
         x: FloatTensor<Self>,
@@ -137,7 +137,7 @@ impl<C: CheckpointStrategy> TrainConv for Autodiff<Flex, C> {
 }
 
 /// The training convolution on burn tensors (flex or flex autodiff device).
-pub fn conv2d_train(x: Tensor<4>, weight: Tensor<4>, geometry: ConvGeometry) -> Tensor<4> {
+pub(crate) fn conv2d_train(x: Tensor<4>, weight: Tensor<4>, geometry: ConvGeometry) -> Tensor<4> {
     Tensor::from_dispatch(<Dispatch as TrainConv>::conv2d_train(
         x.into_dispatch(),
         weight.into_dispatch(),

@@ -30,7 +30,7 @@ pub const ABORT_AFTER_ENV: &str = "FACEREEL_TRAIN_ABORT_AFTER_BATCHES";
 
 /// The settings the loop itself reads.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Schedule {
+pub(crate) struct Schedule {
     /// Epochs at most.
     pub epochs: usize,
     /// Training items per batch.
@@ -105,7 +105,7 @@ pub struct Validation {
 }
 
 /// A trainer's part of the loop.
-pub trait Trainer {
+pub(crate) trait Trainer {
     /// The network being trained.
     type Net: Module + Clone;
     /// One training item (the loop shuffles and batches them).
@@ -139,7 +139,7 @@ pub trait Trainer {
 }
 
 /// How a run ended.
-pub struct Finished<S> {
+pub(crate) struct Finished<S> {
     /// The final state: the history, the best epoch and its file.
     pub state: S,
     /// Epochs a resumed checkpoint already held.

@@ -232,7 +232,7 @@ fn make_batch(
 
 /// §4.2's Adam (the betas, epsilon and weight decay are the run's settings),
 /// fused into one pass per parameter (`train::adam`).
-pub fn adam(beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> ModuleOptimizer {
+pub(crate) fn adam(beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> ModuleOptimizer {
     FusedAdam {
         beta1,
         beta2,
@@ -245,7 +245,7 @@ pub fn adam(beta1: f32, beta2: f32, eps: f32, weight_decay: f32) -> ModuleOptimi
 /// §4.2's loss: MSE over every cared-for output plus 0.1 x MSE over the
 /// active (non-zero) targets. `care` and `active` are 0/1 masks of `pred`'s
 /// shape holding `n_care` and `n_active` ones.
-pub fn paper_loss(
+pub(crate) fn paper_loss(
     pred: Tensor<2>,
     target: Tensor<2>,
     care: Tensor<2>,
@@ -297,7 +297,7 @@ fn step(net: ResNet18, optim: &mut ModuleOptimizer, b: &Batch, lr: f64) -> (ResN
 }
 
 /// The same loss on plain numbers, for validation frames.
-pub fn loss_value(preds: &[FramePrediction]) -> Option<f64> {
+pub(crate) fn loss_value(preds: &[FramePrediction]) -> Option<f64> {
     let (mut se, mut n, mut se_a, mut n_a) = (0.0f64, 0u64, 0.0f64, 0u64);
     for p in preds {
         for k in 0..2 {
@@ -366,7 +366,7 @@ pub fn predict_frames(
 }
 
 /// A network of `config`'s shape with the weights stored at `path`.
-pub fn load_module(config: &TrainConfig, path: &Path, device: &Device) -> Result<ResNet18> {
+pub(crate) fn load_module(config: &TrainConfig, path: &Path, device: &Device) -> Result<ResNet18> {
     let record = read_record(path)?;
     ResNet18::new(config.shape(), device)
         .try_load_record(record)
@@ -469,7 +469,7 @@ impl Trainer for CropTrainer<'_> {
 
 impl TrainConfig {
     /// The settings the shared epoch loop reads.
-    pub fn schedule(&self) -> Schedule {
+    pub(crate) fn schedule(&self) -> Schedule {
         Schedule {
             epochs: self.epochs,
             batch: self.batch,

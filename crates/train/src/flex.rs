@@ -8,7 +8,7 @@ use rayon::prelude::*;
 use std::mem::MaybeUninit;
 
 /// The four dimensions of a rank-4 tensor.
-pub fn dims4(t: &FlexTensor) -> [usize; 4] {
+pub(crate) fn dims4(t: &FlexTensor) -> [usize; 4] {
     let s = t.layout().shape();
     [s[0], s[1], s[2], s[3]]
 }
@@ -17,7 +17,7 @@ pub fn dims4(t: &FlexTensor) -> [usize; 4] {
 /// the tensor is contiguous (weights and most activations), copied when it
 /// is a view. Copying the 11 million weights on every call was a quarter of
 /// an eye-crop training step.
-pub fn with_f32<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
+pub(crate) fn with_f32<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
     match t.as_slice::<f32>() {
         Some(s) => f(s),
         None => {
@@ -33,7 +33,7 @@ pub fn with_f32<R>(t: &FlexTensor, f: impl FnOnce(&[f32]) -> R) -> R {
 /// The largest absolute difference between two equally long slices, for
 /// the kernels' tests against burn's own operations.
 #[cfg(test)]
-pub fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn largest_difference(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len(), "compared slices differ in length");
     a.iter()
         .zip(b)
@@ -77,14 +77,20 @@ impl Fill<'_> {
         }
     }
     /// `f` of the elements of `a` and `b` pairwise (as long as `a`).
-    pub fn map2(&mut self, a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) {
+    pub(crate) fn map2(&mut self, a: &[f32], b: &[f32], f: impl Fn(f32, f32) -> f32) {
         let b = &b[..a.len()];
         for ((d, &u), &v) in self.take(a.len()).iter_mut().zip(a).zip(b) {
             d.write(f(u, v));
         }
     }
     /// `f` of the elements of `a`, `b` and `c` (as long as `a`).
-    pub fn map3(&mut self, a: &[f32], b: &[f32], c: &[f32], f: impl Fn(f32, f32, f32) -> f32) {
+    pub(crate) fn map3(
+        &mut self,
+        a: &[f32],
+        b: &[f32],
+        c: &[f32],
+        f: impl Fn(f32, f32, f32) -> f32,
+    ) {
         let (b, c) = (&b[..a.len()], &c[..a.len()]);
         for (((d, &u), &v), &w) in self.take(a.len()).iter_mut().zip(a).zip(b).zip(c) {
             d.write(f(u, v, w));
@@ -121,7 +127,7 @@ impl Fill<'_> {
     /// `step_by(..).take(..)` compiled to a scalar loop through `try_fold`
     /// (13% of the convolution benchmark, in the stride-2 layers);
     /// fixed-size chunks let the stride-2 case vectorise.
-    pub fn strided(&mut self, line: &[f32], stride: usize, count: usize) {
+    pub(crate) fn strided(&mut self, line: &[f32], stride: usize, count: usize) {
         if count == 0 {
             return;
         }
@@ -178,7 +184,7 @@ pub fn filled(
 
 /// `f((index, chunk))` over the `size`-element chunks of `s` (the last
 /// may be shorter), on all threads when `parallel`.
-pub fn each_chunk<T: Send>(
+pub(crate) fn each_chunk<T: Send>(
     s: &mut [T],
     size: usize,
     parallel: bool,

@@ -25,7 +25,7 @@ use super::net::{conv_output, Convolution, ResNet, ResNet18};
 /// product where ONNX Runtime runs that faster.
 #[allow(clippy::large_enum_variant)]
 #[derive(Module, Debug)]
-pub enum InferenceConv {
+pub(crate) enum InferenceConv {
     /// As trained.
     Grid(Conv2d),
     /// As one matrix product.
@@ -43,7 +43,7 @@ impl Convolution for InferenceConv {
 
 /// A convolution over a map of one size, as the matrices of its linear map.
 #[derive(Module, Debug)]
-pub struct DenseConv {
+pub(crate) struct DenseConv {
     /// One `[cin·h·w, cout]` matrix per output pixel, row by row, its rows
     /// in the input's own (channel, row, column) order. burn-onnx cannot
     /// export a reshape that splits out two new dimensions at once, so each
@@ -66,7 +66,7 @@ const DENSE_MAX_FILL: f64 = 1.5;
 /// (`[h, w]`): each convolution whose output map is at most
 /// [`DENSE_MAX_OUTPUT_PIXELS`] and whose matrix would hold no more than
 /// [`DENSE_MAX_FILL`] times its useful taps becomes a [`DenseConv`].
-pub fn for_inference(net: &ResNet18, input: [usize; 2]) -> ResNet<InferenceConv> {
+pub(crate) fn for_inference(net: &ResNet18, input: [usize; 2]) -> ResNet<InferenceConv> {
     net.map_convs(input, |conv, hw| match dense(conv, hw) {
         Some(d) => InferenceConv::Dense(d),
         None => InferenceConv::Grid(conv.clone()),

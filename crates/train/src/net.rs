@@ -26,7 +26,7 @@ use super::norm::norm_train;
 use super::pool::{max_pool_train, PoolGeometry};
 
 /// The slope of the Leaky ReLUs (§4.2).
-pub const LEAKY_SLOPE: f64 = 0.01;
+pub(crate) const LEAKY_SLOPE: f64 = 0.01;
 
 pub(crate) fn glorot() -> Initializer {
     Initializer::XavierUniform { gain: 1.0 }
@@ -85,7 +85,7 @@ impl Convolution for Conv2d {
 
 /// `[h, w]` of what `conv` makes of an `input`-sized map (the network's
 /// convolutions pad every side alike).
-pub fn conv_output(conv: &Conv2d, input: [usize; 2]) -> [usize; 2] {
+pub(crate) fn conv_output(conv: &Conv2d, input: [usize; 2]) -> [usize; 2] {
     let pad = match conv.padding {
         PaddingConfig2d::Explicit(p, ..) => p,
         _ => 0,
@@ -173,7 +173,7 @@ fn conv(cin: usize, cout: usize, k: usize, stride: usize, device: &Device) -> Co
 /// The 1x1 convolution and batch norm that match a block's shortcut to its
 /// output when the block changes size.
 #[derive(Module, Debug)]
-pub struct Downsample<C> {
+pub(crate) struct Downsample<C> {
     conv: C,
     bn: BatchNorm,
 }
@@ -181,7 +181,7 @@ pub struct Downsample<C> {
 /// ResNet's basic block: two 3x3 convolutions with batch norm, and the
 /// shortcut added before the last activation.
 #[derive(Module, Debug)]
-pub struct BasicBlock<C> {
+pub(crate) struct BasicBlock<C> {
     conv1: C,
     bn1: BatchNorm,
     conv2: C,
@@ -277,7 +277,7 @@ impl ResNet18 {
     /// The same network, its other layers cloned, with every convolution
     /// made over by `f`, which is given the convolution and the `[h, w]` of
     /// its input when the network's input is `input`.
-    pub fn map_convs<D>(
+    pub(crate) fn map_convs<D>(
         &self,
         input: [usize; 2],
         mut f: impl FnMut(&Conv2d, [usize; 2]) -> D,

@@ -32,7 +32,7 @@ use super::flex::{dims4, filled, tensor, with_f32, Fill};
 /// The training batch norm (fused with the residual add and the Leaky
 /// ReLU), as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
-pub trait TrainNorm: Backend {
+pub(crate) trait TrainNorm: Backend {
     /// `act(gamma (x - mean) / sqrt(var + epsilon) + beta)` for `x`
     /// `[n, c, h, w]`, with the batch's per-channel mean and (biased)
     /// variance, `act` a Leaky ReLU of slope `slope` (1 leaves it linear).
@@ -243,7 +243,7 @@ where
 
 /// The output and batch statistics of the training batch norm, on burn
 /// tensors (flex or flex autodiff device).
-pub struct NormOutput {
+pub(crate) struct NormOutput {
     /// The normalised (and activated) batch.
     pub output: Tensor<4>,
     /// Per-channel batch mean.
@@ -254,7 +254,7 @@ pub struct NormOutput {
 
 /// [`TrainNorm::norm_train`] (or, with a residual,
 /// [`TrainNorm::norm_add_train`]) on burn tensors.
-pub fn norm_train(
+pub(crate) fn norm_train(
     x: Tensor<4>,
     gamma: Tensor<1>,
     beta: Tensor<1>,
@@ -350,7 +350,7 @@ fn gradients(
 
 /// A tensor `[n, c, h, w]` seen as `n * c` planes of `h * w` elements.
 #[derive(Clone, Copy, Debug)]
-pub struct Planes {
+pub(crate) struct Planes {
     /// Images.
     pub n: usize,
     /// Channels.
@@ -472,7 +472,7 @@ fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64,
 }
 
 /// The forward pass on slices.
-pub struct Forward {
+pub(crate) struct Forward {
     /// The output.
     pub y: Vec<f32>,
     /// Per-channel mean.
@@ -483,7 +483,7 @@ pub struct Forward {
 
 /// The forward pass on slices: `x` and `residual` `[n, c, hw]`, `gamma`
 /// and `beta` `[c]`.
-pub fn norm_forward(
+pub(crate) fn norm_forward(
     x: &[f32],
     l: Planes,
     gamma: &[f32],
@@ -524,7 +524,7 @@ pub fn norm_forward(
 }
 
 /// What the backward pass reads from the forward pass.
-pub struct Saved<'a> {
+pub(crate) struct Saved<'a> {
     /// The input.
     pub x: &'a [f32],
     /// The output.
@@ -542,7 +542,7 @@ pub struct Saved<'a> {
 }
 
 /// The gradients of the input, gamma, beta and the residual.
-pub struct Gradient {
+pub(crate) struct Gradient {
     /// Of the input, when wanted.
     pub dx: Option<Vec<f32>>,
     /// Of the scale.
@@ -555,7 +555,12 @@ pub struct Gradient {
 
 /// The backward pass on slices, from the output gradient `dy`; the input
 /// and residual gradients only where `[input, residual]` asks for them.
-pub fn norm_backward(s: Saved, l: Planes, dy: &[f32], [want_dx, want_dr]: [bool; 2]) -> Gradient {
+pub(crate) fn norm_backward(
+    s: Saved,
+    l: Planes,
+    dy: &[f32],
+    [want_dx, want_dr]: [bool; 2],
+) -> Gradient {
     let len = l.n * l.c * l.hw;
     assert!(s.x.len() == len && s.y.len() == len && dy.len() == len);
     assert!(s.gamma.len() == l.c && s.mean.len() == l.c && s.var.len() == l.c);

@@ -104,7 +104,7 @@ pub const PARITY_TOLERANCE: f64 = 1e-4;
 /// (the largest difference between ort's and burn's outputs, over `probe`)
 /// is within [`PARITY_TOLERANCE`]; otherwise remove it and say why (the
 /// checkpoint in `ckpt` stays). Returns the difference.
-pub fn accept_export(
+pub(crate) fn accept_export(
     check: Result<f64>,
     probe: &str,
     tmp: &std::path::Path,

@@ -17,7 +17,7 @@ const FLOAT: i32 = 1;
 
 /// `model` (serialized ONNX) with every four-node Leaky ReLU replaced by
 /// one `LeakyRelu` node, and how many were replaced.
-pub fn fuse_leaky_relu(model: &[u8]) -> Result<(Vec<u8>, usize)> {
+pub(crate) fn fuse_leaky_relu(model: &[u8]) -> Result<(Vec<u8>, usize)> {
     let mut proto =
         ModelProto::parse_from_bytes(model).context("the exported model is not valid ONNX")?;
     let graph = proto

@@ -27,7 +27,7 @@ use super::flex::{dims4, tensor, with_f32};
 /// A square max-pool window: `kernel` x `kernel`, moved by `stride`, over
 /// an input padded by `padding` on every side (padding never wins).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PoolGeometry {
+pub(crate) struct PoolGeometry {
     /// Window side.
     pub kernel: usize,
     /// Window step.
@@ -51,7 +51,7 @@ impl PoolGeometry {
 
 /// The training max-pool, as a backend operation with its own backward pass.
 #[backend_extension(Flex, Autodiff)]
-pub trait TrainPool: Backend {
+pub(crate) trait TrainPool: Backend {
     /// The max-pool of `x` `[n, c, h, w]`.
     fn max_pool_train(
         x: FloatTensor<Self>,
@@ -134,7 +134,7 @@ impl<C: CheckpointStrategy> TrainPool for Autodiff<Flex, C> {
 }
 
 /// The training max-pool on burn tensors (flex or flex autodiff device).
-pub fn max_pool_train(x: Tensor<4>, g: PoolGeometry) -> Tensor<4> {
+pub(crate) fn max_pool_train(x: Tensor<4>, g: PoolGeometry) -> Tensor<4> {
     Tensor::from_dispatch(<Dispatch as TrainPool>::max_pool_train(
         x.into_dispatch(),
         g.kernel,
@@ -157,7 +157,7 @@ fn per_task(plane: usize) -> usize {
 
 /// The max-pool of `x` `[n, c, h, w]` on slices: the outputs and, for each,
 /// the position of its maximum in its plane (the first one on ties).
-pub fn max_pool_forward(
+pub(crate) fn max_pool_forward(
     x: &[f32],
     [n, c, h, w]: [usize; 4],
     g: PoolGeometry,
@@ -202,7 +202,7 @@ pub fn max_pool_forward(
 
 /// The input gradient `[n, c, h, w]` of the max-pool from its output
 /// gradient and the positions [`max_pool_forward`] kept.
-pub fn max_pool_backward(dy: &[f32], argmax: &[u32], [n, c, h, w]: [usize; 4]) -> Vec<f32> {
+pub(crate) fn max_pool_backward(dy: &[f32], argmax: &[u32], [n, c, h, w]: [usize; 4]) -> Vec<f32> {
     assert_eq!(dy.len(), argmax.len());
     let mut dx = vec![0f32; n * c * h * w];
     let planes = n * c;

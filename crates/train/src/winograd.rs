@@ -43,7 +43,7 @@ type Lanes = [f32; L];
 
 /// Which Winograd algorithm a layer runs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Algorithm {
+pub(crate) enum Algorithm {
     /// F(2x2, 3x3): 16 positions per 4 output pixels.
     F2,
     /// F(4x4, 3x3): 36 positions per 16 output pixels.
@@ -530,7 +530,7 @@ pub fn forward(alg: Algorithm, x: &[f32], x_dims: [usize; 4], w: &[f32], cout: u
 
 /// The input gradient `[n, cin, h, w]` from the output gradient `dy`
 /// `[n, cout, h, w]` and the weights `w` `[cout, cin, 3, 3]`.
-pub fn input_grad(
+pub(crate) fn input_grad(
     alg: Algorithm,
     w: &[f32],
     dy: &[f32],

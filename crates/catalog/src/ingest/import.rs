@@ -353,7 +353,7 @@ fn refuse_still(path: &Path, probe: &media::Probe) -> Result<()> {
 
 /// A file's modification time in nanoseconds since the epoch (0 where the
 /// file system has none), compared as a whole with the stored one.
-pub fn mtime_ns(meta: &std::fs::Metadata) -> i64 {
+pub(crate) fn mtime_ns(meta: &std::fs::Metadata) -> i64 {
     meta.modified()
         .ok()
         .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())

@@ -32,7 +32,7 @@ use facereel_face::align::Similarity;
 use facereel_face::TemplatePoint;
 
 /// The regions an identity reshapes, with their iBUG points.
-pub const REGIONS: [(&str, std::ops::RangeInclusive<usize>); 9] = [
+pub(crate) const REGIONS: [(&str, std::ops::RangeInclusive<usize>); 9] = [
     ("jaw", 0..=16),
     ("brow_right", 17..=21),
     ("brow_left", 22..=26),

@@ -43,7 +43,7 @@ const IDENTITY_STREAM: u64 = 0x1DE7_1713_5EED_0001;
 const EXPRESSION_STREAM: u64 = 0xE7_9E55_10E5_0002;
 
 /// The most targets one sample has on (paper §3.3.2).
-pub const MAX_ACTIVE: usize = 5;
+pub(crate) const MAX_ACTIVE: usize = 5;
 
 /// Where head poses come from.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -165,7 +165,7 @@ impl Noise {
     /// Per-landmark standard deviation of each coordinate, in units of the
     /// eye-corner distance: the mean of the 68 expected distances equals
     /// `nme` (for a 2-D isotropic Gaussian the mean distance is sigma sqrt(pi/2)).
-    pub fn sigmas(&self) -> Vec<f64> {
+    pub(crate) fn sigmas(&self) -> Vec<f64> {
         let region = |i: usize| match i {
             0..=16 => 0,
             17..=26 => 1,

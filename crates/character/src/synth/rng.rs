@@ -31,7 +31,7 @@ impl Rng {
 
     /// The stream of sample `index` of the data set with `seed`: samples do
     /// not depend on each other, so sample i is the same whatever the count.
-    pub fn for_sample(seed: u64, index: u64) -> Rng {
+    pub(crate) fn for_sample(seed: u64, index: u64) -> Rng {
         let mut a = seed;
         let mut b = index ^ 0x6A09_E667_F3BC_C908;
         Rng::new(splitmix(&mut a) ^ splitmix(&mut b).rotate_left(17))

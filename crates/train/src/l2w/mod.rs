@@ -294,7 +294,7 @@ fn load_net(p: &Prepared<'_>, config: &L2wConfig, path: &Path, device: &Device) 
 
 impl L2wConfig {
     /// The settings the shared epoch loop reads.
-    pub fn schedule(&self) -> Schedule {
+    pub(crate) fn schedule(&self) -> Schedule {
         Schedule {
             epochs: self.epochs,
             batch: self.batch,

@@ -138,7 +138,7 @@ fn conv(cin: usize, cout: usize, device: &Device) -> Conv1d {
 /// `[conv, points]` feature map, written as a convolution whose kernel
 /// spans the region (burn-onnx cannot tell a flatten's batch axis apart).
 #[derive(Module, Debug)]
-pub struct RegionConv {
+pub(crate) struct RegionConv {
     select_x: Param<Tensor<2>>,
     select_y: Param<Tensor<2>>,
     conv1: Conv1d,
@@ -172,7 +172,7 @@ impl RegionConv {
 /// layer of `k * head` units (exactly `k` separate ones side by side); each
 /// target's output is its own weighted sum of its own units.
 #[derive(Module, Debug)]
-pub struct Heads {
+pub(crate) struct Heads {
     fc: Linear,
     /// `[1, k * head]`: each unit's weight in its own target's output.
     out: Param<Tensor<2>>,
@@ -204,7 +204,7 @@ impl Heads {
 
 /// Hidden layers and a last linear layer to logits.
 #[derive(Module, Debug)]
-pub struct Mlp {
+pub(crate) struct Mlp {
     hidden: Vec<Linear>,
     out: Linear,
     bias: Param<Tensor<2>>,
@@ -237,7 +237,7 @@ impl Mlp {
 /// A group's layer: its regions' features, concatenated, through one
 /// fully connected layer.
 #[derive(Module, Debug)]
-pub struct GroupMlp {
+pub(crate) struct GroupMlp {
     fc: Linear,
     #[module(skip)]
     regions: Vec<usize>,
