@@ -5,6 +5,7 @@
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
+use std::sync::OnceLock;
 
 pub const BIN: &str = env!("CARGO_BIN_EXE_facereel");
 
@@ -206,4 +207,43 @@ pub fn ffmpeg_fps30_selection(path: &Path) -> Vec<u64> {
         );
     }
     out.iter().map(|m| index[m]).collect()
+}
+
+/// A catalog of decoded real footage, made once per test run (tests copy it):
+/// py-feat's WolfgangLanger_Pexels.mp4 as actor ana, `closed` 1.5-3.5 s
+/// (clip 1) and `open` 7.0-9.0 s (clip 2), and single_face.mp4 as actor bo,
+/// `open` (clip 3), through the face stage.
+pub fn sample() -> &'static Path {
+    static DB: OnceLock<PathBuf> = OnceLock::new();
+    DB.get_or_init(|| {
+        let env = Env::new();
+        let w = real("WolfgangLanger_Pexels.mp4");
+        let w = w.to_str().unwrap();
+        env.import_segment(w, "ana", "closed", "1.5", "3.5");
+        env.import_segment(w, "ana", "open", "7.0", "9.0");
+        let s = real("single_face.mp4");
+        env.ok(&[
+            "import",
+            s.to_str().unwrap(),
+            "--actor",
+            "bo",
+            "--session",
+            "day1",
+            "--label",
+            "open",
+        ]);
+        env.ok(&["decode", "--workers", "2"]);
+        let db = env.db();
+        // The folder outlives the test binary's statics on purpose.
+        std::mem::forget(env);
+        db
+    })
+}
+
+/// A private copy of the sample catalog.
+pub fn copy() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("facereel.db");
+    std::fs::copy(sample(), &db).unwrap();
+    (dir, db)
 }

@@ -19,44 +19,7 @@ use ratatui::Terminal;
 use ratatui_image::picker::Picker;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
-
-/// The decoded real-footage catalog, made once per test run; tests copy it.
-fn sample() -> &'static Path {
-    static DB: OnceLock<PathBuf> = OnceLock::new();
-    DB.get_or_init(|| {
-        let env = Env::new();
-        let w = real("WolfgangLanger_Pexels.mp4");
-        let w = w.to_str().unwrap();
-        env.import_segment(w, "ana", "closed", "1.5", "3.5");
-        env.import_segment(w, "ana", "open", "7.0", "9.0");
-        let s = real("single_face.mp4");
-        env.ok(&[
-            "import",
-            s.to_str().unwrap(),
-            "--actor",
-            "bo",
-            "--session",
-            "day1",
-            "--label",
-            "open",
-        ]);
-        env.ok(&["decode", "--workers", "2"]);
-        let db = env.db();
-        // The folder outlives the test binary's statics on purpose.
-        std::mem::forget(env);
-        db
-    })
-}
-
-/// A private copy of the sample catalog.
-fn copy() -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let db = dir.path().join("facereel.db");
-    std::fs::copy(sample(), &db).unwrap();
-    (dir, db)
-}
 
 /// A driver over the face models only: classifiers a developer trained into
 /// `models/` must not change the snapshots.
