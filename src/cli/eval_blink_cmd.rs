@@ -14,6 +14,7 @@ use super::table::Table;
 use crate::catalog::{Catalog, NewEvalRun, StoredPrediction};
 use crate::eval::blink::{corner_error, read_truth, score, BlinkScore, Truth};
 use crate::face::record::FaceRecord;
+use crate::retarget::classifiers::BATCH;
 use crate::retarget::classifiers::{Classifiers, ModelOutputs};
 use crate::retarget::eyes::EyeSummary;
 use crate::retarget::runtime::{RetargetConfig, Retargeter};
@@ -178,7 +179,7 @@ pub fn run(db: &Path, args: EvalBlinkArgs) -> Result<i32> {
         }
         Ok(())
     };
-    each_frame(db, &src, &mut models, &mut factory, &mut emit)?;
+    each_frame(db, &src, &mut models, BATCH, &mut factory, &mut emit)?;
     if let Some(p) = &progress {
         p.finish();
     }

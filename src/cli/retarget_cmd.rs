@@ -14,7 +14,7 @@ use crate::face::record::FaceRecord;
 use crate::face::Analyzer;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::models::l2w::Landmarks2Weights;
-use crate::retarget::classifiers::{Classifiers, ModelOutputs};
+use crate::retarget::classifiers::{Classifiers, FrameCrops, ModelOutputs, BATCH};
 use crate::retarget::eyes::{EyeSummary, EyesFrame};
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
 use crate::retarget::{BlendshapeSet, ReasonableArray};
@@ -86,6 +86,10 @@ pub struct RetargetArgs {
     /// Every other target from this landmarks-to-weights model (`facereel train l2w`).
     #[arg(long)]
     l2w_model: Option<PathBuf>,
+    /// Frames per classifier call: the eye and face crops of this many
+    /// frames go through each model together (1: one frame at a time).
+    #[arg(long, default_value_t = BATCH)]
+    batch: usize,
     /// network (the --l2w-model) or fit: the per-frame least-squares fit
     /// of the character's targets, which needs no model.
     #[arg(long, value_enum, default_value_t = Solver::Network)]
@@ -119,6 +123,7 @@ pub fn run(db: &Path, a: RetargetArgs) -> Result<i32> {
             blink_model: a.blink_model,
             special_model: a.special_model,
             l2w_model: a.l2w_model,
+            batch: a.batch,
             solver: a.solver,
             neutral: a.neutral,
             json: a.json,
@@ -138,6 +143,8 @@ pub struct Options {
     pub blink_model: Option<PathBuf>,
     pub special_model: Option<PathBuf>,
     pub l2w_model: Option<PathBuf>,
+    /// Frames per classifier call.
+    pub batch: usize,
     pub solver: Solver,
     pub neutral: Neutral,
     /// The closing summary as JSON.
@@ -188,6 +195,9 @@ pub fn resolve(db: &Path, target: &str) -> Result<Source> {
 }
 
 pub fn retarget_cmd(db: &Path, targets: &[String], mut opts: Options) -> Result<i32> {
+    if opts.batch == 0 {
+        bail!("--batch must be at least 1 (1: one frame per classifier call)");
+    }
     if !(opts.ema > 0.0 && opts.ema <= 1.0) {
         bail!(
             "--ema must be in (0, 1] (1 = no smoothing), got {}",
@@ -331,7 +341,14 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
             }
             Ok(())
         };
-        each_frame(db, src, &mut models, &mut opts.analyzers, &mut emit)?;
+        each_frame(
+            db,
+            src,
+            &mut models,
+            opts.batch,
+            &mut opts.analyzers,
+            &mut emit,
+        )?;
         last_actor = match src {
             Source::Clip { actor, .. } => Some(actor.clone()),
             Source::Video { .. } => None,
@@ -403,11 +420,13 @@ impl SourceSummary {
 /// What [`each_frame`] hands each frame to.
 pub type FrameSink<'a> = dyn FnMut(u32, Option<&FaceRecord>, ModelOutputs) -> Result<()> + 'a;
 
-/// Every frame of one target in order, with what the classifiers said about it.
+/// Every frame of one target in order, with what the classifiers said
+/// about it; the classifiers take `batch` frames per call.
 pub fn each_frame(
     db: &Path,
     src: &Source,
     models: &mut Classifiers,
+    batch: usize,
     analyzers: &mut AnalyzerFactory,
     emit: &mut FrameSink<'_>,
 ) -> Result<()> {
@@ -415,7 +434,7 @@ pub fn each_frame(
         Source::Clip { id, .. } => {
             let cat = Catalog::open_read(db)?;
             // The models need the pixels: one decode of the clip first.
-            let outputs = models.clip_outputs(&cat, *id)?;
+            let outputs = models.clip_outputs(&cat, *id, batch)?;
             let mut from = 0;
             loop {
                 let page = cat.faces(*id, from, PAGE)?;
@@ -432,18 +451,42 @@ pub fn each_frame(
             let (eyes, face) = models.wants();
             let template = models.template().clone();
             let crops = (!models.is_empty()).then_some((&template, eyes, face));
+            // Frames wait here until a batch is full; they leave in order.
+            let batch = if models.is_empty() { 1 } else { batch.max(1) };
+            let mut queue: Vec<(u32, Option<FaceRecord>, FrameCrops)> = Vec::with_capacity(batch);
+            let mut flush = |queue: &mut Vec<(u32, Option<FaceRecord>, FrameCrops)>,
+                             models: &mut Classifiers|
+             -> Result<()> {
+                let cuts: Vec<FrameCrops> = queue
+                    .iter_mut()
+                    .map(|(_, f, cut)| match f {
+                        Some(_) => std::mem::take(cut),
+                        None => FrameCrops::default(),
+                    })
+                    .collect();
+                let outputs = if models.is_empty() {
+                    vec![ModelOutputs::default(); cuts.len()]
+                } else {
+                    models.predict_frames(&cuts, batch)?
+                };
+                for ((i, f, _), m) in queue.drain(..).zip(outputs) {
+                    emit(i, f.as_ref(), m)?;
+                }
+                Ok(())
+            };
             crate::retarget::video::faces_in_order(
                 path,
                 &mut analyzers,
                 crops,
                 &mut |i, f, cut| {
-                    let m = match f {
-                        Some(_) => models.predict(&cut)?,
-                        None => ModelOutputs::default(),
-                    };
-                    emit(i, f.as_ref(), m)
+                    queue.push((i, f, cut));
+                    if queue.len() >= batch {
+                        flush(&mut queue, models)?;
+                    }
+                    Ok(())
                 },
             )?;
+            flush(&mut queue, models)?;
         }
     }
     Ok(())

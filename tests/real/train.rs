@@ -659,6 +659,61 @@ fn real_footage_trained_blink_model_runs_in_retarget() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.onnx"));
 }
 
+/// The classifiers take the crops of several frames per call (`--batch`,
+/// default 16); the weights are those of one frame at a time, on a
+/// catalogued clip and on a video file of 72 frames (neither a multiple of
+/// the batch, so the last call is short).
+#[test]
+fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
+    let env = catalog();
+    let (model, _) = trained();
+    let video = real("single_face.mp4");
+    let rows = |target: &str, batch: &str| -> Vec<Value> {
+        let mut args = vec!["retarget", target, "--ema", "1", "--no-iris"];
+        args.extend(["--blink-model", model.to_str().unwrap(), "--batch", batch]);
+        rows_of(&env.ok(&args))
+    };
+    // Clip 1 is a1's closed stretch: 24 frames, so --batch 16 cuts it 16 + 8.
+    for target in ["1", video.to_str().unwrap()] {
+        let one = rows(target, "1");
+        assert!(
+            one.iter().filter(|r| r["face"] == true).count() >= 20,
+            "{target}"
+        );
+        for batch in ["5", "16"] {
+            let many = rows(target, batch);
+            assert_eq!(many.len(), one.len(), "{target} --batch {batch}");
+            for (a, b) in one.iter().zip(&many) {
+                assert_eq!(a["frame"], b["frame"]);
+                assert_eq!(a["blink_source"], b["blink_source"]);
+                let (wa, wb) = (
+                    a["weights"].as_object().unwrap(),
+                    b["weights"].as_object().unwrap(),
+                );
+                assert_eq!(wa.len(), wb.len());
+                for (k, v) in wa {
+                    let d = (v.as_f64().unwrap() - wb[k].as_f64().unwrap()).abs();
+                    assert!(
+                        d < 1e-5,
+                        "{target} --batch {batch} frame {} {k}: {d}",
+                        a["frame"]
+                    );
+                }
+            }
+        }
+    }
+    let o = env.run(&[
+        "retarget",
+        "1",
+        "--blink-model",
+        model.to_str().unwrap(),
+        "--batch",
+        "0",
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--batch"));
+}
+
 #[test]
 fn real_footage_training_killed_with_sigkill_resumes() {
     let env = catalog();

@@ -39,6 +39,10 @@ pub struct FrameCrops {
     pub face: Option<Vec<u8>>,
 }
 
+/// Frames per ONNX Runtime call when several frames' crops are run
+/// together: each call then feeds the network a batch, not one crop.
+pub const BATCH: usize = 16;
+
 /// The blink and puff/sneer models a retargeting run uses, either or both.
 pub struct Classifiers {
     blink: Option<Classifier>,
@@ -80,22 +84,38 @@ impl Classifiers {
 
     /// Run the models on one frame's crops.
     pub fn predict(&mut self, crops: &FrameCrops) -> Result<ModelOutputs> {
-        let mut out = ModelOutputs::default();
-        if let (Some(m), Some(px)) = (self.blink.as_mut(), crops.eyes.as_ref()) {
-            out.blink = m.predict(px, 1)?.first().copied();
+        Ok(self
+            .predict_frames(std::slice::from_ref(crops), 1)?
+            .pop()
+            .unwrap_or_default())
+    }
+
+    /// Run the models on several frames' crops, up to `batch` frames per
+    /// call (at least 1); one output per frame, in order.
+    pub fn predict_frames(
+        &mut self,
+        frames: &[FrameCrops],
+        batch: usize,
+    ) -> Result<Vec<ModelOutputs>> {
+        let mut out = vec![ModelOutputs::default(); frames.len()];
+        if let Some(m) = self.blink.as_mut() {
+            let eyes = frames.iter().map(|f| f.eyes.as_deref());
+            run_batched(m, eyes, batch, &mut |i, v| out[i].blink = Some(v))?;
         }
-        if let (Some(m), Some(px)) = (self.special.as_mut(), crops.face.as_ref()) {
-            out.special = m.predict(px, 1)?.first().copied();
+        if let Some(m) = self.special.as_mut() {
+            let faces = frames.iter().map(|f| f.face.as_deref());
+            run_batched(m, faces, batch, &mut |i, v| out[i].special = Some(v))?;
         }
         Ok(out)
     }
 
     /// The models' outputs for every frame of a catalogued clip that has a
-    /// face, from one decode of the clip.
+    /// face, from one decode of the clip, `batch` frames per model call.
     pub fn clip_outputs(
         &mut self,
         cat: &Catalog,
         clip: i64,
+        batch: usize,
     ) -> Result<BTreeMap<u32, ModelOutputs>> {
         let (eyes, face) = self.wants();
         let mut out = BTreeMap::new();
@@ -179,11 +199,44 @@ impl Classifiers {
             Ok(())
         })?;
         pending.extend(current.take());
-        for (idx, crops) in pending {
-            out.insert(idx, self.predict(&crops)?);
-        }
+        let (idx, crops): (Vec<u32>, Vec<FrameCrops>) = pending.into_iter().unzip();
+        let outputs = self.predict_frames(&crops, batch)?;
+        out.extend(idx.into_iter().zip(outputs));
         Ok(out)
     }
+}
+
+/// Run `model` on the inputs that are there, `batch` at a time, and hand
+/// each output to `put` with its input's position.
+fn run_batched<'a>(
+    model: &mut Classifier,
+    inputs: impl Iterator<Item = Option<&'a [u8]>>,
+    batch: usize,
+    put: &mut dyn FnMut(usize, [f32; 2]),
+) -> Result<()> {
+    let batch = batch.max(1);
+    let mut at: Vec<usize> = Vec::with_capacity(batch);
+    let mut pixels: Vec<u8> = Vec::new();
+    let mut flush = |at: &mut Vec<usize>, pixels: &mut Vec<u8>| -> Result<()> {
+        for (i, v) in at.iter().zip(model.predict(pixels, at.len())?) {
+            put(*i, v);
+        }
+        at.clear();
+        pixels.clear();
+        Ok(())
+    };
+    for (i, px) in inputs.enumerate() {
+        let Some(px) = px else { continue };
+        at.push(i);
+        pixels.extend_from_slice(px);
+        if at.len() == batch {
+            flush(&mut at, &mut pixels)?;
+        }
+    }
+    if !at.is_empty() {
+        flush(&mut at, &mut pixels)?;
+    }
+    Ok(())
 }
 
 /// An RGB picture as three planes, R then G then B.
