@@ -7,7 +7,9 @@
 //! file at 30 fps in the same run; then the same with both classifiers
 //! (`--blink-model`, `--special-model`), full-width ResNet-18s trained for one
 //! epoch on the sample catalog (speed does not depend on how well they are
-//! trained), when the crate is built with the `train` feature. The clip is real footage (py-feat's
+//! trained), when the crate is built with the `train` feature, with the
+//! classifiers' crops 16 frames per call (the default) and one frame per
+//! call (`--batch 1`). The clip is real footage (py-feat's
 //! WolfgangLanger_Pexels.mp4) scaled to 1280x720 with the source's
 //! keyframes, made once into .cache/bench (the TUI benchmark makes the same).
 
@@ -102,16 +104,30 @@ fn main() {
         return;
     };
     let (b, s) = (blink.to_str().unwrap(), special.to_str().unwrap());
-    let (best2, frames2) = retarget(&["--blink-model", b, "--special-model", s], 2);
+    let both = ["--blink-model", b, "--special-model", s];
+    let (best2, frames2) = retarget(&both, 2);
     assert_eq!(frames2, frames);
     let fps2 = frames as f64 / best2;
+    let mut one_by_one = both.to_vec();
+    one_by_one.extend(["--batch", "1"]);
+    let (best1, frames1) = retarget(&one_by_one, 2);
+    assert_eq!(frames1, frames);
+    let fps1 = frames as f64 / best1;
     println!(
         "{:<44} {:>8.1} frames/s",
         "  + blink and puff/sneer models (ResNet-18)", fps2
     );
     println!(
+        "{:<44} {:>8.1} frames/s",
+        "    the same, one frame per call (--batch 1)", fps1
+    );
+    println!(
         "retarget with both classifiers / real time: {:.2}",
         fps2 / 30.0
+    );
+    println!(
+        "16 frames per classifier call / one frame per call: {:.2}",
+        fps2 / fps1
     );
 }
 
