@@ -73,15 +73,6 @@ pub enum Kind {
 }
 
 impl Kind {
-    /// `blink`, `special` or `all`.
-    pub fn parse(s: &str) -> Result<Kind> {
-        match s {
-            "blink" => Ok(Kind::Blink),
-            "special" => Ok(Kind::Special),
-            "all" => Ok(Kind::All),
-            other => bail!("unknown --kind {other:?}: use blink, special or all"),
-        }
-    }
     fn blink(self) -> bool {
         matches!(self, Kind::Blink | Kind::All)
     }

@@ -57,17 +57,7 @@ impl Variant {
     /// Every variant, in the ablation table's order.
     pub const ALL: [Variant; 3] = [Variant::None, Variant::Conv, Variant::Full];
 
-    /// `full`, `conv` or `none`.
-    pub fn parse(s: &str) -> Result<Variant> {
-        match s {
-            "full" => Ok(Variant::Full),
-            "conv" => Ok(Variant::Conv),
-            "none" => Ok(Variant::None),
-            other => bail!("unknown --variant {other:?}: use full, conv or none"),
-        }
-    }
-
-    /// The name `parse` reads.
+    /// Its name on the command line and in model metadata.
     pub fn name(self) -> &'static str {
         match self {
             Variant::Full => "full",

@@ -61,15 +61,6 @@ impl Solver {
             Solver::Fit => "fit",
         }
     }
-
-    /// The name `name` gives.
-    pub fn parse(s: &str) -> Result<Solver> {
-        match s {
-            "network" => Ok(Solver::Network),
-            "fit" => Ok(Solver::Fit),
-            _ => bail!("--solver {s:?}: use network or fit"),
-        }
-    }
 }
 
 /// Where the neutral the weights are relative to comes from.
@@ -87,16 +78,6 @@ pub enum Neutral {
 }
 
 impl Neutral {
-    /// The name `name` gives.
-    pub fn parse(s: &str) -> Result<Neutral> {
-        match s {
-            "actor" => Ok(Neutral::Actor),
-            "online" => Ok(Neutral::Online),
-            "off" => Ok(Neutral::Off),
-            _ => bail!("--neutral {s:?}: use actor, online or off"),
-        }
-    }
-
     /// Its name on the command line.
     pub fn name(self) -> &'static str {
         match self {
