@@ -78,6 +78,20 @@ impl Env {
         String::from_utf8(o.stdout).unwrap()
     }
 
+    /// Import the whole of `file` as a clip of `actor` in session day1.
+    pub fn import_take(&self, file: &str, actor: &str, label: &str) -> String {
+        self.ok(&[
+            "import",
+            file,
+            "--actor",
+            actor,
+            "--session",
+            "day1",
+            "--label",
+            label,
+        ])
+    }
+
     /// Import the segment `from..to` (seconds) of `file` as a clip of `actor` in session day1.
     pub fn import_segment(
         &self,
@@ -124,6 +138,26 @@ pub fn floats(p: &Path) -> Vec<f32> {
         .chunks_exact(4)
         .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
         .collect()
+}
+
+/// A synthetic 60 s clip at 60 fps, 640x360 (lavfi testsrc2): a few
+/// seconds of decoding, long enough to stop a decode part-way.
+pub fn long_clip(env: &Env) -> PathBuf {
+    let p = env.path("long.mp4");
+    ffmpeg(&[
+        "-f",
+        "lavfi",
+        "-i",
+        "testsrc2=rate=60:size=640x360:duration=60",
+        "-c:v",
+        "libx264",
+        "-preset",
+        "ultrafast",
+        "-pix_fmt",
+        "yuv420p",
+        p.to_str().unwrap(),
+    ]);
+    p
 }
 
 /// The middle value (the upper one of an even count).
@@ -222,16 +256,7 @@ pub fn sample() -> &'static Path {
         env.import_segment(w, "ana", "closed", "1.5", "3.5");
         env.import_segment(w, "ana", "open", "7.0", "9.0");
         let s = real("single_face.mp4");
-        env.ok(&[
-            "import",
-            s.to_str().unwrap(),
-            "--actor",
-            "bo",
-            "--session",
-            "day1",
-            "--label",
-            "open",
-        ]);
+        env.import_take(s.to_str().unwrap(), "bo", "open");
         env.ok(&["decode", "--workers", "2"]);
         let db = env.db();
         // The folder outlives the test binary's statics on purpose.

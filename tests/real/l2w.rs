@@ -673,16 +673,7 @@ fn real_footage_ablation_trains_the_three_variants_and_its_table_recomputes() {
 fn single_face_catalog() -> (Env, PathBuf) {
     let env = Env::new();
     let s = real("single_face.mp4");
-    env.ok(&[
-        "import",
-        s.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(s.to_str().unwrap(), "bo", "open");
     env.ok(&["decode", "--workers", "2"]);
     (env, s)
 }

@@ -272,16 +272,7 @@ fn a_clip_without_face_records_is_a_clear_error() {
     let env = Env::new();
     let p = env.path("pattern.mp4");
     synthetic(&p, "30", 1.0, "96x64");
-    env.ok(&[
-        "import",
-        p.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(p.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     let o = env.run(&["retarget", "1"]);
     assert!(!o.status.success());

@@ -52,16 +52,7 @@ fn catalog() -> &'static Env {
             env.import_segment(w, &actor, "closed", &t(1.0, 0.8, i), &t(1.0, 0.8, i + 1));
             env.import_segment(w, &actor, "open", &t(6.5, 1.9, i), &t(6.5, 1.9, i + 1));
         }
-        env.ok(&[
-            "import",
-            s,
-            "--actor",
-            "bo",
-            "--session",
-            "day1",
-            "--label",
-            "open",
-        ]);
+        env.import_take(s, "bo", "open");
         let out = env.json(&["decode", "--workers", "2", "--no-iris"]);
         assert_eq!(out["errors"].as_array().unwrap().len(), 0, "{out}");
         env

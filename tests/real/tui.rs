@@ -345,16 +345,7 @@ fn synthetic_720p_player_pictures_equal_the_sequential_decode() {
     let env = Env::new();
     let clip = env.path("t.mp4");
     synthetic(&clip, "25", 6.0, "1280x720");
-    env.ok(&[
-        "import",
-        clip.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(clip.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     pictures_match(&env.db(), 1, &[0, 179, 91, 3, 150, 151, 152, 60, 2]);
 }

@@ -155,16 +155,7 @@ fn relabel_trim_and_exclusions_propagate_in_one_step_with_audit() {
     let env = Env::new();
     let f = env.path("a.mp4");
     synthetic(&f, "30", 2.0, "96x64");
-    env.ok(&[
-        "import",
-        f.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(f.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     env.ok(&["label", "1", "wink", "--side", "right"]);
     let frames = env.json(&["frames", "1", "--limit", "100"]);
@@ -301,16 +292,7 @@ fn bad_inputs_fail_one_by_one_with_the_file_named_and_nothing_written() {
         }
     }
     std::fs::write(&corrupt, &cb).unwrap();
-    env.ok(&[
-        "import",
-        corrupt.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(corrupt.to_str().unwrap(), "bo", "open");
     let o = env.run(&["decode", "--no-faces"]);
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr).to_string();
@@ -344,16 +326,7 @@ fn relink_finds_moved_files_by_content() {
     let env = Env::new();
     let f = env.path("take.mp4");
     synthetic(&f, "30", 1.0, "96x64");
-    env.ok(&[
-        "import",
-        f.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "closed",
-    ]);
+    env.import_take(f.to_str().unwrap(), "ana", "closed");
     let moved = env.path("archive");
     std::fs::create_dir(&moved).unwrap();
     std::fs::rename(&f, moved.join("renamed.mp4")).unwrap();
@@ -406,16 +379,7 @@ fn real_footage_sample_catalog_segments_and_second_actor() {
         "--to",
         "17.9",
     ]);
-    env.ok(&[
-        "import",
-        s.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(s.to_str().unwrap(), "bo", "open");
     env.ok(&["decode", "--no-faces"]);
     assert_eq!(clip_by_id(&env, 1)["frame_count"], 144);
     assert_eq!(clip_by_id(&env, 2)["frame_count"], 342);
@@ -479,16 +443,7 @@ fn migration_from_schema_v1_keeps_data() {
 fn real_footage_clip_counts_follow_every_write() {
     let env = Env::new();
     let v = real("single_face.mp4");
-    env.ok(&[
-        "import",
-        v.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(v.to_str().unwrap(), "bo", "open");
     let check = |step: &str| {
         let conn = rusqlite::Connection::open(env.db()).unwrap();
         let (stored, counted): ((i64, i64, i64), (i64, i64, i64)) = conn

@@ -9,39 +9,11 @@ use std::io::{BufRead, BufReader};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-fn long_clip(env: &Env) -> std::path::PathBuf {
-    let p = env.path("long.mp4");
-    // 60 s at 60 fps, 640x360: a few seconds of decoding.
-    ffmpeg(&[
-        "-f",
-        "lavfi",
-        "-i",
-        "testsrc2=rate=60:size=640x360:duration=60",
-        "-c:v",
-        "libx264",
-        "-preset",
-        "ultrafast",
-        "-pix_fmt",
-        "yuv420p",
-        p.to_str().unwrap(),
-    ]);
-    p
-}
-
 #[test]
 fn kill_9_during_decode_leaves_clip_pending_and_resume_redoes_it() {
     let env = Env::new();
     let p = long_clip(&env);
-    env.ok(&[
-        "import",
-        p.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(p.to_str().unwrap(), "ana", "open");
     let mut child = env
         .cmd(&["decode", "--no-faces"])
         .stderr(Stdio::piped())
@@ -92,26 +64,8 @@ fn concurrent_writers_both_succeed_and_lose_nothing() {
     let p = long_clip(&env);
     let q = env.path("short.mp4");
     synthetic(&q, "30", 2.0, "96x64");
-    env.ok(&[
-        "import",
-        p.to_str().unwrap(),
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
-    env.ok(&[
-        "import",
-        q.to_str().unwrap(),
-        "--actor",
-        "bo",
-        "--session",
-        "day1",
-        "--label",
-        "closed",
-    ]);
+    env.import_take(p.to_str().unwrap(), "ana", "open");
+    env.import_take(q.to_str().unwrap(), "bo", "closed");
     let started = Instant::now();
     let decode = env
         .cmd(&["decode", "1", "--no-faces"])

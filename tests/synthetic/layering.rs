@@ -292,23 +292,25 @@ fn the_circle_check_finds_planted_circles() {
 /// CI by a filter.
 #[test]
 fn every_integration_test_is_in_a_tier() {
-    let out = std::process::Command::new(std::env::current_exe().unwrap())
-        .args(["--list", "--format", "terse", "--ignored"])
-        .output()
-        .unwrap();
+    // `--list` names ignored tests too.
     let all = std::process::Command::new(std::env::current_exe().unwrap())
         .args(["--list", "--format", "terse"])
         .output()
         .unwrap();
-    assert!(out.status.success() && all.status.success());
-    let text =
-        String::from_utf8_lossy(&all.stdout).to_string() + &String::from_utf8_lossy(&out.stdout);
+    assert!(all.status.success());
+    let text = String::from_utf8_lossy(&all.stdout);
     let names: Vec<&str> = text
         .lines()
         .filter_map(|l| l.strip_suffix(": test"))
         .collect();
     assert!(names.len() > 100, "{text}");
     assert!(names.contains(&"synthetic::layering::every_integration_test_is_in_a_tier"));
+    assert!(
+        names
+            .iter()
+            .any(|n| n.ends_with("::child_load_without_runtime")),
+        "ignored tests are listed too"
+    );
     let outside: Vec<&&str> = names
         .iter()
         .filter(|n| !n.starts_with("synthetic::") && !n.starts_with("real::"))

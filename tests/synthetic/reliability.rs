@@ -186,38 +186,6 @@ fn backup_writes_a_checked_copy_and_never_overwrites() {
     assert!(stderr(&o).contains("already exists"), "{}", stderr(&o));
 }
 
-fn long_clip(env: &Env) -> PathBuf {
-    let p = env.path("long.mp4");
-    // 60 s at 60 fps, 640x360: a few seconds of decoding.
-    ffmpeg(&[
-        "-f",
-        "lavfi",
-        "-i",
-        "testsrc2=rate=60:size=640x360:duration=60",
-        "-c:v",
-        "libx264",
-        "-preset",
-        "ultrafast",
-        "-pix_fmt",
-        "yuv420p",
-        p.to_str().unwrap(),
-    ]);
-    p
-}
-
-fn import(env: &Env, p: &Path, actor: &str, label: &str) {
-    env.ok(&[
-        "import",
-        p.to_str().unwrap(),
-        "--actor",
-        actor,
-        "--session",
-        "day1",
-        "--label",
-        label,
-    ]);
-}
-
 /// Start `decode --force 1`, wait until it has started, then signal it.
 fn signal_forced_decode(env: &Env, signal: i32) -> std::process::Output {
     use std::io::{BufRead, BufReader, Read};
@@ -257,7 +225,7 @@ fn signal_forced_decode(env: &Env, signal: i32) -> std::process::Output {
 fn sigkill_sigint_and_failure_during_decode_force_keep_the_earlier_decode() {
     let env = Env::new();
     let p = long_clip(&env);
-    import(&env, &p, "ana", "open");
+    env.import_take(p.to_str().unwrap(), "ana", "open");
     assert_eq!(env.json(&["decode", "--no-faces"])["ok"][0]["frames"], 1800);
     env.ok(&["trim", "1", "--in", "10", "--out", "1700"]);
     let check = |what: &str| {
@@ -301,7 +269,7 @@ fn a_closed_pipe_ends_quietly_with_status_0() {
     let env = Env::new();
     let q = env.path("short.mp4");
     synthetic(&q, "30", 3.0, "64x48");
-    import(&env, &q, "ana", "open");
+    env.import_take(q.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     let mut fds = [0i32; 2];
     // SAFETY: pipe() fills the two descriptors; the read end is closed at
@@ -412,7 +380,7 @@ fn a_catalog_on_read_only_media_is_readable() {
     let env = Env::new();
     let q = env.path("short.mp4");
     synthetic(&q, "30", 2.0, "64x48");
-    import(&env, &q, "ana", "open");
+    env.import_take(q.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     let Some(fs) = Tmpfs::mount(env.path("ro"), "8m") else {
         eprintln!("skipped: cannot mount a tmpfs here (needs root)");
@@ -521,7 +489,7 @@ fn a_replaced_file_of_the_same_size_is_refused_and_relink_finds_the_original() {
         std::fs::metadata(&a).unwrap().len(),
         std::fs::metadata(&b).unwrap().len(),
     );
-    import(&env, &a, "ana", "open");
+    env.import_take(a.to_str().unwrap(), "ana", "open");
     env.ok(&["decode", "--no-faces"]);
     let keep = env.path("keep");
     std::fs::create_dir(&keep).unwrap();
@@ -774,7 +742,7 @@ fn reserved_keys_are_refused_at_init_and_labels_set_migrates_with_an_audit_row()
     let env = Env::new();
     let q = env.path("q.mp4");
     synthetic(&q, "30", 1.0, "64x48");
-    import(&env, &q, "ana", "closed");
+    env.import_take(q.to_str().unwrap(), "ana", "closed");
     let renamed = env.path("renamed.toml");
     std::fs::write(&renamed, toml.replace("key = \"c\"", "key = \"e\"")).unwrap();
     let out = env.ok(&["labels", "set", renamed.to_str().unwrap()]);
@@ -830,7 +798,7 @@ fn two_decodes_at_once_share_the_pending_clips() {
             "yuv420p",
             p.to_str().unwrap(),
         ]);
-        import(&env, &p, "ana", "open");
+        env.import_take(p.to_str().unwrap(), "ana", "open");
     }
     let spawn = || {
         env.cmd(&["decode", "--no-faces", "--json"])
