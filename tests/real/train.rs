@@ -856,3 +856,45 @@ fn real_footage_tui_models_view_shows_the_stored_evaluation() {
         assert!(text.contains(state), "no {state} column:\n{text}");
     }
 }
+
+/// Evaluating a split the rules leave empty is refused, and the message
+/// suggests the other splits, never the one that was empty.
+#[test]
+fn real_footage_an_empty_split_is_refused_with_the_other_splits_suggested() {
+    let env = catalog();
+    let (model, _) = trained();
+    // One session: split by session, every clip lands in one split.
+    let mut refused = 0;
+    for split in ["train", "validation", "test"] {
+        let o = env.run(&[
+            "eval",
+            "--model",
+            model.to_str().unwrap(),
+            "--split",
+            split,
+            "--split-by",
+            "session",
+            "--no-store",
+        ]);
+        if o.status.success() {
+            continue;
+        }
+        refused += 1;
+        let e = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(
+            e.contains(&format!("split {split} holds no blink samples")),
+            "{e}"
+        );
+        assert!(!e.contains(&format!("--split {split}")), "{e}");
+        for other in ["train", "validation", "test"]
+            .iter()
+            .filter(|s| **s != split)
+        {
+            assert!(e.contains(&format!("--split {other}")), "{e}");
+        }
+    }
+    assert_eq!(
+        refused, 2,
+        "one session fills one split and leaves two empty"
+    );
+}

@@ -161,9 +161,14 @@ pub fn from_catalog(
             Some(c) => bail!("clip {c} has no frames with a face for a {kind} model (is it decoded, and is its label one a {kind} model learns?)"),
             None => {
                 let names: Vec<&str> = sel.splits.iter().filter_map(|&i| SPLITS.get(i).copied()).collect();
+                let others: Vec<String> = (0..SPLITS.len())
+                    .filter(|i| !sel.splits.contains(i))
+                    .map(|i| format!("--split {}", SPLITS[i]))
+                    .collect();
                 bail!(
-                    "split {} holds no {kind} samples (the split rules put no actor with such clips there): evaluate another split (--split validation), one clip (--clip N), or add decoded clips of more actors (`facereel export` warns which splits lack which labels)",
-                    names.join(", ")
+                    "split {} holds no {kind} samples (the split rules put no actor with such clips there): evaluate another split ({}), one clip (--clip N), or add decoded clips of more actors (`facereel export` warns which splits lack which labels)",
+                    names.join(", "),
+                    others.join(" or ")
                 )
             }
         }
