@@ -90,6 +90,10 @@ pub struct ClassifierArgs {
     /// Seed of the split assignment (export's --seed).
     #[arg(long, default_value_t = 0)]
     split_seed: u64,
+    /// Do not make the int8 copy (MODEL.int8.onnx, kept when it agrees with
+    /// the float model on the validation frames; docs/training.md).
+    #[arg(long)]
+    no_int8: bool,
 }
 
 /// `facereel train l2w`.
@@ -236,6 +240,7 @@ fn classifier(db: &Path, kind: crate::dataset::kind::ModelKind, c: ClassifierArg
         &out,
         &ckpt,
         a.resume,
+        !c.no_int8,
         &mut epoch_events("crops", config.epochs, line),
     )?;
     if a.json {
@@ -283,11 +288,49 @@ fn classifier(db: &Path, kind: crate::dataset::kind::ModelKind, c: ClassifierArg
         summary.parity_max_abs_diff,
         summary.parity_frames
     );
+    if let Some(q) = &summary.int8 {
+        println!("{}", int8_line(q));
+    }
     println!(
         "{}",
         eval_hint(&summary.model, c.from_export.as_deref(), test_frames, val_n)
     );
     Ok(0)
+}
+
+/// The quantisation study in one line: where the int8 copy went, or why not.
+#[cfg(feature = "train")]
+fn int8_line(q: &crate::train::run::Int8Summary) -> String {
+    let figures = if q.agreement.is_finite() {
+        format!(
+            "against the float model on {} {} frames: {:.1}% of decisions the same, |difference| {:.4} on average and {:.4} at most; {:.2} ms a frame on one thread against {:.2} ({:.2}x)",
+            q.parity_frames,
+            q.parity_split,
+            100.0 * q.agreement,
+            q.mean_abs_diff,
+            q.max_abs_diff,
+            q.int8_ms_per_frame,
+            q.float_ms_per_frame,
+            q.int8_ms_per_frame / q.float_ms_per_frame
+        )
+    } else {
+        String::new()
+    };
+    match (&q.model, &q.refused) {
+        (Some(m), _) => format!(
+            "wrote {} (int8, calibrated on {} training frames), {figures}",
+            m.display(),
+            q.calibration_frames
+        ),
+        (None, why) => {
+            let why = why.as_deref().unwrap_or("refused");
+            if figures.is_empty() {
+                format!("no int8 copy: {why}")
+            } else {
+                format!("no int8 copy: {why}; {figures}")
+            }
+        }
+    }
 }
 
 #[cfg(feature = "train")]

@@ -570,6 +570,9 @@ fn real_footage_special_model_path_runs_end_to_end_on_relabelled_clips() {
         env.ok(&["label", &id, label]);
     }
     let model = env.path("special.onnx");
+    // An int8 copy from an earlier model is replaced or removed, never kept.
+    let stale = env.path("special.int8.onnx");
+    std::fs::write(&stale, b"an int8 model of an earlier run").unwrap();
     let summary: Value = serde_json::from_str(&env.ok(&[
         "train",
         "special",
@@ -584,6 +587,17 @@ fn real_footage_special_model_path_runs_end_to_end_on_relabelled_clips() {
     .unwrap();
     assert_eq!(summary["kind"], "special");
     assert!(summary["parity_max_abs_diff"].as_f64().unwrap() <= 1e-4);
+    let q = &summary["int8"];
+    if q["model"].is_null() {
+        assert!(!stale.exists(), "{q}");
+        assert!(
+            q["refused"].as_str().unwrap().contains("earlier run"),
+            "{q}"
+        );
+    } else {
+        let show = env.json(&["models", "show", stale.to_str().unwrap()]);
+        assert_eq!(show["metadata"]["facereel.precision"], "int8", "{q}");
+    }
     let show = env.json(&["models", "show", model.to_str().unwrap()]);
     assert_eq!(show["kind"], "special");
     assert_eq!(
@@ -648,6 +662,59 @@ fn real_footage_trained_blink_model_runs_in_retarget() {
     ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&o.stderr).contains("missing.onnx"));
+}
+
+/// `train` writes an int8 copy beside the model (`blink.int8.onnx`),
+/// calibrated on training frames and compared with the float model on the
+/// validation ones; on frames of the test split neither saw, it keeps the
+/// float model's accuracy, and retargeting with it keeps the blink weights.
+#[test]
+fn real_footage_the_int8_copy_keeps_the_float_models_decisions() {
+    let env = catalog();
+    let (model, summary) = trained();
+    let q = &summary["int8"];
+    let path = q["model"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no int8 copy: {q}"));
+    assert_eq!(Path::new(path), model.with_extension("int8.onnx"));
+    assert_eq!(q["parity_split"], "validation", "{q}");
+    assert!(q["calibration_frames"].as_u64().unwrap() >= 100, "{q}");
+    assert!(q["parity_frames"].as_u64().unwrap() >= 40, "{q}");
+    assert!(q["agreement"].as_f64().unwrap() >= 0.98, "{q}");
+    assert!(q["mean_abs_diff"].as_f64().unwrap() <= 0.02, "{q}");
+    let show = env.json(&["models", "show", path]);
+    assert_eq!(show["kind"], "blink");
+    assert_eq!(show["metadata"]["facereel.precision"], "int8");
+    assert_eq!(
+        show["metadata"]["facereel.int8"]["float_sha256"],
+        summary["sha256"]
+    );
+    let accuracy = |m: &str| -> Vec<f64> {
+        let e = env.json(&["eval", "--model", m, "--split", "test", "--no-store"]);
+        ["blink_left", "blink_right"]
+            .iter()
+            .map(|o| output(&e["metrics"], o)["accuracy"].as_f64().unwrap())
+            .collect()
+    };
+    let (f, i) = (accuracy(model.to_str().unwrap()), accuracy(path));
+    for (a, b) in f.iter().zip(&i) {
+        assert!((a - b).abs() <= 0.05, "float {f:?}, int8 {i:?}");
+        assert!(*b >= 0.85, "int8 {i:?}");
+    }
+    let blink = |m: &str| -> Vec<f64> {
+        rows_of(&env.ok(&["retarget", "1", "--ema", "1", "--blink-model", m]))
+            .iter()
+            .filter(|r| r["face"] == true)
+            .map(|r| r["weights"]["eyeBlinkLeft"].as_f64().unwrap())
+            .collect()
+    };
+    let (f, i) = (blink(model.to_str().unwrap()), blink(path));
+    assert_eq!(f.len(), i.len());
+    let mean = f.iter().zip(&i).map(|(a, b)| (a - b).abs()).sum::<f64>() / f.len() as f64;
+    assert!(
+        mean <= 0.03,
+        "int8 blink weights {mean} from the float model's on average"
+    );
 }
 
 /// The classifiers take the crops of several frames per call (`--batch`,

@@ -74,6 +74,56 @@ pub(crate) fn declared_kind(meta: &BTreeMap<String, String>) -> Result<Option<Mo
     meta.get(KIND_KEY).map(|k| ModelKind::parse(k)).transpose()
 }
 
+/// The smallest and largest value each output of `model` (serialized ONNX
+/// taking `kind`'s input) takes over `n` crops of u8 pixels, run `batch`
+/// crops at a time on two threads: the calibration of a quantised copy,
+/// whose extra outputs are the tensors to quantise.
+pub fn output_ranges(
+    model: &[u8],
+    kind: ModelKind,
+    pixels: &[u8],
+    n: usize,
+    batch: usize,
+) -> Result<Vec<(f32, f32)>> {
+    let len = kind.input_len();
+    if pixels.len() != n * len || n == 0 {
+        bail!(
+            "{} pixels for {n} calibration samples of {len}",
+            pixels.len()
+        );
+    }
+    let mut session = ort_env::session_builder_with_threads(2)?
+        .commit_from_memory(model)
+        .map_err(|e| anyhow!("cannot load the calibration model: {e}"))?;
+    let [c, h, w] = kind.input_chw();
+    let mut ranges: Vec<(f32, f32)> = Vec::new();
+    let mut input = Vec::new();
+    for chunk in pixels.chunks(batch.max(1) * len) {
+        let m = chunk.len() / len;
+        input.clear();
+        input.extend(chunk.iter().map(|&p| p as f32 / 255.0));
+        let outputs = session
+            .run(ort::inputs![TensorRef::from_array_view((
+                [m, c, h, w],
+                &input[..]
+            ))?])
+            .context("calibration inference failed")?;
+        if ranges.is_empty() {
+            ranges = vec![(f32::INFINITY, f32::NEG_INFINITY); outputs.len()];
+        }
+        for (i, r) in ranges.iter_mut().enumerate() {
+            let (_, v) = outputs[i]
+                .try_extract_tensor::<f32>()
+                .with_context(|| format!("calibration output {i}"))?;
+            for &x in v {
+                r.0 = r.0.min(x);
+                r.1 = r.1.max(x);
+            }
+        }
+    }
+    Ok(ranges)
+}
+
 impl Classifier {
     /// Load `path` as a model of `kind` (or of the kind its metadata names),
     /// refusing it, with expected and found shapes, when it does not fit.

@@ -19,6 +19,7 @@ mod norm;
 pub mod onnx;
 mod onnx_fuse;
 mod pool;
+mod quantize;
 pub mod run;
 mod winograd;
 
