@@ -5,11 +5,11 @@
 //! Reasonable-Array, EMA, JSON lines to a file), frames/s, best of 3, beside
 //! real time (30 frames/s, the goal) and the `ffmpeg` CLI decoding the same
 //! file at 30 fps in the same run; then the same with both classifiers
-//! (`--blink-model`, `--special-model`), full-width ResNet-18s trained for one
-//! epoch on the sample catalog (speed does not depend on how well they are
-//! trained), when the crate is built with the `train` feature, with the
+//! (`--blink-model`, `--special-model`), full-width ResNet-18s trained for a
+//! few epochs on the sample catalog (speed does not depend on how well they
+//! are trained), when the crate is built with the `train` feature, with the
 //! classifiers' crops 16 frames per call (the default) and one frame per
-//! call (`--batch 1`). The clip is real footage (py-feat's
+//! call (`--batch 1`); then with the int8 copies `train` made of them. The clip is real footage (py-feat's
 //! WolfgangLanger_Pexels.mp4) scaled to 1280x720 with the source's
 //! keyframes, made once into .cache/bench (the TUI benchmark makes the same).
 
@@ -129,27 +129,78 @@ fn main() {
         "16 frames per classifier call / one frame per call: {:.2}",
         fps2 / fps1
     );
+    // The int8 copies `train` writes beside the models, where it kept them.
+    let int8 = |m: &Path| Some(m.with_extension("int8.onnx")).filter(|q| q.exists());
+    let (qb, qs) = (int8(&blink), int8(&special));
+    if qb.is_none() && qs.is_none() {
+        println!("(train kept no int8 copy of either model: no int8 run)");
+        return;
+    }
+    let (qb, qs) = (
+        qb.unwrap_or_else(|| blink.clone()),
+        qs.unwrap_or_else(|| special.clone()),
+    );
+    let quantised = [
+        "--blink-model",
+        qb.to_str().unwrap(),
+        "--special-model",
+        qs.to_str().unwrap(),
+    ];
+    let (best8, frames8) = retarget(&quantised, 2);
+    assert_eq!(frames8, frames);
+    let fps8 = frames as f64 / best8;
+    let which = |q: &Path, f: &Path| if q == f { "float" } else { "int8" };
+    println!(
+        "{:<44} {:>8.1} frames/s",
+        format!(
+            "  + {} blink, {} puff/sneer model",
+            which(&qb, &blink),
+            which(&qs, &special)
+        ),
+        fps8
+    );
+    println!("int8 copies / float models: {:.2}", fps8 / fps2);
+    println!(
+        "retarget with both classifiers, int8 / real time: {:.2}; / the 90 frames/s goal: {:.2}",
+        fps8 / 30.0,
+        fps8 / 90.0
+    );
 }
 
-/// Full-width blink and puff/sneer models, one epoch each on the sample
-/// footage (clips relabelled puff and sneer for the face model), made once.
+/// Full-width blink and puff/sneer models trained on the sample footage
+/// (clips relabelled puff and sneer for the face model), with the int8
+/// copies `train` writes beside them, made once.
 fn models(bench: &Path) -> Option<(std::path::PathBuf, std::path::PathBuf)> {
     let (blink, special) = (
         bench.join("bench-blink.onnx"),
         bench.join("bench-special.onnx"),
     );
-    if blink.exists() && special.exists() {
+    // Models from before the int8 copies are made again, to have them.
+    let copies = [&blink, &special]
+        .iter()
+        .all(|m| m.with_extension("int8.onnx").exists());
+    if blink.exists() && special.exists() && copies {
         return Some((blink, special));
     }
     if !cfg!(feature = "train") {
         return None;
     }
     let dir = tempfile::tempdir().unwrap();
-    eprintln!("training full-width classifiers for one epoch ...");
+    eprintln!("training full-width classifiers ...");
     let db = sample_catalog(dir.path(), Some(&["--no-iris"]));
     let once = ["--epochs", "1", "--patience", "0", "--restart"];
+    // Three epochs at a higher rate: one leaves the eye model's outputs so
+    // near 0.5 that its int8 copy flips decisions and is not kept.
     let mut args = vec!["train", "blink", "--out", blink.to_str().unwrap()];
-    args.extend_from_slice(&once);
+    args.extend_from_slice(&[
+        "--epochs",
+        "3",
+        "--lr",
+        "1e-3",
+        "--patience",
+        "0",
+        "--restart",
+    ]);
     run(&db, &args);
     run(&db, &["label", "2", "puff"]);
     run(&db, &["label", "3", "sneer"]);
