@@ -448,45 +448,39 @@ pub fn each_frame(
         }
         Source::Video { path, .. } => {
             let mut analyzers = analyzers()?;
+            if models.is_empty() {
+                crate::retarget::video::faces_in_order(
+                    path,
+                    &mut analyzers,
+                    None,
+                    &mut |i, f, _| emit(i, f.as_ref(), ModelOutputs::default()),
+                )?;
+                return Ok(());
+            }
             let (eyes, face) = models.wants();
             let template = models.template().clone();
-            let crops = (!models.is_empty()).then_some((&template, eyes, face));
-            // Frames wait here until a batch is full; they leave in order.
-            let batch = if models.is_empty() { 1 } else { batch.max(1) };
-            let mut queue: Vec<(u32, Option<FaceRecord>, FrameCrops)> = Vec::with_capacity(batch);
-            let mut flush = |queue: &mut Vec<(u32, Option<FaceRecord>, FrameCrops)>,
-                             models: &mut Classifiers|
-             -> Result<()> {
-                let cuts: Vec<FrameCrops> = queue
-                    .iter_mut()
-                    .map(|(_, f, cut)| match f {
-                        Some(_) => std::mem::take(cut),
-                        None => FrameCrops::default(),
-                    })
-                    .collect();
-                let outputs = if models.is_empty() {
-                    vec![ModelOutputs::default(); cuts.len()]
-                } else {
-                    models.predict_frames(&cuts, batch)?
-                };
-                for ((i, f, _), m) in queue.drain(..).zip(outputs) {
-                    emit(i, f.as_ref(), m)?;
-                }
-                Ok(())
-            };
-            crate::retarget::video::faces_in_order(
-                path,
-                &mut analyzers,
-                crops,
-                &mut |i, f, cut| {
-                    queue.push((i, f, cut));
-                    if queue.len() >= batch {
-                        flush(&mut queue, models)?;
-                    }
-                    Ok(())
+            // The models run on a thread of their own, a batch at a time,
+            // while this one decodes and the workers run the face stage.
+            models.overlapped(
+                batch,
+                |send| {
+                    crate::retarget::video::faces_in_order(
+                        path,
+                        &mut analyzers,
+                        Some((&template, eyes, face)),
+                        &mut |i, f, cut| {
+                            let cut = if f.is_some() {
+                                cut
+                            } else {
+                                FrameCrops::default()
+                            };
+                            send((i, f), cut)
+                        },
+                    )
+                    .map(|_| ())
                 },
+                &mut |(i, f): (u32, Option<FaceRecord>), m| emit(i, f.as_ref(), m),
             )?;
-            flush(&mut queue, models)?;
         }
     }
     Ok(())

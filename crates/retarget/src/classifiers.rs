@@ -109,8 +109,82 @@ impl Classifiers {
         Ok(out)
     }
 
+    /// Run the models on a thread of their own, `batch` frames per call,
+    /// while `produce` makes the frames on the caller's thread, so that
+    /// decoding and the face stage go on while the models run. `produce`
+    /// hands each frame's crops, with a tag, to the function it is given;
+    /// `consume` gets each tag with its frame's outputs, in the order they
+    /// were handed over, on the caller's thread.
+    pub fn overlapped<T: Send>(
+        &mut self,
+        batch: usize,
+        produce: impl FnOnce(&mut dyn FnMut(T, FrameCrops) -> Result<()>) -> Result<()>,
+        consume: &mut dyn FnMut(T, ModelOutputs) -> Result<()>,
+    ) -> Result<()> {
+        let batch = batch.max(1);
+        std::thread::scope(|s| {
+            // Two batches in flight: one running, one filling.
+            let (tx, rx) = std::sync::mpsc::sync_channel::<(T, FrameCrops)>(2 * batch);
+            let (done_tx, done_rx) = std::sync::mpsc::channel::<(T, ModelOutputs)>();
+            let models = &mut *self;
+            let worker = s.spawn(move || -> Result<()> {
+                let mut tags: Vec<T> = Vec::with_capacity(batch);
+                let mut crops: Vec<FrameCrops> = Vec::with_capacity(batch);
+                let mut flush = |tags: &mut Vec<T>, crops: &mut Vec<FrameCrops>| -> Result<()> {
+                    let outputs = models.predict_frames(crops, batch)?;
+                    crops.clear();
+                    for pair in tags.drain(..).zip(outputs) {
+                        // The caller has stopped reading: nothing left to do.
+                        if done_tx.send(pair).is_err() {
+                            break;
+                        }
+                    }
+                    Ok(())
+                };
+                for (t, c) in rx.iter() {
+                    tags.push(t);
+                    crops.push(c);
+                    if tags.len() == batch {
+                        flush(&mut tags, &mut crops)?;
+                    }
+                }
+                if !tags.is_empty() {
+                    flush(&mut tags, &mut crops)?;
+                }
+                Ok(())
+            });
+            let produced = produce(&mut |t, c| {
+                tx.send((t, c))
+                    .map_err(|_| anyhow::anyhow!("the classifiers stopped"))?;
+                while let Ok((t, o)) = done_rx.try_recv() {
+                    consume(t, o)?;
+                }
+                Ok(())
+            });
+            drop(tx);
+            let mut consumed = Ok(());
+            if produced.is_ok() {
+                for (t, o) in done_rx.iter() {
+                    consumed = consume(t, o);
+                    if consumed.is_err() {
+                        break;
+                    }
+                }
+            }
+            drop(done_rx);
+            let ran = worker
+                .join()
+                .map_err(|_| anyhow::anyhow!("the classifier thread panicked"))?;
+            // The models' own error says more than that they stopped.
+            ran?;
+            produced?;
+            consumed
+        })
+    }
+
     /// The models' outputs for every frame of a catalogued clip that has a
-    /// face, from one decode of the clip, `batch` frames per model call.
+    /// face, from one decode of the clip, `batch` frames per model call on
+    /// a thread of their own while the clip decodes.
     pub fn clip_outputs(
         &mut self,
         cat: &Catalog,
@@ -176,32 +250,42 @@ impl Classifiers {
         };
         let template = self.template.clone();
         let plane = (EYE_W * EYE_H) as usize;
-        let mut current: Option<(u32, FrameCrops)> = None;
-        let mut pending: Vec<(u32, FrameCrops)> = Vec::new();
-        visit_clip(cat, &pc, &template, &mut |pf, s, crop| {
-            if current.as_ref().map(|c| c.0) != Some(pf.idx) {
-                if let Some(done) = current.take() {
-                    pending.push(done);
+        self.overlapped(
+            batch,
+            |send| {
+                // A frame's crops arrive one sample at a time; it is whole
+                // once the next frame's first one comes.
+                let mut current: Option<(u32, FrameCrops)> = None;
+                visit_clip(cat, &pc, &template, &mut |pf, s, crop| {
+                    if current.as_ref().map(|c| c.0) != Some(pf.idx) {
+                        if let Some((idx, crops)) = current.take() {
+                            send(idx, crops)?;
+                        }
+                        current = Some((pf.idx, FrameCrops::default()));
+                    }
+                    let Some((_, crops)) = current.as_mut() else {
+                        return Ok(());
+                    };
+                    match crop {
+                        Crop::Eye(img) => {
+                            let eyes = crops.eyes.get_or_insert_with(|| vec![0; 2 * plane]);
+                            let ch = usize::from(s.eye == Some(Side::Right));
+                            eyes[ch * plane..(ch + 1) * plane].copy_from_slice(img.as_raw());
+                        }
+                        Crop::Face(img) => crops.face = Some(planes(&img)),
+                    }
+                    Ok(())
+                })?;
+                if let Some((idx, crops)) = current.take() {
+                    send(idx, crops)?;
                 }
-                current = Some((pf.idx, FrameCrops::default()));
-            }
-            let Some((_, crops)) = current.as_mut() else {
-                return Ok(());
-            };
-            match crop {
-                Crop::Eye(img) => {
-                    let eyes = crops.eyes.get_or_insert_with(|| vec![0; 2 * plane]);
-                    let ch = usize::from(s.eye == Some(Side::Right));
-                    eyes[ch * plane..(ch + 1) * plane].copy_from_slice(img.as_raw());
-                }
-                Crop::Face(img) => crops.face = Some(planes(&img)),
-            }
-            Ok(())
-        })?;
-        pending.extend(current.take());
-        let (idx, crops): (Vec<u32>, Vec<FrameCrops>) = pending.into_iter().unzip();
-        let outputs = self.predict_frames(&crops, batch)?;
-        out.extend(idx.into_iter().zip(outputs));
+                Ok(())
+            },
+            &mut |idx, m| {
+                out.insert(idx, m);
+                Ok(())
+            },
+        )?;
         Ok(out)
     }
 }
@@ -267,5 +351,75 @@ pub(crate) fn crops_of(
             v
         }),
         face: face.then(|| planes(&face_crop(img, t))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn none() -> Classifiers {
+        Classifiers::load(None, None).unwrap()
+    }
+
+    /// Frames come back in the order they were handed over, every one,
+    /// whatever the batch (none of these is a multiple of 100).
+    #[test]
+    fn overlapped_frames_come_back_in_order() {
+        for batch in [1, 7, 16, 300] {
+            let mut seen = Vec::new();
+            none()
+                .overlapped(
+                    batch,
+                    |send| (0..100u32).try_for_each(|i| send(i, FrameCrops::default())),
+                    &mut |i, m| {
+                        assert_eq!(m, ModelOutputs::default());
+                        seen.push(i);
+                        Ok(())
+                    },
+                )
+                .unwrap();
+            assert_eq!(seen, (0..100).collect::<Vec<_>>(), "batch {batch}");
+        }
+    }
+
+    /// An error on either side ends the run with that error, and the
+    /// classifier thread with it (the scope would hang otherwise).
+    #[test]
+    fn overlapped_stops_on_the_first_error_of_either_side() {
+        let err = none()
+            .overlapped(
+                4,
+                |send| {
+                    for i in 0..10u32 {
+                        send(i, FrameCrops::default())?;
+                    }
+                    anyhow::bail!("frame 10 is damaged")
+                },
+                &mut |_, _| Ok(()),
+            )
+            .unwrap_err();
+        assert_eq!(err.to_string(), "frame 10 is damaged");
+        let mut sent = 0;
+        let err = none()
+            .overlapped(
+                2,
+                |send| {
+                    for i in 0..10_000u32 {
+                        send(i, FrameCrops::default())?;
+                        sent += 1;
+                    }
+                    Ok(())
+                },
+                &mut |i, _| {
+                    if i == 5 {
+                        anyhow::bail!("the output pipe closed at frame {i}")
+                    }
+                    Ok(())
+                },
+            )
+            .unwrap_err();
+        assert_eq!(err.to_string(), "the output pipe closed at frame 5");
+        assert!(sent < 10_000, "frames went on after the error");
     }
 }
