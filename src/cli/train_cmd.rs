@@ -291,6 +291,12 @@ fn classifier(db: &Path, kind: crate::dataset::kind::ModelKind, c: ClassifierArg
     if let Some(q) = &summary.int8 {
         println!("{}", int8_line(q));
     }
+    if let Some(p) = &summary.stale_int8_removed {
+        println!(
+            "removed {}: an int8 copy of the model this run replaced (--no-int8 made no new one)",
+            p.display()
+        );
+    }
     println!(
         "{}",
         eval_hint(&summary.model, c.from_export.as_deref(), test_frames, val_n)

@@ -486,6 +486,9 @@ fn real_footage_trains_and_evaluates_from_an_export_folder() {
     let ds = env.path("ds-blink");
     env.ok(&["export", "--out", ds.to_str().unwrap(), "--kind", "blink"]);
     let model = env.path("from-export.onnx");
+    // Without an int8 copy, one left beside the model by an earlier run goes.
+    let stale = env.path("from-export.int8.onnx");
+    std::fs::write(&stale, b"an int8 model of an earlier run").unwrap();
     let summary: Value = serde_json::from_str(&env.ok(&[
         "train",
         "blink",
@@ -497,9 +500,13 @@ fn real_footage_trains_and_evaluates_from_an_export_folder() {
         "4",
         "--epochs",
         "1",
+        "--no-int8",
         "--json",
     ]))
     .unwrap();
+    assert!(summary["int8"].is_null(), "{}", summary["int8"]);
+    assert_eq!(summary["stale_int8_removed"], stale.to_str().unwrap());
+    assert!(!stale.exists());
     let manifest = std::fs::read(ds.join("dataset.json")).unwrap();
     let want: String = Sha256::digest(&manifest)
         .iter()

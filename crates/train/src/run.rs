@@ -52,6 +52,9 @@ pub struct Summary {
     /// The int8 copy and how far it is from the float model (absent with
     /// `--no-int8`).
     pub int8: Option<Int8Summary>,
+    /// With `--no-int8`: the int8 copy of an earlier model found beside the
+    /// new one and removed (it no longer matches the model at `model`).
+    pub stale_int8_removed: Option<PathBuf>,
     /// Wall time.
     pub seconds: f64,
 }
@@ -235,10 +238,10 @@ pub fn train_model(
         Ok(worst)
     })();
     let worst = accept_export(check, "real crops", &tmp, out, ckpt)?;
-    let int8 = if int8 {
-        Some(int8_study(set, kind, &bytes, out)?)
+    let (int8, stale_int8_removed) = if int8 {
+        (Some(int8_study(set, kind, &bytes, out)?), None)
     } else {
-        None
+        (None, remove_stale_int8(out)?)
     };
     Ok(Summary {
         model: out.to_path_buf(),
@@ -256,6 +259,7 @@ pub fn train_model(
         parity_max_abs_diff: worst,
         parity_frames: probe.len(),
         int8,
+        stale_int8_removed,
         seconds: t0.elapsed().as_secs_f64(),
     })
 }
@@ -388,21 +392,29 @@ pub fn int8_study(set: &CropSet, kind: ModelKind, float: &[u8], out: &Path) -> R
         }
         Err(why) => {
             let _ = std::fs::remove_file(&tmp);
-            let stale = if dest.exists() {
-                std::fs::remove_file(&dest).with_context(|| {
-                    format!("cannot remove the stale int8 model {}", dest.display())
-                })?;
-                format!(
+            let stale = match remove_stale_int8(out)? {
+                Some(p) => format!(
                     "; the int8 model of an earlier run at {} was removed",
-                    dest.display()
-                )
-            } else {
-                String::new()
+                    p.display()
+                ),
+                None => String::new(),
             };
             summary.refused = Some(format!("{why}{stale}"));
         }
     }
     Ok(summary)
+}
+
+/// Remove the int8 copy beside `out`, if any: it was made from the model
+/// that `out` has just replaced. Returns its path when there was one.
+fn remove_stale_int8(out: &Path) -> Result<Option<PathBuf>> {
+    let stale = int8_path(out);
+    if !stale.exists() {
+        return Ok(None);
+    }
+    std::fs::remove_file(&stale)
+        .with_context(|| format!("cannot remove the stale int8 model {}", stale.display()))?;
+    Ok(Some(stale))
 }
 
 /// Up to `n` of `items`, evenly spaced.
