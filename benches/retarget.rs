@@ -165,6 +165,47 @@ fn main() {
         fps8 / 30.0,
         fps8 / 90.0
     );
+
+    // The same video as a catalogued clip: its face records are stored, so
+    // what is timed is one decode for the crops, and the models.
+    let dir = tempfile::tempdir().unwrap();
+    let db = dir.path().join("facereel.db");
+    run(&db, &["init"]);
+    run(&db, &["actor", "add", "a"]);
+    run(&db, &["session", "add", "s"]);
+    let clip_path = clip.to_str().unwrap();
+    run(
+        &db,
+        &[
+            "import",
+            clip_path,
+            "--actor",
+            "a",
+            "--session",
+            "s",
+            "--label",
+            "open",
+        ],
+    );
+    run(&db, &["decode"]);
+    let catalogued = |models: &[&str]| -> f64 {
+        let mut best = f64::INFINITY;
+        for _ in 0..2 {
+            let t = Instant::now();
+            let mut args = vec!["retarget", "1", "--out", out.to_str().unwrap()];
+            args.extend_from_slice(models);
+            run(&db, &args);
+            best = best.min(t.elapsed().as_secs_f64());
+        }
+        let rows = std::fs::read_to_string(&out).unwrap().lines().count();
+        assert_eq!(rows, frames);
+        frames as f64 / best
+    };
+    let (cf, cq) = (catalogued(&both), catalogued(&quantised));
+    println!("retarget CLIP, the same video catalogued (face records stored):");
+    println!("{:<44} {:>8.1} frames/s", "  both float models", cf);
+    println!("{:<44} {:>8.1} frames/s", "  the int8 copies", cq);
+    println!("int8 copies / float models: {:.2}", cq / cf);
 }
 
 /// Full-width blink and puff/sneer models trained on the sample footage
