@@ -80,7 +80,7 @@ pub(crate) fn replace_dir(tmp: &Path, out: &Path) -> Result<()> {
 }
 
 /// Write a folder whole: `fill` writes into a fresh temporary folder beside
-/// `out`, which then takes `out`'s place ([`replace_dir`]). On any failure
+/// `out`, which then takes `out`'s place (`replace_dir`). On any failure
 /// the temporary folder is removed and `out` keeps what it held. Temporary
 /// folders left beside `out` by runs that were killed are removed first.
 pub fn write_dir<T>(out: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result<T> {

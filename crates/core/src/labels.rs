@@ -105,7 +105,7 @@ pub struct Label {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub sides: Option<Sides>,
     /// How far a prediction may be from this label's targets before the TUI
-    /// marks the frame as disagreeing; unset, [`default_tolerance`] applies.
+    /// marks the frame as disagreeing; unset, `default_tolerance` applies.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tolerance: Option<f64>,
 }
@@ -277,7 +277,7 @@ impl LabelSet {
     }
 
     /// The disagreement tolerance of a label's target: the label's own
-    /// `tolerance`, else [`default_tolerance`].
+    /// `tolerance`, else `default_tolerance`.
     pub fn tolerance(&self, name: &str, target: f64) -> f64 {
         self.labels
             .iter()

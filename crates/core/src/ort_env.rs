@@ -4,7 +4,7 @@
 //! ONNX Runtime is a shared library loaded at run time (`ort`'s `load-dynamic`
 //! feature). `ort` allows a single environment per process, so every model in
 //! this crate opens its session through [`load_session`] (or
-//! [`session_builder`]) rather than calling `ort::init_from` itself.
+//! `session_builder`) rather than calling `ort::init_from` itself.
 //!
 //! The library is looked up, in order, at: the `ORT_DYLIB_PATH` variable of the
 //! running process; the `ORT_DYLIB_PATH` that `.cargo/config.toml` gave the
@@ -85,7 +85,7 @@ pub(crate) fn session_builder() -> Result<SessionBuilder> {
     session_builder_with_threads(1)
 }
 
-/// As [`session_builder`] with `intra` intra-op threads.
+/// As `session_builder` with `intra` intra-op threads.
 pub fn session_builder_with_threads(intra: usize) -> Result<SessionBuilder> {
     let env = environment()?;
     let err = |e: ort::Error<SessionBuilder>| anyhow!("cannot configure the session: {e}");

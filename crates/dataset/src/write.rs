@@ -76,7 +76,7 @@ pub struct Outcome {
     pub out: PathBuf,
     /// PNG files written.
     pub files: u64,
-    /// samples[kind][split]
+    /// `samples[kind][split]`
     pub samples: BTreeMap<String, BTreeMap<String, u64>>,
     /// Group -> split name.
     pub groups: BTreeMap<String, String>,

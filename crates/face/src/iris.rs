@@ -74,7 +74,7 @@ pub struct IrisResult {
 }
 
 impl IrisResult {
-    /// The eyelid part of the contour (see [`LID_POINTS`]).
+    /// The eyelid part of the contour (see `LID_POINTS`).
     pub fn lids(&self) -> &[Point] {
         &self.contour[..LID_POINTS.min(self.contour.len())]
     }

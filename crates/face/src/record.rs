@@ -42,7 +42,7 @@ pub struct FaceRecord {
     /// The same for the subject's left eye.
     pub iris_left: Option<Vec<Point>>,
     /// The iris model's eyelid contour for the subject's right and left eye
-    /// ([`LID_POINTS`](super::iris::LID_POINTS) points: a corner, the lower lid,
+    /// (`LID_POINTS` points: a corner, the lower lid,
     /// the other corner, the upper lid); absent in records made before it was kept.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lids_right: Option<Vec<Point>>,

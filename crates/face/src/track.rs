@@ -17,13 +17,13 @@
 //! - the previous frame had no face;
 //! - the box would leave the frame (a face at the border is detected, so its
 //!   record is what detection would make);
-//! - the fit is poor: the landmarks' alignment residual above [`MAX_FIT_RMS`]
+//! - the fit is poor: the landmarks' alignment residual above `MAX_FIT_RMS`
 //!   template pixels;
 //! - the box moved: the landmarks found in it would place their own box more
-//!   than [`MAX_SHIFT`] of its side away, or [`MAX_SCALE`] larger or smaller,
+//!   than `MAX_SHIFT` of its side away, or `MAX_SCALE` larger or smaller,
 //!   which a face that moved faster than the box followed does;
 //! - the picture inside the box changed: the mean difference of a 16x16 grey
-//!   thumbnail of the box against the previous frame's above [`MAX_CHANGE`]
+//!   thumbnail of the box against the previous frame's above `MAX_CHANGE`
 //!   grey levels, which a cut to another shot does (the landmark model finds
 //!   a face-shaped set of points in anything).
 
@@ -164,11 +164,11 @@ pub fn inside(r: DlibRect, w: u32, h: u32) -> bool {
 pub enum Gate {
     /// The box would leave the picture.
     Border,
-    /// The fit residual is above [`MAX_FIT_RMS`].
+    /// The fit residual is above `MAX_FIT_RMS`.
     Fit,
-    /// The box moved or resized by more than [`MAX_SHIFT`] or [`MAX_SCALE`].
+    /// The box moved or resized by more than `MAX_SHIFT` or `MAX_SCALE`.
     Moved,
-    /// The picture in the box changed by more than [`MAX_CHANGE`] (a cut).
+    /// The picture in the box changed by more than `MAX_CHANGE` (a cut).
     Changed,
 }
 

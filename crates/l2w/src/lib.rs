@@ -4,7 +4,7 @@
 //!
 //! - [`grouping`]: the table of regions, groups and target sources;
 //! - [`data`]: reading a `facereel synth` data set;
-//! - [`infer`]: a trained model through ONNX Runtime ([`infer::Landmarks2Weights`]);
+//! - `infer`: a trained model through ONNX Runtime (`infer::Landmarks2Weights`);
 //! - [`eval`]: the landmark-similarity metric (§4.3.3) over a catalog's faces.
 //!
 //! Training (burn) is `train::l2w`, behind the `train` feature.

@@ -6,7 +6,7 @@
 //! frame by frame with no look-ahead.
 //!
 //! **Openness.** Each eye's openness (the eye aspect ratio of the sub-pixel
-//! 68 points) goes through the online K-means of [`EyeCalibration`]
+//! 68 points) goes through the online K-means of `EyeCalibration`
 //! (paper §3.5.1): the *closure* `c` is 0 at the open centroid and 1 at the
 //! closed one. The iris model's own eyelid contour gives a second closure
 //! the same way; the two are averaged where both exist, which halves the
@@ -399,7 +399,7 @@ impl Eyes {
         }
     }
 
-    /// The clip so far (since the last [`reset_fusion`](Self::reset_fusion)).
+    /// The clip so far (since the last `reset_fusion`).
     pub fn summary(&self) -> EyeSummary {
         let mut s = self.summary;
         if self.fusion.model_frames > 0 {

@@ -9,7 +9,7 @@
 //! position. Left and right are the subject's: the subject's right eye is
 //! iBUG 36-41, on the image's left, and looking toward the nose is "In".
 //!
-//! [`eye_offsets`] is what the retargeting reads; [`gaze_weights`] is the
+//! `eye_offsets` is what the retargeting reads; [`gaze_weights`] is the
 //! uncalibrated mapping with fixed constants. The retargeter calibrates the
 //! offsets to each actor instead (primary position, range, head pose, shut
 //! lids: see [`super::eyes`]).

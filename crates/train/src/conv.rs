@@ -10,7 +10,7 @@
 //! the last stage), and col2im adds the columns back into the input's shape.
 //!
 //! The 3x3 stride-1 layers of 4 pixels and more take their forward and input
-//! gradient through [`super::winograd`] instead of im2col.
+//! gradient through `super::winograd` instead of im2col.
 //!
 //! The operation is a burn backend extension with its own backward step, so
 //! the rest of the network keeps burn's autodiff. It runs only while

@@ -11,7 +11,7 @@
 //!
 //! The network is generic over how a convolution runs ([`Convolution`]):
 //! trained and checkpointed with burn's `Conv2d` ([`ResNet18`]), exported
-//! with the forms of `train::inference`, which [`ResNet::map_convs`] builds
+//! with the forms of `train::inference`, which `ResNet::map_convs` builds
 //! from the trained weights.
 
 use burn::module::Module;

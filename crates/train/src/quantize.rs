@@ -112,7 +112,7 @@ impl Prepared {
     }
 
     /// The QDQ model, given each tensor's `(min, max)` over the calibration
-    /// crops in [`Prepared::tensors`] order.
+    /// crops, in the order of the calibration model's extra outputs.
     pub(crate) fn quantize(&self, ranges: &[(f32, f32)]) -> Result<Vec<u8>> {
         if ranges.len() != self.tensors.len() {
             bail!(

@@ -16,7 +16,7 @@
 //! - **None**: one MLP over all the points the regions use.
 //!
 //! Leaky ReLU (slope 0.01) and Glorot-uniform weights as §4.2, zero
-//! biases (see [`glorot_conv`] for the convolutions). The last
+//! biases (see `glorot_conv` for the convolutions). The last
 //! layer's bias starts at -3 (sigmoid 0.05): most weights of a sample are 0.
 //!
 //! Everything is built from operations burn-onnx 0.22 lowers: a region's
