@@ -12,6 +12,8 @@
 //! - the Rust landmark predictor against dlib's C++ predictor (PyPI dlib-bin,
 //!   scripts/dlib_reference.py) on the same boxes, ms per face, as a ratio (goal <= 1.0).
 
+mod common;
+
 use facereel::face::align::{eye_crop, face_crop, Similarity, Template};
 use facereel::face::detect::{Detector, DetectorConfig};
 use facereel::face::iris::{IrisModel, IrisPrecision};
@@ -185,21 +187,7 @@ fn main() {
             String::from_utf8_lossy(&o.stderr)
         )
     };
-    run(&["init"]);
-    run(&["actor", "add", "a"]);
-    run(&["session", "add", "s"]);
-    for c in [&clip, &clip30] {
-        run(&[
-            "import",
-            c.to_str().unwrap(),
-            "--actor",
-            "a",
-            "--session",
-            "s",
-            "--label",
-            "open",
-        ]);
-    }
+    common::catalog_of(&db, &[&clip, &clip30]);
     // The stage without iris (decode + detect + landmarks + alignment; crops are
     // rebuilt on demand, not in this pass: their cost is in the table above),
     // then the whole stage with the iris model; clip 2 is the 30 fps one. Tracking

@@ -19,7 +19,7 @@ use std::time::Instant;
 
 mod common;
 
-use common::{run, sample_catalog, BIN};
+use common::{catalog_of, run, sample_catalog, BIN};
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -170,23 +170,7 @@ fn main() {
     // what is timed is one decode for the crops, and the models.
     let dir = tempfile::tempdir().unwrap();
     let db = dir.path().join("facereel.db");
-    run(&db, &["init"]);
-    run(&db, &["actor", "add", "a"]);
-    run(&db, &["session", "add", "s"]);
-    let clip_path = clip.to_str().unwrap();
-    run(
-        &db,
-        &[
-            "import",
-            clip_path,
-            "--actor",
-            "a",
-            "--session",
-            "s",
-            "--label",
-            "open",
-        ],
-    );
+    catalog_of(&db, &[&clip]);
     run(&db, &["decode"]);
     let catalogued = |models: &[&str]| -> f64 {
         let mut best = f64::INFINITY;

@@ -26,6 +26,30 @@ pub fn run(db: &Path, args: &[&str]) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
+/// Make a catalog at `db` holding each of `clips` whole, as `open` clips of
+/// one actor in one session (clip ids 1, 2, ... in that order); not decoded.
+pub fn catalog_of(db: &Path, clips: &[&Path]) {
+    run(db, &["init"]);
+    run(db, &["actor", "add", "a"]);
+    run(db, &["session", "add", "s"]);
+    for c in clips {
+        let c = c.to_str().expect("a UTF-8 path");
+        run(
+            db,
+            &[
+                "import",
+                c,
+                "--actor",
+                "a",
+                "--session",
+                "s",
+                "--label",
+                "open",
+            ],
+        );
+    }
+}
+
 /// Make the sample catalog at `dir/facereel.db` and, unless `decode` is
 /// `None`, decode it with those extra arguments (e.g. `--no-iris`).
 pub fn sample_catalog(dir: &Path, decode: Option<&[&str]>) -> PathBuf {

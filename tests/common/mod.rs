@@ -80,16 +80,7 @@ impl Env {
 
     /// Import the whole of `file` as a clip of `actor` in session day1.
     pub fn import_take(&self, file: &str, actor: &str, label: &str) -> String {
-        self.ok(&[
-            "import",
-            file,
-            "--actor",
-            actor,
-            "--session",
-            "day1",
-            "--label",
-            label,
-        ])
+        self.import(file, actor, label, &[])
     }
 
     /// Import the segment `from..to` (seconds) of `file` as a clip of `actor` in session day1.
@@ -101,7 +92,11 @@ impl Env {
         from: &str,
         to: &str,
     ) -> String {
-        self.ok(&[
+        self.import(file, actor, label, &["--from", from, "--to", to])
+    }
+
+    fn import(&self, file: &str, actor: &str, label: &str, more: &[&str]) -> String {
+        let mut args = vec![
             "import",
             file,
             "--actor",
@@ -110,11 +105,9 @@ impl Env {
             "day1",
             "--label",
             label,
-            "--from",
-            from,
-            "--to",
-            to,
-        ])
+        ];
+        args.extend_from_slice(more);
+        self.ok(&args)
     }
 
     pub fn json(&self, args: &[&str]) -> serde_json::Value {
@@ -144,23 +137,28 @@ pub fn floats(p: &Path) -> Vec<f32> {
 /// seconds of decoding, long enough to stop a decode part-way.
 pub fn long_clip(env: &Env) -> PathBuf {
     let p = env.path("long.mp4");
+    quick_clip(&p, "640x360", 60);
+    p
+}
+
+/// A 60 fps testsrc2 clip of `size` and `seconds`, encoded as fast as x264 goes.
+pub fn quick_clip(out: &Path, size: &str, seconds: u32) {
+    let src = format!("testsrc2=rate=60:size={size}:duration={seconds}");
     ffmpeg(&[
         "-f",
         "lavfi",
         "-i",
-        "testsrc2=rate=60:size=640x360:duration=60",
+        &src,
         "-c:v",
         "libx264",
         "-preset",
         "ultrafast",
         "-pix_fmt",
         "yuv420p",
-        p.to_str().unwrap(),
+        out.to_str().unwrap(),
     ]);
-    p
 }
 
-/// The middle value (the upper one of an even count).
 pub fn median(mut v: Vec<f64>) -> f64 {
     assert!(!v.is_empty(), "median of nothing");
     v.sort_by(|a, b| a.total_cmp(b));

@@ -33,20 +33,7 @@ fn catalog() -> &'static Env {
             (w, "cy", "closed", "3.0", "4.5"),
             (w, "cy", "open", "8.5", "10.0"),
         ] {
-            env.ok(&[
-                "import",
-                file,
-                "--actor",
-                actor,
-                "--session",
-                "day1",
-                "--label",
-                label,
-                "--from",
-                from,
-                "--to",
-                to,
-            ]);
+            env.import_segment(file, actor, label, from, to);
         }
         let out = env.json(&["decode", "--workers", "2"]);
         assert_eq!(out["errors"].as_array().unwrap().len(), 0, "{out}");

@@ -785,19 +785,7 @@ fn two_decodes_at_once_share_the_pending_clips() {
     let env = Env::new();
     for i in 0..6 {
         let p = env.path(&format!("c{i}.mp4"));
-        ffmpeg(&[
-            "-f",
-            "lavfi",
-            "-i",
-            &format!("testsrc2=rate=60:size=320x180:duration={}", 10 + i),
-            "-c:v",
-            "libx264",
-            "-preset",
-            "ultrafast",
-            "-pix_fmt",
-            "yuv420p",
-            p.to_str().unwrap(),
-        ]);
+        quick_clip(&p, "320x180", 10 + i);
         env.import_take(p.to_str().unwrap(), "ana", "open");
     }
     let spawn = || {

@@ -129,7 +129,7 @@ pub(crate) fn accept_export(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::net::NetShape;
     use burn::module::Module;
@@ -137,7 +137,7 @@ mod tests {
     use facereel_models::infer::{Classifier, KIND_KEY};
 
     /// How many nodes of each op type a serialized model has.
-    fn op_counts(bytes: &[u8]) -> std::collections::HashMap<String, usize> {
+    pub(crate) fn op_counts(bytes: &[u8]) -> std::collections::HashMap<String, usize> {
         use onnx_ir::{Message, ModelProto};
         let model = ModelProto::parse_from_bytes(bytes).unwrap();
         let mut counts = std::collections::HashMap::new();

@@ -417,13 +417,11 @@ fn rewrite(
     order: &[String],
     params: &HashMap<String, Affine>,
 ) -> Result<()> {
-    let inits: HashMap<String, TensorProto> = graph
-        .initializer
-        .iter()
-        .map(|t| (t.name.clone(), t.clone()))
-        .collect();
-    let init_refs: HashMap<&str, &TensorProto> =
-        inits.iter().map(|(k, v)| (k.as_str(), v)).collect();
+    // Read from the float initializers while the new ones are made; both go
+    // back into the graph at the end, and the float weights no node reads
+    // any more are dropped there.
+    let old = std::mem::take(&mut graph.initializer);
+    let inits: HashMap<&str, &TensorProto> = old.iter().map(|t| (t.name.as_str(), t)).collect();
     let dq = |t: &str| format!("{t}.dq");
     let qdq = |t: &str, p: Affine, out: &mut Vec<NodeProto>, new_inits: &mut Vec<TensorProto>| {
         let scale = format!("{t}.scale");
@@ -460,11 +458,11 @@ fn rewrite(
     let mut weights_done: HashMap<String, Vec<f32>> = HashMap::new();
     let nodes = std::mem::take(&mut graph.node);
     for mut n in nodes {
-        let conv = is_float_conv(&n, &init_refs) && params.contains_key(&n.input[0]);
+        let conv = is_float_conv(&n, &inits) && params.contains_key(&n.input[0]);
         if conv {
             let x = params[&n.input[0]];
             let w_name = n.input[1].clone();
-            let w_t = &inits[&w_name];
+            let w_t = inits[w_name.as_str()];
             let w = floats(w_t).ok_or_else(|| anyhow!("weights {w_name} are not float"))?;
             let out_channels = usize::try_from(w_t.dims[0]).unwrap_or(0);
             if out_channels == 0 || !w.len().is_multiple_of(out_channels) {
@@ -497,8 +495,8 @@ fn rewrite(
             let w_scales = &weights_done[&w_name];
             n.input[1] = dq(&w_name);
             if let Some(b_name) = n.input.get(2).filter(|b| !b.is_empty()).cloned() {
-                let b =
-                    floats(&inits[&b_name]).ok_or_else(|| anyhow!("bias {b_name} is not float"))?;
+                let b = floats(inits[b_name.as_str()])
+                    .ok_or_else(|| anyhow!("bias {b_name} is not float"))?;
                 if b.len() != out_channels {
                     bail!(
                         "bias {b_name} has {} values for {out_channels} channels",
@@ -547,6 +545,7 @@ fn rewrite(
     }
     head.extend(body);
     graph.node = head;
+    graph.initializer = old;
     graph.initializer.extend(new_inits);
     drop_unread_initializers(graph);
     // Shapes inferred for the float graph name values that now differ.
@@ -768,8 +767,10 @@ mod ort_tests {
     }
 
     fn op_count(bytes: &[u8], op: &str) -> usize {
-        let m = ModelProto::parse_from_bytes(bytes).unwrap();
-        m.graph.node.iter().filter(|n| n.op_type == op).count()
+        crate::onnx::tests::op_counts(bytes)
+            .get(op)
+            .copied()
+            .unwrap_or(0)
     }
 
     /// A width-4 puff/sneer network with synthetic weights: its int8 copy

@@ -323,10 +323,9 @@ pub fn int8_study(set: &CropSet, kind: ModelKind, float: &[u8], out: &Path) -> R
         let timed = |path: &Path| -> Result<(Vec<[f32; 2]>, f64)> {
             let mut c = Classifier::load(path, Some(kind), 1)?;
             // The first run of a session allocates its buffers: not timed.
-            c.predict(
-                &pixels[..kind.input_len().min(pixels.len())],
-                1.min(parity.len()),
-            )?;
+            if let Some(first) = parity.first() {
+                c.predict(&first.pixels, 1)?;
+            }
             let t = Instant::now();
             let p = c.predict(&pixels, parity.len())?;
             Ok((
