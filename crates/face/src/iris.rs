@@ -377,6 +377,82 @@ fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f3
         }
     }
     let k = 1.0 / (255.0 * (n * n) as f32);
+    let store = |out: &mut [f32], v: usize, u: usize, acc: [f32; 3]| {
+        for (ch, a) in acc.iter().enumerate() {
+            let idx = if channels_first {
+                ch * plane + v * CROP + u
+            } else {
+                (v * CROP + u) * 3 + ch
+            };
+            out[idx] = a * k;
+        }
+    };
+    if footprint_inside(crop, w, h) {
+        // Every sample and its right and lower neighbours lie inside the picture, so
+        // the clamps are no-ops and are left out. The arithmetic of each sample and
+        // the order of the sums stay those of `bilinear_clamped` (the result is the
+        // same to the bit).
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && raw.len() < i32::MAX as usize {
+            let mut block = [[0.0f32; 8]; 3];
+            for v in 0..CROP {
+                let row = &rows[v * n..(v + 1) * n];
+                for u in (0..CROP).step_by(8) {
+                    // SAFETY: AVX2 is present (checked above); every byte offset the
+                    // kernel reads is inside `raw`, as `footprint_inside` guarantees,
+                    // and fits in an i32 (checked above).
+                    unsafe {
+                        avx2::eight_pixels(
+                            raw,
+                            w,
+                            crop,
+                            &cols[u * n..(u + 8) * n],
+                            n,
+                            row,
+                            &mut block,
+                        )
+                    };
+                    for (ch, vals) in block.iter().enumerate() {
+                        for (l, a) in vals.iter().enumerate() {
+                            let idx = if channels_first {
+                                ch * plane + v * CROP + u + l
+                            } else {
+                                (v * CROP + u + l) * 3 + ch
+                            };
+                            out[idx] = a * k;
+                        }
+                    }
+                }
+            }
+            return;
+        }
+        let stride = 3 * w;
+        for v in 0..CROP {
+            let row = &rows[v * n..(v + 1) * n];
+            for u in 0..CROP {
+                let col = &cols[u * n..(u + 1) * n];
+                let mut acc = [0.0f32; 3];
+                for &(bs, bc) in row {
+                    for &(ac, as_) in col {
+                        let px = crop.center[0] + crop.side * (ac - bs);
+                        let py = crop.center[1] + crop.side * (as_ + bc);
+                        let (x0, y0) = (px as usize, py as usize);
+                        let (fx, fy) = (px - x0 as f32, py - y0 as f32);
+                        let at = (y0 * w + x0) * 3;
+                        let top = &raw[at..at + 6];
+                        let bot = &raw[at + stride..at + stride + 6];
+                        for ch in 0..3 {
+                            let t = top[ch] as f32 * (1.0 - fx) + top[ch + 3] as f32 * fx;
+                            let b = bot[ch] as f32 * (1.0 - fx) + bot[ch + 3] as f32 * fx;
+                            acc[ch] += t * (1.0 - fy) + b * fy;
+                        }
+                    }
+                }
+                store(out, v, u, acc);
+            }
+        }
+        return;
+    }
     for v in 0..CROP {
         let row = &rows[v * n..(v + 1) * n];
         for u in 0..CROP {
@@ -392,20 +468,125 @@ fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f3
                     acc[2] += p[2];
                 }
             }
-            for (ch, a) in acc.iter().enumerate() {
-                let idx = if channels_first {
-                    ch * plane + v * CROP + u
-                } else {
-                    (v * CROP + u) * 3 + ch
-                };
-                out[idx] = a * k;
-            }
+            store(out, v, u, acc);
         }
     }
 }
 
-/// Bilinear sample at pixel-centre coordinates, clamped to the image.
-#[inline]
+/// The crop's samples eight output pixels at a time, one per AVX2 lane. Each lane does
+/// the scalar code's operations in its order (no fused multiply-adds), so the values
+/// are the same to the bit; the four neighbours of eight samples come in four gathers.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::EyeCrop;
+    use std::arch::x86_64::*;
+
+    /// Sums over the samples of the output pixels whose sample columns are `cols`
+    /// (eight pixels, `n` samples each, pixel-major) on the output row whose sample
+    /// rows are `row`, into `acc[channel][lane]`.
+    ///
+    /// # Safety
+    /// AVX2 must be present, and every sample of the crop must have its four bilinear
+    /// neighbours inside the `w`-wide picture `raw` with a row below to spare (the
+    /// gathers read four bytes from each neighbour's first byte).
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn eight_pixels(
+        raw: &[u8],
+        w: usize,
+        crop: &EyeCrop,
+        cols: &[(f32, f32)],
+        n: usize,
+        row: &[(f32, f32)],
+        acc: &mut [[f32; 8]; 3],
+    ) {
+        let base = raw.as_ptr() as *const i32;
+        let cx = _mm256_set1_ps(crop.center[0]);
+        let cy = _mm256_set1_ps(crop.center[1]);
+        let side = _mm256_set1_ps(crop.side);
+        let one = _mm256_set1_ps(1.0);
+        let byte = _mm256_set1_epi32(0xFF);
+        let stride = _mm256_set1_epi32((3 * w) as i32);
+        let wv = _mm256_set1_epi32(w as i32);
+        let three = _mm256_set1_epi32(3);
+        let mut sums = [_mm256_setzero_ps(); 3];
+        for &(bs, bc) in row {
+            let bs = _mm256_set1_ps(bs);
+            let bc = _mm256_set1_ps(bc);
+            for i in 0..n {
+                let at = |l: usize| cols[l * n + i];
+                let ac = _mm256_setr_ps(
+                    at(0).0,
+                    at(1).0,
+                    at(2).0,
+                    at(3).0,
+                    at(4).0,
+                    at(5).0,
+                    at(6).0,
+                    at(7).0,
+                );
+                let as_ = _mm256_setr_ps(
+                    at(0).1,
+                    at(1).1,
+                    at(2).1,
+                    at(3).1,
+                    at(4).1,
+                    at(5).1,
+                    at(6).1,
+                    at(7).1,
+                );
+                let px = _mm256_add_ps(cx, _mm256_mul_ps(side, _mm256_sub_ps(ac, bs)));
+                let py = _mm256_add_ps(cy, _mm256_mul_ps(side, _mm256_add_ps(as_, bc)));
+                let x0 = _mm256_cvttps_epi32(px);
+                let y0 = _mm256_cvttps_epi32(py);
+                let fx = _mm256_sub_ps(px, _mm256_cvtepi32_ps(x0));
+                let fy = _mm256_sub_ps(py, _mm256_cvtepi32_ps(y0));
+                let gx = _mm256_sub_ps(one, fx);
+                let gy = _mm256_sub_ps(one, fy);
+                let tl =
+                    _mm256_mullo_epi32(_mm256_add_epi32(_mm256_mullo_epi32(y0, wv), x0), three);
+                let tr = _mm256_add_epi32(tl, three);
+                let bl = _mm256_add_epi32(tl, stride);
+                let br = _mm256_add_epi32(bl, three);
+                let g = [
+                    _mm256_i32gather_epi32::<1>(base, tl),
+                    _mm256_i32gather_epi32::<1>(base, tr),
+                    _mm256_i32gather_epi32::<1>(base, bl),
+                    _mm256_i32gather_epi32::<1>(base, br),
+                ];
+                for (ch, sum) in sums.iter_mut().enumerate() {
+                    let shift = _mm_cvtsi32_si128(8 * ch as i32);
+                    let v = |x: __m256i| {
+                        _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srl_epi32(x, shift), byte))
+                    };
+                    let t = _mm256_add_ps(_mm256_mul_ps(v(g[0]), gx), _mm256_mul_ps(v(g[1]), fx));
+                    let b = _mm256_add_ps(_mm256_mul_ps(v(g[2]), gx), _mm256_mul_ps(v(g[3]), fx));
+                    *sum = _mm256_add_ps(
+                        *sum,
+                        _mm256_add_ps(_mm256_mul_ps(t, gy), _mm256_mul_ps(b, fy)),
+                    );
+                }
+            }
+        }
+        for (out, sum) in acc.iter_mut().zip(sums) {
+            _mm256_storeu_ps(out.as_mut_ptr(), sum);
+        }
+    }
+}
+
+/// Whether every sample of `crop` has its four bilinear neighbours inside a `w` x `h`
+/// picture with a pixel to spare: the crop's rotated square, grown by a pixel for
+/// rounding, lies within `1..w-2` x `1..h-2`.
+fn footprint_inside(crop: &EyeCrop, w: usize, h: usize) -> bool {
+    let (s, c) = crop.angle.sin_cos();
+    // Half the rotated square's extent along x and y.
+    let half = crop.side / 2.0;
+    let e = half * (c.abs() + s.abs()) + 1.0;
+    let [cx, cy] = crop.center;
+    let fits =
+        cx - e >= 1.0 && cy - e >= 1.0 && cx + e <= w as f32 - 2.0 && cy + e <= h as f32 - 2.0;
+    fits && crop.side.is_finite() && w >= 2 && h >= 2
+}
+
 fn bilinear_clamped(raw: &[u8], w: usize, h: usize, x: f32, y: f32) -> [f32; 3] {
     let x = if x.is_finite() {
         x.clamp(0.0, (w - 1) as f32)
@@ -525,6 +706,38 @@ mod tests {
             fill_crop(&img, &crop, true, &mut buf);
             assert!(buf == fill_crop_by_definition(&img, &crop), "{crop:?}");
         }
+    }
+
+    #[test]
+    fn fill_crop_equals_its_definition_for_random_crops() {
+        // Crops inside the picture take the path without clamps, crops across its edge
+        // the clamped one; both must give the definition's values to the bit. A small
+        // linear congruential generator keeps the cases the same from run to run.
+        let img = RgbImage::from_fn(160, 120, |x, y| {
+            image::Rgb([
+                ((x * 7 + y) % 256) as u8,
+                ((x * y) % 253) as u8,
+                ((x + y * 5) % 256) as u8,
+            ])
+        });
+        let mut seed = 0x2545_f491_u64;
+        let mut next = |lo: f32, hi: f32| {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            lo + (hi - lo) * ((seed >> 40) as f32 / (1u64 << 24) as f32)
+        };
+        let mut inside = 0;
+        for k in 0..60 {
+            let a = [next(-20.0, 180.0), next(-20.0, 140.0)];
+            let len = next(2.0, 90.0);
+            let t = next(-3.2, 3.2);
+            let b = [a[0] + len * t.cos(), a[1] + len * t.sin()];
+            let crop = EyeCrop::from_corners(a, b, k % 3 == 0).unwrap();
+            inside += usize::from(footprint_inside(&crop, 160, 120));
+            let mut buf = vec![0.0f32; 3 * CROP * CROP];
+            fill_crop(&img, &crop, true, &mut buf);
+            assert!(buf == fill_crop_by_definition(&img, &crop), "{crop:?}");
+        }
+        assert!((5..=55).contains(&inside), "{inside} of 60 crops inside");
     }
 
     #[test]

@@ -114,6 +114,48 @@ impl<'a> Reader<'a> {
         Ok(decode_float(mantissa, exponent))
     }
 
+    /// The same float when its bytes are all there and well formed (a predictor file's
+    /// leaves are millions of them); `None` sends the caller to [`Reader::float`], which
+    /// reads it again with its checks and says what is wrong. The two agree on every
+    /// input they both accept.
+    #[inline(always)]
+    fn float_fast(&mut self) -> Option<f32> {
+        // A mantissa takes at most 9 bytes and an exponent 3: 12 bytes cover both, and
+        // let the mantissa be read as one 8-byte word.
+        let b = self.bytes.get(self.pos..self.pos + 12)?;
+        let c = b[0];
+        let size = usize::from(c & 0x0F);
+        if c & 0x70 != 0 || size == 0 || size > 8 {
+            return None;
+        }
+        let word = u64::from_le_bytes([b[1], b[2], b[3], b[4], b[5], b[6], b[7], b[8]]);
+        let mag = word & (u64::MAX >> (64 - 8 * size));
+        let negative = c & 0x80 != 0;
+        if mag > (i64::MAX as u64) + u64::from(negative) {
+            return None;
+        }
+        let mantissa = if negative {
+            0i64.wrapping_sub_unsigned(mag)
+        } else {
+            mag as i64
+        };
+        let e = 1 + size;
+        let c = b[e];
+        let esize = usize::from(c & 0x0F);
+        if esize == 0 || esize > 2 {
+            return None;
+        }
+        let word = u64::from(u16::from_le_bytes([b[e + 1], b[e + 2]]));
+        let mag = if esize == 1 { word & 0xFF } else { word };
+        let negative = c & 0x80 != 0;
+        if mag > 0x7FFF + u64::from(negative) {
+            return None;
+        }
+        let exponent = if negative { -(mag as i64) } else { mag as i64 };
+        self.pos += e + 1 + esize;
+        Some(decode_float(mantissa, exponent))
+    }
+
     /// A `std::vector` length, refused when `len * min_elem_bytes` cannot fit in the bytes
     /// left, so a corrupt length never turns into a huge allocation.
     pub(crate) fn len(&mut self, min_elem_bytes: usize) -> Result<usize> {
@@ -158,7 +200,11 @@ impl<'a> Reader<'a> {
         };
         out.reserve(n);
         for _ in 0..n {
-            out.push(self.float()?);
+            let v = match self.float_fast() {
+                Some(v) => v,
+                None => self.float()?,
+            };
+            out.push(v);
         }
         Ok(n)
     }
@@ -342,6 +388,50 @@ mod tests {
         let mut r = Reader::new(&buf);
         for &v in &values {
             assert_eq!(r.float().unwrap().to_bits(), v.to_bits(), "{v:e}");
+        }
+    }
+
+    #[test]
+    fn the_fast_float_reads_what_the_checked_one_reads() {
+        // Every well-formed float takes the fast path and reads the same bits and bytes.
+        let mut state = 0x9e37_79b9_u32;
+        let mut step = || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let mut buf = Vec::new();
+        let mut values = Vec::new();
+        for _ in 0..3000 {
+            let v = f32::from_bits(step());
+            writer::float(&mut buf, v);
+            values.push(v);
+        }
+        buf.extend_from_slice(&[0; 12]);
+        let mut r = Reader::new(&buf);
+        for v in values {
+            let at = r.pos();
+            let got = r.float_fast().expect("a well-formed float");
+            let mut checked = Reader::new(&buf[at..]);
+            let want = checked.float().unwrap();
+            assert_eq!(got.to_bits(), want.to_bits(), "{v:e}");
+            assert_eq!(r.pos() - at, checked.pos());
+        }
+        // Random and hostile bytes: whatever the fast path accepts, the checked path
+        // accepts with the same value and length; whatever it refuses is left where it was.
+        for _ in 0..20_000 {
+            let bytes: Vec<u8> = (0..12 + step() % 4).map(|_| step() as u8).collect();
+            let mut fast = Reader::new(&bytes);
+            let mut checked = Reader::new(&bytes);
+            match fast.float_fast() {
+                Some(v) => {
+                    let want = checked.float().unwrap();
+                    assert!(v.to_bits() == want.to_bits() || (v.is_nan() && want.is_nan()));
+                    assert_eq!(fast.pos(), checked.pos());
+                }
+                None => assert_eq!(fast.pos(), 0),
+            }
         }
     }
 
