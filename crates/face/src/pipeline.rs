@@ -152,56 +152,7 @@ impl FaceStage {
 
     /// Load the models `opts` asks for.
     pub fn load_with(predictor: Arc<ShapePredictor>, opts: StageOptions) -> Result<FaceStage> {
-        let (det_path, cfg) = if opts.far {
-            (Detector::back_path(), DetectorConfig::far())
-        } else {
-            (Detector::default_path(), DetectorConfig::default())
-        };
-        let detector = Detector::load(&det_path, cfg)?;
-        let iris_path = IrisModel::path_for(opts.iris_precision);
-        let iris = if opts.iris && opts.iris_precision == IrisPrecision::Int8 {
-            // Asked for by name: missing is an error, not a stage without iris.
-            if !iris_path.is_file() {
-                bail!(
-                    "{} is missing: run scripts/setup.sh, which makes it from the float iris model",
-                    iris_path.display()
-                );
-            }
-            Some(IrisModel::load(&iris_path)?)
-        } else if opts.iris && iris_path.is_file() {
-            Some(IrisModel::load(&iris_path)?)
-        } else {
-            None
-        };
-        let template = Template::default_template()?.points();
-        let mapping = BoxMapping::default_mapping()?;
-        let name = |p: &std::path::Path| {
-            p.file_name()
-                .map(|f| f.to_string_lossy().to_string())
-                .unwrap_or_default()
-        };
-        let models_id = format!(
-            "{} + {} + {}",
-            name(&det_path),
-            name(&ShapePredictor::default_path()),
-            if iris.is_some() {
-                name(&iris_path)
-            } else {
-                "no iris".into()
-            }
-        );
-        Ok(FaceStage {
-            detector,
-            predictor,
-            iris,
-            template,
-            mapping,
-            pick: opts.pick,
-            models_id,
-            detect: opts.detect,
-            track: None,
-            gates: GateCounts::default(),
-        })
+        Ok(StageModels::load(opts)?.with(predictor, opts))
     }
 
     /// Load the landmark model (100 MB; share it between stages with the Arc).
@@ -407,6 +358,81 @@ impl FaceStage {
     }
 }
 
+/// A stage's own models, everything but the shared landmark model (which loads on its
+/// own thread meanwhile: see [`FaceStage::per_worker`]).
+struct StageModels {
+    detector: Detector,
+    iris: Option<IrisModel>,
+    template: Vec<TemplatePoint>,
+    mapping: BoxMapping,
+    models_id: String,
+}
+
+impl StageModels {
+    fn load(opts: StageOptions) -> Result<StageModels> {
+        let (det_path, cfg) = if opts.far {
+            (Detector::back_path(), DetectorConfig::far())
+        } else {
+            (Detector::default_path(), DetectorConfig::default())
+        };
+        let detector = Detector::load(&det_path, cfg)?;
+        let iris_path = IrisModel::path_for(opts.iris_precision);
+        let iris = if opts.iris && opts.iris_precision == IrisPrecision::Int8 {
+            // Asked for by name: missing is an error, not a stage without iris.
+            if !iris_path.is_file() {
+                bail!(
+                    "{} is missing: run scripts/setup.sh, which makes it from the float iris model",
+                    iris_path.display()
+                );
+            }
+            Some(IrisModel::load(&iris_path)?)
+        } else if opts.iris && iris_path.is_file() {
+            Some(IrisModel::load(&iris_path)?)
+        } else {
+            None
+        };
+        let template = Template::default_template()?.points();
+        let mapping = BoxMapping::default_mapping()?;
+        let name = |p: &std::path::Path| {
+            p.file_name()
+                .map(|f| f.to_string_lossy().to_string())
+                .unwrap_or_default()
+        };
+        let models_id = format!(
+            "{} + {} + {}",
+            name(&det_path),
+            name(&ShapePredictor::default_path()),
+            if iris.is_some() {
+                name(&iris_path)
+            } else {
+                "no iris".into()
+            }
+        );
+        Ok(StageModels {
+            detector,
+            iris,
+            template,
+            mapping,
+            models_id,
+        })
+    }
+
+    fn with(self, predictor: Arc<ShapePredictor>, opts: StageOptions) -> FaceStage {
+        FaceStage {
+            detector: self.detector,
+            predictor,
+            iris: self.iris,
+            template: self.template,
+            mapping: self.mapping,
+            pick: opts.pick,
+            models_id: self.models_id,
+            detect: opts.detect,
+            track: None,
+            gates: GateCounts::default(),
+        }
+    }
+}
+
 impl FaceStage {
     /// One face stage per worker thread (`workers`, else one per core),
     /// sharing one copy of the landmark model.
@@ -421,13 +447,21 @@ impl FaceStage {
                     .unwrap_or(1)
             })
             .max(1);
-        let predictor = FaceStage::load_predictor()?;
-        (0..n)
-            .map(|_| {
-                Ok(Box::new(FaceStage::load_with(predictor.clone(), opts)?)
-                    as Box<dyn super::Analyzer>)
-            })
-            .collect()
+        // The landmark model takes most of the loading time (parsing 100 MB), so the
+        // other models load beside it.
+        let (predictor, models) = std::thread::scope(|s| {
+            let predictor = s.spawn(FaceStage::load_predictor);
+            let models: Result<Vec<StageModels>> =
+                (0..n).map(|_| StageModels::load(opts)).collect();
+            let predictor = predictor
+                .join()
+                .map_err(|_| anyhow::anyhow!("loading the landmark model failed unexpectedly"))?;
+            anyhow::Ok((predictor?, models?))
+        })?;
+        Ok(models
+            .into_iter()
+            .map(|m| Box::new(m.with(predictor.clone(), opts)) as Box<dyn super::Analyzer>)
+            .collect())
     }
 }
 

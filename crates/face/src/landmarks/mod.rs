@@ -115,9 +115,24 @@ impl ShapePredictor {
                 path.display()
             );
         }
-        let bytes = std::fs::read(path)
+        let file = std::fs::File::open(path)
             .with_context(|| format!("reading landmark model {}", path.display()))?;
-        Self::from_bytes(&bytes).with_context(|| {
+        // Mapped rather than read: reading would zero and fill a 100 MB buffer for a
+        // single pass over it, about a third of the load time. SAFETY: the map is
+        // read-only and dropped before this returns. The file is a packaged model that
+        // updates replace (a new file renamed over the old), which leaves this map on
+        // the old file; only truncating it in place while it loads could fault.
+        let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) };
+        let read;
+        let bytes: &[u8] = match &map {
+            Ok(m) => m,
+            Err(_) => {
+                read = std::fs::read(path)
+                    .with_context(|| format!("reading landmark model {}", path.display()))?;
+                &read
+            }
+        };
+        Self::from_bytes(bytes).with_context(|| {
             format!(
                 "landmark model {} is not a valid dlib shape predictor",
                 path.display()
