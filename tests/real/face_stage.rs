@@ -366,3 +366,114 @@ fn real_footage_tracking_finds_every_face_detection_finds_and_the_same_landmarks
         "faces that detection on every frame does not find"
     );
 }
+
+/// A frame's picture where only a part is known: outside the rectangle it reports,
+/// the pixels are noise, so a stage that reads there gives other records.
+struct Hostile<'a> {
+    img: &'a image::RgbImage,
+    /// How much of the asked-for rectangle is reported valid: 1 all of it, less a
+    /// rectangle shrunk about its centre (which the stage must notice).
+    keep: f32,
+    noisy: Option<image::RgbImage>,
+    parts: usize,
+}
+
+impl facereel::face::FrameSource for Hostile<'_> {
+    fn whole(&mut self) -> anyhow::Result<&image::RgbImage> {
+        Ok(self.img)
+    }
+    fn part(
+        &mut self,
+        want: facereel::media::PixelRect,
+    ) -> anyhow::Result<(&image::RgbImage, facereel::media::PixelRect)> {
+        let (w, h) = (self.img.width(), self.img.height());
+        let (x0, x1) = (want.x0.min(w), want.x1.min(w));
+        let (y0, y1) = (want.y0.min(h), want.y1.min(h));
+        let shrink = |a: u32, b: u32| {
+            let cut = ((b - a) as f32 * (1.0 - self.keep) / 2.0) as u32;
+            (a + cut, b - cut)
+        };
+        let (x0, x1) = shrink(x0, x1);
+        let (y0, y1) = shrink(y0, y1);
+        let valid = facereel::media::PixelRect { x0, y0, x1, y1 };
+        let mut noisy = self.img.clone();
+        for (x, y, p) in noisy.enumerate_pixels_mut() {
+            if !(x >= x0 && x < x1 && y >= y0 && y < y1) {
+                let v = (x.wrapping_mul(2_654_435_761) ^ y.wrapping_mul(40_503)) as u8;
+                *p = image::Rgb([v, v.wrapping_mul(3), v.wrapping_add(91)]);
+            }
+        }
+        self.parts += 1;
+        self.noisy = Some(noisy);
+        Ok((self.noisy.as_ref().unwrap(), valid))
+    }
+}
+
+/// Real footage, iris included: a followed face is analysed on the part of the frame
+/// around it (what `decode` converts to RGB then), with the same records as on the
+/// whole picture. Through `decode`'s own conversion of a part, and through pictures
+/// whose pixels outside the part are noise: reported as valid in full (the stage reads
+/// nothing outside), or only its middle (the stage notices, and makes the whole picture).
+#[test]
+fn real_footage_a_followed_face_reads_only_the_part_of_the_frame_around_it() {
+    use facereel::face::pipeline::StageOptions;
+    use facereel::face::track::{DetectMode, Runs, CHECK_EVERY};
+    use facereel::face::{Analyzer, WholePicture};
+    use facereel::media::{Fps30Decoder, LazyRgb, RgbConverter, Window};
+    let predictor = FaceStage::load_predictor().unwrap();
+    let opts = StageOptions {
+        detect: DetectMode::Track,
+        ..StageOptions::default()
+    };
+    let stage = || FaceStage::load_with(predictor.clone(), opts).unwrap();
+    let (mut whole, mut lazy, mut full, mut middle) = (stage(), stage(), stage(), stage());
+    let (mut frames, mut parts_only, mut hostile_parts) = (0, 0, 0);
+    for (name, limit) in [("WolfgangLanger_Pexels.mp4", 120), ("single_face.mp4", 90)] {
+        let path = real_in("py-feat", name);
+        let mut dec = Fps30Decoder::open(&path, Window::whole()).unwrap();
+        let (mut rgb, mut rgb_lazy) = (RgbConverter::new(), RgbConverter::new());
+        let mut runs = Runs::new(CHECK_EVERY, 1);
+        for i in 0..limit {
+            let Some(f) = dec.next_frame().unwrap() else {
+                break;
+            };
+            let (_, follows) = runs.next_frame();
+            let img = rgb.convert(f.frame, f.rotation).unwrap().into_image();
+            let want =
+                Analyzer::analyze_source(&mut whole, &mut WholePicture(&img), follows).unwrap();
+            let mut src = LazyRgb::new(&mut rgb_lazy, f.frame, f.rotation);
+            let got = lazy.analyze_source(&mut src, follows).unwrap();
+            parts_only += usize::from(!src.is_whole());
+            drop(src);
+            assert!(
+                got == want,
+                "{name} frame {i}: decode's part conversion changed the record"
+            );
+            for (stage, keep) in [(&mut full, 1.0), (&mut middle, 0.6)] {
+                let mut src = Hostile {
+                    img: &img,
+                    keep,
+                    noisy: None,
+                    parts: 0,
+                };
+                let got = stage.analyze_source(&mut src, follows).unwrap();
+                hostile_parts += src.parts;
+                assert!(
+                    got == want,
+                    "{name} frame {i}: noise beyond {keep} of the part changed the record"
+                );
+            }
+            frames += 1;
+        }
+    }
+    // The parts were asked for and used: most tracked frames need no whole picture.
+    eprintln!("{frames} frames, {parts_only} on a part alone, {hostile_parts} hostile parts");
+    assert!(
+        parts_only * 2 > frames,
+        "{parts_only} of {frames} frames on a part alone"
+    );
+    assert!(
+        hostile_parts * 2 > frames * 2,
+        "{hostile_parts} parts asked of {frames} x 2"
+    );
+}

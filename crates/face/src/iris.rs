@@ -573,6 +573,52 @@ mod avx2 {
     }
 }
 
+/// The pixels the iris model's crops of a pair of eyes read in a `w` x `h` picture
+/// (`predict_pair`'s corners); `None` when there is no crop to make.
+pub(crate) fn pair_reads(
+    right: (Point, Point),
+    left: (Point, Point),
+    w: u32,
+    h: u32,
+) -> Option<facereel_media::PixelRect> {
+    let mut out: Option<facereel_media::PixelRect> = None;
+    for (corners, mirror) in [(right, false), (left, true)] {
+        let crop = EyeCrop::from_corners(corners.0, corners.1, mirror).ok()?;
+        let r = crop_reads(&crop, w, h)?;
+        out = Some(match out {
+            None => r,
+            Some(o) => facereel_media::PixelRect {
+                x0: o.x0.min(r.x0),
+                y0: o.y0.min(r.y0),
+                x1: o.x1.max(r.x1),
+                y1: o.y1.max(r.y1),
+            },
+        });
+    }
+    out
+}
+
+/// The pixels `fill_crop` reads for `crop`: its rotated square grown by the bilinear
+/// neighbour and a pixel for rounding, clamped as the samples are.
+fn crop_reads(crop: &EyeCrop, w: u32, h: u32) -> Option<facereel_media::PixelRect> {
+    let (s, c) = crop.angle.sin_cos();
+    let e = crop.side / 2.0 * (c.abs() + s.abs()) + 2.0;
+    let [cx, cy] = crop.center;
+    if !(e.is_finite() && cx.is_finite() && cy.is_finite()) || w == 0 || h == 0 {
+        return None;
+    }
+    let span = |lo: f32, hi: f32, size: u32| {
+        let last = (size - 1) as f32;
+        (
+            lo.floor().clamp(0.0, last) as u32,
+            hi.ceil().clamp(0.0, last) as u32 + 1,
+        )
+    };
+    let (x0, x1) = span(cx - e, cx + e, w);
+    let (y0, y1) = span(cy - e, cy + e, h);
+    Some(facereel_media::PixelRect { x0, y0, x1, y1 })
+}
+
 /// Whether every sample of `crop` has its four bilinear neighbours inside a `w` x `h`
 /// picture with a pixel to spare: the crop's rotated square, grown by a pixel for
 /// rounding, lies within `1..w-2` x `1..h-2`.

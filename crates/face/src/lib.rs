@@ -57,6 +57,46 @@ impl BoxPx {
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TemplatePoint(pub [f32; 2]);
 
+/// A frame's upright RGB picture, made when asked for: whole, or only a part of it.
+pub trait FrameSource {
+    /// The whole picture.
+    fn whole(&mut self) -> anyhow::Result<&image::RgbImage>;
+    /// A picture of the frame's size whose pixels are the frame's inside the returned
+    /// rectangle, which holds `want` clipped to the picture; outside it they are unspecified.
+    fn part(
+        &mut self,
+        want: facereel_media::PixelRect,
+    ) -> anyhow::Result<(&image::RgbImage, facereel_media::PixelRect)>;
+}
+
+impl FrameSource for facereel_media::LazyRgb<'_> {
+    fn whole(&mut self) -> anyhow::Result<&image::RgbImage> {
+        facereel_media::LazyRgb::whole(self)
+    }
+    fn part(
+        &mut self,
+        want: facereel_media::PixelRect,
+    ) -> anyhow::Result<(&image::RgbImage, facereel_media::PixelRect)> {
+        facereel_media::LazyRgb::part(self, want)
+    }
+}
+
+/// A picture that is already whole, as a [`FrameSource`].
+pub struct WholePicture<'a>(pub &'a image::RgbImage);
+
+impl FrameSource for WholePicture<'_> {
+    fn whole(&mut self) -> anyhow::Result<&image::RgbImage> {
+        Ok(self.0)
+    }
+    fn part(
+        &mut self,
+        _want: facereel_media::PixelRect,
+    ) -> anyhow::Result<(&image::RgbImage, facereel_media::PixelRect)> {
+        let all = facereel_media::PixelRect::whole(self.0.width(), self.0.height());
+        Ok((self.0, all))
+    }
+}
+
 /// Anything that turns an upright frame into a face record: the face stage,
 /// or several copies of it, one per worker thread.
 pub trait Analyzer: Send {
@@ -71,6 +111,15 @@ pub trait Analyzer: Send {
     ) -> anyhow::Result<Option<record::FaceRecord>> {
         let _ = follows;
         self.analyze(img)
+    }
+    /// The same, with the frame's picture made on demand (the face stage asks only for
+    /// the part around a followed face); the records are those of the whole picture.
+    fn analyze_source(
+        &mut self,
+        src: &mut dyn FrameSource,
+        follows: bool,
+    ) -> anyhow::Result<Option<record::FaceRecord>> {
+        self.analyze_next(src.whole()?, follows)
     }
     /// How many consecutive frames one analyzer should get at a time: the
     /// first of each run starts afresh (the tracker's check).

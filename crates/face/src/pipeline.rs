@@ -2,6 +2,7 @@
 //! convention, 68 landmarks, sRT alignment, iris, openness, head pose.
 
 use anyhow::{bail, Context, Result};
+use facereel_media::PixelRect;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -178,10 +179,38 @@ impl FaceStage {
     /// instead of detected (see [`super::track`]).
     pub fn analyze_next(&mut self, img: &RgbImage, follows: bool) -> Result<Option<FaceRecord>> {
         if follows && self.detect == DetectMode::Track {
-            if let Some(rec) = self.follow(img)? {
-                return Ok(Some(rec));
+            if let Followed::Face(rec) = self.follow(img, None)? {
+                return Ok(Some(*rec));
             }
         }
+        self.detected(img)
+    }
+
+    /// As [`analyze_next`](Self::analyze_next), with the frame's picture made on demand:
+    /// a followed face asks only for the part of the frame around it. The records are
+    /// the same as from the whole picture: when the face turns out to need pixels beyond
+    /// that part, the whole picture is made and the frame analysed again from the start.
+    pub fn analyze_source(
+        &mut self,
+        src: &mut dyn super::FrameSource,
+        follows: bool,
+    ) -> Result<Option<FaceRecord>> {
+        if follows && self.detect == DetectMode::Track {
+            if let Some(t) = self.track.as_ref() {
+                let want = track::reads_around(t.rel.place(&t.last));
+                let (img, valid) = src.part(want)?;
+                match self.follow(img, Some(valid))? {
+                    Followed::Face(rec) => return Ok(Some(*rec)),
+                    Followed::Lost => return self.detected(src.whole()?),
+                    Followed::Outside => {}
+                }
+            }
+        }
+        self.analyze_next(src.whole()?, follows)
+    }
+
+    /// Detection, then the landmarks of the face it picks (tracking starts afresh).
+    fn detected(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
         self.track = None;
         let dets = self.detector.detect(img)?;
         let area = |d: &&Detection| d.bbox.width() * d.bbox.height();
@@ -214,23 +243,27 @@ impl FaceStage {
         self.describe(img, best, rect, fit, fl).map(Some)
     }
 
-    /// The tracked face of this frame, or `None` when a gate sends it to the detector.
-    fn follow(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
+    /// The tracked face of this frame, or `Lost` when a gate sends it to the detector.
+    /// With `valid`, only the pixels inside it are the frame's: a face that needs any
+    /// other is `Outside`, and nothing about the stage has changed.
+    fn follow(&mut self, img: &RgbImage, valid: Option<PixelRect>) -> Result<Followed> {
         let Some(t) = self.track.as_ref() else {
-            return Ok(None);
+            return Ok(Followed::Lost);
         };
         let rect = t.rel.place(&t.last);
         if !track::inside(rect, img.width(), img.height()) {
             self.gates.note(Gate::Border);
-            return Ok(None);
+            return Ok(Followed::Lost);
         }
         let mut rect = rect;
-        let mut fit = self.fit(img, rect)?;
+        let Some(mut fit) = self.fit_in(img, rect, valid)? else {
+            return Ok(Followed::Outside);
+        };
         let mut passes = 0;
         let found = loop {
             let Some(found) = Anchor::of(&fit.landmarks) else {
                 self.gates.note(Gate::Fit);
-                return Ok(None);
+                return Ok(Followed::Lost);
             };
             let own = t.rel.place(&found);
             let (shift, scale) = track::moved(rect, own);
@@ -241,13 +274,30 @@ impl FaceStage {
                 break found;
             }
             rect = own;
-            fit = self.fit(img, rect)?;
+            let Some(refit) = self.fit_in(img, rect, valid)? else {
+                return Ok(Followed::Outside);
+            };
+            fit = refit;
             passes += 1;
         };
+        if let Some(v) = valid {
+            // The thumbnail reads inside the box; the iris model around the eye corners.
+            let (w, h) = (img.width(), img.height());
+            let boxed = track::thumbnail_reads(rect, w, h);
+            let l = &fit.landmarks;
+            let eyes = self
+                .iris
+                .as_ref()
+                .map(|_| super::iris::pair_reads((l[36], l[39]), (l[42], l[45]), w, h));
+            if !v.contains(&boxed) || matches!(eyes, Some(e) if !e.is_some_and(|e| v.contains(&e)))
+            {
+                return Ok(Followed::Outside);
+            }
+        }
         let thumb = track::thumbnail(img, rect);
         if let Some(g) = t.gate(rect, &found, fit.rms, &thumb) {
             self.gates.note(g);
-            return Ok(None);
+            return Ok(Followed::Lost);
         }
         let det = t.carried(&found);
         let mut fl = flags::TRACKED;
@@ -259,7 +309,8 @@ impl FaceStage {
             t.thumb = thumb;
         }
         self.gates.tracked += 1;
-        self.describe(img, &det, rect, fit, fl).map(Some)
+        self.describe(img, &det, rect, fit, fl)
+            .map(|r| Followed::Face(Box::new(r)))
     }
 
     /// How often tracking kept the face and why it went back to the detector.
@@ -269,8 +320,34 @@ impl FaceStage {
 
     /// The 68 landmarks in `rect` and their alignment.
     fn fit(&self, img: &RgbImage, rect: DlibRect) -> Result<Fit> {
+        match self.fit_in(img, rect, None)? {
+            Some(fit) => Ok(fit),
+            None => bail!("internal: the landmark model read outside the whole picture"),
+        }
+    }
+
+    /// As [`fit`](Self::fit), reading only pixels inside `valid` when it is given:
+    /// `None` when the landmark model needed one outside.
+    fn fit_in(
+        &self,
+        img: &RgbImage,
+        rect: DlibRect,
+        valid: Option<PixelRect>,
+    ) -> Result<Option<Fit>> {
         // Sub-pixel points: openness, the alignment and the crops all read them.
-        let landmarks = self.predictor.predict_rgb_unrounded(img, rect);
+        let landmarks = match valid {
+            None => self.predictor.predict_rgb_unrounded(img, rect),
+            Some(v) => {
+                let window = [v.x0, v.y0, v.x1, v.y1].map(|c| c as usize);
+                match self
+                    .predictor
+                    .predict_rgb_unrounded_within(img, rect, window)
+                {
+                    Some(l) => l,
+                    None => return Ok(None),
+                }
+            }
+        };
         let transform = Similarity::fit(&landmarks, &self.template)?;
         let rms = {
             let s: f32 = landmarks
@@ -283,11 +360,11 @@ impl FaceStage {
                 .sum();
             (s / landmarks.len() as f32).sqrt()
         };
-        Ok(Fit {
+        Ok(Some(Fit {
             landmarks,
             transform,
             rms,
-        })
+        }))
     }
 
     fn describe(
@@ -465,6 +542,16 @@ impl FaceStage {
     }
 }
 
+/// What following the face into a frame gave.
+enum Followed {
+    /// The face, tracked.
+    Face(Box<FaceRecord>),
+    /// A gate says the detector should look again.
+    Lost,
+    /// The face needs pixels beyond the part of the picture that was made.
+    Outside,
+}
+
 impl super::Analyzer for FaceStage {
     fn analyze(&mut self, img: &RgbImage) -> Result<Option<FaceRecord>> {
         FaceStage::analyze(self, img)
@@ -472,6 +559,14 @@ impl super::Analyzer for FaceStage {
 
     fn analyze_next(&mut self, img: &RgbImage, follows: bool) -> Result<Option<FaceRecord>> {
         FaceStage::analyze_next(self, img, follows)
+    }
+
+    fn analyze_source(
+        &mut self,
+        src: &mut dyn super::FrameSource,
+        follows: bool,
+    ) -> Result<Option<FaceRecord>> {
+        FaceStage::analyze_source(self, src, follows)
     }
 
     fn run_length(&self) -> u32 {

@@ -27,6 +27,7 @@
 //!   grey levels, which a cut to another shot does (the landmark model finds
 //!   a face-shaped set of points in anything).
 
+use facereel_media::PixelRect;
 use image::RgbImage;
 use serde::{Deserialize, Serialize};
 
@@ -231,6 +232,39 @@ impl Track {
 }
 
 /// A 16x16 grey thumbnail of the box (nearest samples, clamped to the frame).
+/// The pixels [`thumbnail`] of `r` reads in a `w` x `h` picture.
+pub(crate) fn thumbnail_reads(r: DlibRect, w: u32, h: u32) -> PixelRect {
+    let side = (r.right - r.left + 1).max(1);
+    let span = |lo: i64, size: u32| {
+        let last = i64::from(size.max(1)) - 1;
+        (
+            lo.clamp(0, last) as u32,
+            (lo + side - 1).clamp(0, last) as u32 + 1,
+        )
+    };
+    let (x0, x1) = span(r.left, w);
+    let (y0, y1) = span(r.top, h);
+    PixelRect { x0, y0, x1, y1 }
+}
+
+/// The part of the picture a followed face is looked for in, given the box the last
+/// frame's landmarks place: the box and a quarter of its side around it, which holds what
+/// the landmark model reads (its features lie a little outside the box), the iris crops
+/// and the refined boxes of a face that moves by up to the gates' 8%. A face that needs
+/// more is analysed again on the whole picture, so this is a matter of speed only (on
+/// the face bench's clip, 1 tracked frame in 530 needs more; with an eighth, half do).
+pub(crate) fn reads_around(r: DlibRect) -> PixelRect {
+    let side = (r.right - r.left + 1).max(r.bottom - r.top + 1).max(1);
+    let m = side / 4;
+    let at = |v: i64| v.clamp(0, i64::from(u32::MAX)) as u32;
+    PixelRect {
+        x0: at(r.left - m),
+        y0: at(r.top - m),
+        x1: at(r.right + 1 + m),
+        y1: at(r.bottom + 1 + m),
+    }
+}
+
 pub(crate) fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
     let (w, h) = (img.width() as i64, img.height() as i64);
     if w == 0 || h == 0 {

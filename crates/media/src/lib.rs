@@ -13,7 +13,7 @@ mod seek;
 pub use decoder::{DecodeStats, Decoded, Fps30Decoder, Window};
 pub use fps::{Frame30, Rational};
 pub use probe::{probe, Probe};
-pub use rgb::{share_frame, RgbConverter, RgbFrame};
+pub use rgb::{share_frame, LazyRgb, PixelRect, RgbConverter, RgbFrame};
 pub use seek::PtsReader;
 
 use std::sync::Once;

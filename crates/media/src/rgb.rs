@@ -70,11 +70,61 @@ const SCALER_SLACK: usize = 64;
 /// pictures in flight: a queue of four and one per worker).
 const SPARE_BUFFERS: usize = 8;
 
+/// A rectangle of pixels: columns `x0..x1`, rows `y0..y1`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PixelRect {
+    /// First column.
+    pub x0: u32,
+    /// First row.
+    pub y0: u32,
+    /// One past the last column.
+    pub x1: u32,
+    /// One past the last row.
+    pub y1: u32,
+}
+
+impl PixelRect {
+    /// The whole of a `w` x `h` picture.
+    pub fn whole(w: u32, h: u32) -> PixelRect {
+        PixelRect {
+            x0: 0,
+            y0: 0,
+            x1: w,
+            y1: h,
+        }
+    }
+
+    /// Whether `other` lies inside this one.
+    pub fn contains(&self, other: &PixelRect) -> bool {
+        other.x0 >= self.x0 && other.y0 >= self.y0 && other.x1 <= self.x1 && other.y1 <= self.y1
+    }
+}
+
+/// Rows and columns converted beyond a region's edge and then not counted as valid: the
+/// scaler's chroma filter reads the chroma line beyond a row, so the first and last rows of
+/// a cut differ from the whole picture's (by a grey level or two); two pixels inside they
+/// are the same to the bit.
+const REGION_MARGIN: u32 = 2;
+
+/// Region sizes are rounded up to this step, so that one scaler serves a face that moves.
+const REGION_STEP: u32 = 32;
+
+/// At most this many region scalers are kept (one per region size in use).
+const REGION_SCALERS: usize = 4;
+
 /// Converts decoded pictures to RGB, reusing its scaler while the input format stays the same.
 #[derive(Default)]
 pub struct RgbConverter {
     scaler: Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
     out: Option<ff::frame::Video>,
+    /// Scalers and output frames for regions, by input format and region size.
+    regions: Vec<(
+        ff::format::Pixel,
+        u32,
+        u32,
+        ff::software::scaling::Context,
+        ff::frame::Video,
+    )>,
     /// Buffers of pictures the caller is done with (see [`RgbConverter::recycle`]).
     spare: Vec<Vec<u8>>,
 }
@@ -97,6 +147,146 @@ impl RgbConverter {
     /// Convert `frame` to upright RGB, applying `rotation` (clockwise degrees).
     pub fn convert(&mut self, frame: &ff::frame::Video, rotation: u32) -> Result<RgbFrame> {
         self.convert_to(frame, rotation, frame.width(), frame.height())
+    }
+
+    /// Convert only the part of `frame` around `want` (upright pixels), as fast as the
+    /// region is small. The picture has the frame's size; the returned rectangle, which
+    /// holds `want` (clipped to the picture), has the same pixels as [`convert`] gives
+    /// there, and the pixels outside it are unspecified. Pictures that are turned, or not
+    /// YUV 4:2:0, or a region near the whole picture, are converted whole.
+    ///
+    /// [`convert`]: RgbConverter::convert
+    pub fn convert_region(
+        &mut self,
+        frame: &ff::frame::Video,
+        rotation: u32,
+        want: PixelRect,
+    ) -> Result<(RgbFrame, PixelRect)> {
+        let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
+        let whole = |conv: &mut Self| -> Result<(RgbFrame, PixelRect)> {
+            let f = conv.convert(frame, rotation)?;
+            let all = PixelRect::whole(f.width, f.height);
+            Ok((f, all))
+        };
+        let yuv420 = matches!(
+            fmt,
+            ff::format::Pixel::YUV420P | ff::format::Pixel::YUVJ420P
+        );
+        if !rotation.is_multiple_of(360) || !yuv420 || w % 2 != 0 || h % 2 != 0 {
+            return whole(self);
+        }
+        // The cut: the region with its margin, to even coordinates (a chroma sample covers
+        // two pixels each way, so the chroma planes are cut at the same place), its size
+        // rounded up to the step.
+        let span = |lo: u32, hi: u32, size: u32| -> (u32, u32) {
+            let lo = lo.min(size).saturating_sub(REGION_MARGIN) & !1;
+            let hi = hi.min(size).saturating_add(REGION_MARGIN).min(size);
+            let len = (hi.saturating_sub(lo))
+                .next_multiple_of(REGION_STEP)
+                .min(size);
+            // Grown past the far edge: moved back, still even (size is even).
+            let lo = lo.min(size - len) & !1;
+            (lo, len)
+        };
+        let (x0, rw) = span(want.x0, want.x1, w);
+        let (y0, rh) = span(want.y0, want.y1, h);
+        if rw == 0 || rh == 0 || u64::from(rw) * u64::from(rh) * 4 > u64::from(w) * u64::from(h) * 3
+        {
+            return whole(self);
+        }
+        let at = match self
+            .regions
+            .iter()
+            .position(|(f, sw, sh, _, _)| *f == fmt && *sw == rw && *sh == rh)
+        {
+            Some(i) => i,
+            None => {
+                let ctx = ff::software::scaling::Context::get(
+                    fmt,
+                    rw,
+                    rh,
+                    ff::format::Pixel::RGB24,
+                    rw,
+                    rh,
+                    ff::software::scaling::Flags::BILINEAR
+                        | ff::software::scaling::Flags::ACCURATE_RND,
+                )
+                .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))?;
+                if self.regions.len() == REGION_SCALERS {
+                    self.regions.remove(0);
+                }
+                let out = ff::frame::Video::new(ff::format::Pixel::RGB24, rw, rh);
+                self.regions.push((fmt, rw, rh, ctx, out));
+                self.regions.len() - 1
+            }
+        };
+        let (_, _, _, ctx, out) = &mut self.regions[at];
+        // SAFETY: the frame is YUV 4:2:0 of size w x h (both even); the cut starts at even
+        // (x0, y0) with x0 + rw <= w and y0 + rh <= h, so the offset plane pointers and the
+        // frame's strides describe an rw x rh picture inside its planes (chroma at half
+        // the offsets). The output is the region frame made for this scaler's size.
+        let done = unsafe {
+            let f = &*frame.as_ptr();
+            let src = [
+                f.data[0].add(y0 as usize * f.linesize[0] as usize + x0 as usize) as *const u8,
+                f.data[1].add((y0 / 2) as usize * f.linesize[1] as usize + (x0 / 2) as usize)
+                    as *const u8,
+                f.data[2].add((y0 / 2) as usize * f.linesize[2] as usize + (x0 / 2) as usize)
+                    as *const u8,
+                std::ptr::null(),
+            ];
+            let o = &*out.as_ptr();
+            ff::ffi::sws_scale(
+                ctx.as_mut_ptr(),
+                src.as_ptr(),
+                f.linesize.as_ptr(),
+                0,
+                rh as std::ffi::c_int,
+                o.data.as_ptr(),
+                o.linesize.as_ptr(),
+            )
+        };
+        if done != rh as std::ffi::c_int {
+            return Err(anyhow!(
+                "RGB conversion failed: the scaler wrote {done} of {rh} rows"
+            ));
+        }
+        let row = w as usize * 3;
+        let len = row * h as usize;
+        let mut data = self.spare.pop().unwrap_or_default();
+        data.resize(len, 0);
+        let stride = out.stride(0);
+        let plane = out.data(0);
+        let cut = rw as usize * 3;
+        for y in 0..rh as usize {
+            let to = (y0 as usize + y) * row + x0 as usize * 3;
+            data[to..to + cut].copy_from_slice(&plane[y * stride..y * stride + cut]);
+        }
+        // The margin is not valid where the cut is inside the picture.
+        let inner = |lo: u32, len: u32, size: u32| {
+            let a = if lo == 0 { 0 } else { lo + REGION_MARGIN };
+            let b = if lo + len == size {
+                size
+            } else {
+                lo + len - REGION_MARGIN
+            };
+            (a, b)
+        };
+        let (vx0, vx1) = inner(x0, rw, w);
+        let (vy0, vy1) = inner(y0, rh, h);
+        Ok((
+            RgbFrame {
+                width: w,
+                height: h,
+                data,
+            },
+            PixelRect {
+                x0: vx0,
+                y0: vy0,
+                x1: vx1,
+                y1: vy1,
+            },
+        ))
     }
 
     /// The same, scaled to fit inside `px` (upright pixels), keeping its
@@ -188,6 +378,86 @@ impl RgbConverter {
             data,
         }
         .rotated(rotation))
+    }
+}
+
+/// A decoded picture turned to RGB when, and as far as, it is asked for: a followed face
+/// needs only the part of the frame around it. The buffer goes back to the converter
+/// when this is dropped.
+pub struct LazyRgb<'a> {
+    conv: &'a mut RgbConverter,
+    frame: &'a ff::frame::Video,
+    rotation: u32,
+    img: Option<(image::RgbImage, PixelRect)>,
+}
+
+impl<'a> LazyRgb<'a> {
+    /// `frame`, to be turned by `rotation` (clockwise degrees), converted by `conv`.
+    pub fn new(conv: &'a mut RgbConverter, frame: &'a ff::frame::Video, rotation: u32) -> Self {
+        LazyRgb {
+            conv,
+            frame,
+            rotation,
+            img: None,
+        }
+    }
+
+    /// The whole upright picture.
+    pub fn whole(&mut self) -> Result<&image::RgbImage> {
+        if !self.is_whole() {
+            self.give_back();
+            let f = self.conv.convert(self.frame, self.rotation)?;
+            let all = PixelRect::whole(f.width, f.height);
+            self.img = Some((f.into_image(), all));
+        }
+        match &self.img {
+            Some((i, _)) => Ok(i),
+            None => Err(anyhow!("internal: no picture after converting")),
+        }
+    }
+
+    /// A picture of the frame's size whose pixels are the frame's inside the returned
+    /// rectangle, which holds `want` clipped to the picture (see
+    /// [`RgbConverter::convert_region`]).
+    pub fn part(&mut self, want: PixelRect) -> Result<(&image::RgbImage, PixelRect)> {
+        let have = match &self.img {
+            Some((i, v)) => {
+                let clipped = PixelRect {
+                    x0: want.x0.min(i.width()),
+                    y0: want.y0.min(i.height()),
+                    x1: want.x1.min(i.width()),
+                    y1: want.y1.min(i.height()),
+                };
+                v.contains(&clipped)
+            }
+            None => false,
+        };
+        if !have {
+            self.give_back();
+            let (f, v) = self.conv.convert_region(self.frame, self.rotation, want)?;
+            self.img = Some((f.into_image(), v));
+        }
+        match &self.img {
+            Some((i, v)) => Ok((i, *v)),
+            None => Err(anyhow!("internal: no picture after converting")),
+        }
+    }
+
+    /// Whether the picture made last is the whole one.
+    pub fn is_whole(&self) -> bool {
+        matches!(&self.img, Some((i, v)) if *v == PixelRect::whole(i.width(), i.height()))
+    }
+
+    fn give_back(&mut self) {
+        if let Some((img, _)) = self.img.take() {
+            self.conv.recycle(img.into_raw());
+        }
+    }
+}
+
+impl Drop for LazyRgb<'_> {
+    fn drop(&mut self) {
+        self.give_back();
     }
 }
 
@@ -342,6 +612,59 @@ mod scaler_tests {
         let shared = share_frame(&f).unwrap();
         drop(f);
         assert!(through_a_frame(&shared) == want);
+    }
+
+    #[test]
+    fn a_region_has_the_whole_pictures_pixels_inside_its_valid_rectangle() {
+        // Random regions, at the edges and inside, of a 4:2:0 picture; the rectangle said
+        // to be valid covers the region asked for and matches the whole conversion there.
+        let (w, h) = (320u32, 240u32);
+        let f = yuv(w, h);
+        let want_all = through_a_frame(&f);
+        let mut conv = RgbConverter::new();
+        let mut seed = 0x853c_49e6_u64;
+        let mut next = |n: u32| {
+            seed = seed
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            ((seed >> 33) % u64::from(n)) as u32
+        };
+        let mut cut = 0;
+        for _ in 0..200 {
+            let (x0, y0) = (next(w), next(h));
+            let want = PixelRect {
+                x0,
+                y0,
+                x1: (x0 + 1 + next(w / 2)).min(w),
+                y1: (y0 + 1 + next(h / 2)).min(h),
+            };
+            let (got, valid) = conv.convert_region(&f, 0, want).unwrap();
+            assert_eq!((got.width, got.height), (w, h));
+            assert!(valid.contains(&want), "{valid:?} does not hold {want:?}");
+            assert!(PixelRect::whole(w, h).contains(&valid));
+            cut += usize::from(valid != PixelRect::whole(w, h));
+            for y in valid.y0..valid.y1 {
+                let (a, b) = (
+                    (y * w + valid.x0) as usize * 3,
+                    (y * w + valid.x1) as usize * 3,
+                );
+                assert!(
+                    got.data[a..b] == want_all[a..b],
+                    "row {y} of {valid:?} differs"
+                );
+            }
+            conv.recycle(got.data);
+        }
+        assert!(cut > 100, "only {cut} of 200 regions were cut");
+        // A turned picture is converted whole.
+        let want = PixelRect {
+            x0: 10,
+            y0: 10,
+            x1: 50,
+            y1: 50,
+        };
+        let (got, valid) = conv.convert_region(&f, 90, want).unwrap();
+        assert_eq!((valid, got.width), (PixelRect::whole(h, w), h));
     }
 
     #[test]

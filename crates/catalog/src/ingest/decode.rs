@@ -160,12 +160,12 @@ fn decode_inner(
                 s.spawn(move || {
                     let mut rgb = RgbConverter::new();
                     while let Ok((idx, frame, rotation, follows)) = job_rx.recv() {
-                        let face = rgb.convert(&frame, rotation).and_then(|f| {
-                            let img = f.into_image();
-                            let face = a.analyze_next(&img, follows);
-                            rgb.recycle(img.into_raw());
-                            face
-                        });
+                        // Converted as far as the face stage asks: a followed face needs
+                        // only the part of the frame around it.
+                        let face = a.analyze_source(
+                            &mut facereel_media::LazyRgb::new(&mut rgb, &frame, rotation),
+                            follows,
+                        );
                         if res_tx.send((idx, face)).is_err() {
                             return;
                         }

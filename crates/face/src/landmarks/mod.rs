@@ -328,6 +328,24 @@ impl ShapePredictor {
         self.unrounded(img, rect)
     }
 
+    /// As [`predict_rgb_unrounded`](Self::predict_rgb_unrounded) on a picture whose
+    /// pixels are known only inside `window` (x0, y0, x1, y1): `None` when the trees read
+    /// a pixel of the picture outside it, else the same points as on the whole picture.
+    pub fn predict_rgb_unrounded_within(
+        &self,
+        img: &image::RgbImage,
+        rect: DlibRect,
+        window: [usize; 4],
+    ) -> Option<Vec<Point>> {
+        let within = Within {
+            img,
+            window,
+            outside: std::cell::Cell::new(false),
+        };
+        let points = self.unrounded(&within, rect);
+        (!within.outside.get()).then_some(points)
+    }
+
     fn unrounded<G: GreyPixels>(&self, gray: &G, rect: DlibRect) -> Vec<Point> {
         let shape = self.run(gray, rect);
         let to_img = Unnormalize::new(rect);
@@ -424,6 +442,27 @@ impl GreyPixels for image::RgbImage {
         let i = 3 * (y * self.width() as usize + x);
         let p = &self.as_raw()[i..i + 3];
         grey_like_dlib(p[0], p[1], p[2])
+    }
+}
+
+/// An RGB picture whose pixels are known inside `window` only; a read outside is noted.
+struct Within<'a> {
+    img: &'a image::RgbImage,
+    window: [usize; 4],
+    outside: std::cell::Cell<bool>,
+}
+
+impl GreyPixels for Within<'_> {
+    fn dims(&self) -> (usize, usize) {
+        self.img.dims()
+    }
+    #[inline]
+    fn grey(&self, x: usize, y: usize) -> u8 {
+        let [x0, y0, x1, y1] = self.window;
+        if x < x0 || y < y0 || x >= x1 || y >= y1 {
+            self.outside.set(true);
+        }
+        self.img.grey(x, y)
     }
 }
 
