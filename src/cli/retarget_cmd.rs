@@ -237,7 +237,20 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         ..Default::default()
     };
     let mut rt = Retargeter::new(cfg, ra);
-    let mut models = Classifiers::load(opts.blink_model.as_deref(), opts.special_model.as_deref())?;
+    // The classifiers load on a thread of their own while the face stage of the first video
+    // loads here: each takes a few tenths of a second, mostly on one core.
+    let first_video = sources.iter().any(|s| matches!(s, Source::Video { .. }));
+    let (blink, special) = (opts.blink_model.as_deref(), opts.special_model.as_deref());
+    let factory = &mut opts.analyzers;
+    let (mut models, mut preloaded) = std::thread::scope(|s| {
+        let loading = s.spawn(move || Classifiers::load(blink, special));
+        let stage = first_video.then(factory);
+        let models = loading
+            .join()
+            .map_err(|_| anyhow::anyhow!("loading the classifiers failed unexpectedly"))?;
+        anyhow::Ok((models?, stage))
+    })?;
+    let mut analyzers = || preloaded.take().unwrap_or_else(|| (opts.analyzers)());
     let net = opts
         .l2w_model
         .as_deref()
@@ -341,14 +354,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
             }
             Ok(())
         };
-        each_frame(
-            db,
-            src,
-            &mut models,
-            opts.batch,
-            &mut opts.analyzers,
-            &mut emit,
-        )?;
+        each_frame(db, src, &mut models, opts.batch, &mut analyzers, &mut emit)?;
         last_actor = match src {
             Source::Clip { actor, .. } => Some(actor.clone()),
             Source::Video { .. } => None,
@@ -427,7 +433,7 @@ pub fn each_frame(
     src: &Source,
     models: &mut Classifiers,
     batch: usize,
-    analyzers: &mut AnalyzerFactory,
+    analyzers: &mut dyn FnMut() -> Result<Vec<Box<dyn Analyzer>>>,
     emit: &mut FrameSink<'_>,
 ) -> Result<()> {
     match src {
