@@ -387,68 +387,29 @@ fn fill_crop(img: &RgbImage, crop: &EyeCrop, channels_first: bool, out: &mut [f3
             out[idx] = a * k;
         }
     };
-    if footprint_inside(crop, w, h) {
-        // Every sample and its right and lower neighbours lie inside the picture, so
-        // the clamps are no-ops and are left out. The arithmetic of each sample and
-        // the order of the sums stay those of `bilinear_clamped` (the result is the
-        // same to the bit).
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && raw.len() < i32::MAX as usize {
-            let mut block = [[0.0f32; 8]; 3];
-            for v in 0..CROP {
-                let row = &rows[v * n..(v + 1) * n];
-                for u in (0..CROP).step_by(8) {
-                    // SAFETY: AVX2 is present (checked above); every byte offset the
-                    // kernel reads is inside `raw`, as `footprint_inside` guarantees,
-                    // and fits in an i32 (checked above).
-                    unsafe {
-                        avx2::eight_pixels(
-                            raw,
-                            w,
-                            crop,
-                            &cols[u * n..(u + 8) * n],
-                            n,
-                            row,
-                            &mut block,
-                        )
-                    };
-                    for (ch, vals) in block.iter().enumerate() {
-                        for (l, a) in vals.iter().enumerate() {
-                            let idx = if channels_first {
-                                ch * plane + v * CROP + u + l
-                            } else {
-                                (v * CROP + u + l) * 3 + ch
-                            };
-                            out[idx] = a * k;
-                        }
-                    }
-                }
-            }
-            return;
-        }
-        let stride = 3 * w;
+    // A crop inside the picture, on a CPU with AVX2: eight output pixels at a time. Every
+    // sample and its right and lower neighbours lie inside the picture there, so the
+    // clamps are left out; the arithmetic of each sample and the order of the sums stay
+    // those of `bilinear_clamped` below (the result is the same to the bit).
+    #[cfg(target_arch = "x86_64")]
+    if footprint_inside(crop, w, h)
+        && std::arch::is_x86_feature_detected!("avx2")
+        && raw.len() < i32::MAX as usize
+    {
+        let mut block = [[0.0f32; 8]; 3];
         for v in 0..CROP {
             let row = &rows[v * n..(v + 1) * n];
-            for u in 0..CROP {
-                let col = &cols[u * n..(u + 1) * n];
-                let mut acc = [0.0f32; 3];
-                for &(bs, bc) in row {
-                    for &(ac, as_) in col {
-                        let px = crop.center[0] + crop.side * (ac - bs);
-                        let py = crop.center[1] + crop.side * (as_ + bc);
-                        let (x0, y0) = (px as usize, py as usize);
-                        let (fx, fy) = (px - x0 as f32, py - y0 as f32);
-                        let at = (y0 * w + x0) * 3;
-                        let top = &raw[at..at + 6];
-                        let bot = &raw[at + stride..at + stride + 6];
-                        for ch in 0..3 {
-                            let t = top[ch] as f32 * (1.0 - fx) + top[ch + 3] as f32 * fx;
-                            let b = bot[ch] as f32 * (1.0 - fx) + bot[ch + 3] as f32 * fx;
-                            acc[ch] += t * (1.0 - fy) + b * fy;
-                        }
-                    }
+            for u in (0..CROP).step_by(8) {
+                // SAFETY: AVX2 is present (checked above); every byte offset the kernel
+                // reads is inside `raw`, as `footprint_inside` guarantees, and fits in an
+                // i32 (checked above).
+                unsafe {
+                    avx2::eight_pixels(raw, w, crop, &cols[u * n..(u + 8) * n], n, row, &mut block)
+                };
+                let [r, g, b] = &block;
+                for (l, ((&r, &g), &b)) in r.iter().zip(g).zip(b).enumerate() {
+                    store(out, v, u + l, [r, g, b]);
                 }
-                store(out, v, u, acc);
             }
         }
         return;
@@ -622,6 +583,7 @@ fn crop_reads(crop: &EyeCrop, w: u32, h: u32) -> Option<facereel_media::PixelRec
 /// Whether every sample of `crop` has its four bilinear neighbours inside a `w` x `h`
 /// picture with a pixel to spare: the crop's rotated square, grown by a pixel for
 /// rounding, lies within `1..w-2` x `1..h-2`.
+#[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn footprint_inside(crop: &EyeCrop, w: usize, h: usize) -> bool {
     let (s, c) = crop.angle.sin_cos();
     // Half the rotated square's extent along x and y.
