@@ -386,15 +386,13 @@ impl facereel::face::FrameSource for Hostile<'_> {
         &mut self,
         want: facereel::media::PixelRect,
     ) -> anyhow::Result<(&image::RgbImage, facereel::media::PixelRect)> {
-        let (w, h) = (self.img.width(), self.img.height());
-        let (x0, x1) = (want.x0.min(w), want.x1.min(w));
-        let (y0, y1) = (want.y0.min(h), want.y1.min(h));
+        let want = want.clipped(self.img.width(), self.img.height());
         let shrink = |a: u32, b: u32| {
             let cut = ((b - a) as f32 * (1.0 - self.keep) / 2.0) as u32;
             (a + cut, b - cut)
         };
-        let (x0, x1) = shrink(x0, x1);
-        let (y0, y1) = shrink(y0, y1);
+        let (x0, x1) = shrink(want.x0, want.x1);
+        let (y0, y1) = shrink(want.y0, want.y1);
         let valid = facereel::media::PixelRect { x0, y0, x1, y1 };
         let mut noisy = self.img.clone();
         for (x, y, p) in noisy.enumerate_pixels_mut() {
@@ -418,7 +416,6 @@ impl facereel::face::FrameSource for Hostile<'_> {
 fn real_footage_a_followed_face_reads_only_the_part_of_the_frame_around_it() {
     use facereel::face::pipeline::StageOptions;
     use facereel::face::track::{DetectMode, Runs, CHECK_EVERY};
-    use facereel::face::{Analyzer, WholePicture};
     use facereel::media::{Fps30Decoder, LazyRgb, RgbConverter, Window};
     let predictor = FaceStage::load_predictor().unwrap();
     let opts = StageOptions {
@@ -439,8 +436,7 @@ fn real_footage_a_followed_face_reads_only_the_part_of_the_frame_around_it() {
             };
             let (_, follows) = runs.next_frame();
             let img = rgb.convert(f.frame, f.rotation).unwrap().into_image();
-            let want =
-                Analyzer::analyze_source(&mut whole, &mut WholePicture(&img), follows).unwrap();
+            let want = whole.analyze_next(&img, follows).unwrap();
             let mut src = LazyRgb::new(&mut rgb_lazy, f.frame, f.rotation);
             let got = lazy.analyze_source(&mut src, follows).unwrap();
             parts_only += usize::from(!src.is_whole());

@@ -128,6 +128,12 @@ impl EyeCrop {
         })
     }
 
+    /// Half the side of the smallest upright square that holds the turned crop.
+    fn half_extent(&self) -> f32 {
+        let (s, c) = self.angle.sin_cos();
+        self.side / 2.0 * (c.abs() + s.abs())
+    }
+
     /// Image point of a crop point given in crop pixels (edge coordinates:
     /// 0..64 spans the crop) as the model sees it (mirrored if `mirror`).
     pub fn to_image(&self, x: f32, y: f32) -> Point {
@@ -562,8 +568,7 @@ pub(crate) fn pair_reads(
 /// The pixels `fill_crop` reads for `crop`: its rotated square grown by the bilinear
 /// neighbour and a pixel for rounding, clamped as the samples are.
 fn crop_reads(crop: &EyeCrop, w: u32, h: u32) -> Option<facereel_media::PixelRect> {
-    let (s, c) = crop.angle.sin_cos();
-    let e = crop.side / 2.0 * (c.abs() + s.abs()) + 2.0;
+    let e = crop.half_extent() + 2.0;
     let [cx, cy] = crop.center;
     if !(e.is_finite() && cx.is_finite() && cy.is_finite()) || w == 0 || h == 0 {
         return None;
@@ -585,10 +590,7 @@ fn crop_reads(crop: &EyeCrop, w: u32, h: u32) -> Option<facereel_media::PixelRec
 /// rounding, lies within `1..w-2` x `1..h-2`.
 #[cfg_attr(not(target_arch = "x86_64"), allow(dead_code))]
 fn footprint_inside(crop: &EyeCrop, w: usize, h: usize) -> bool {
-    let (s, c) = crop.angle.sin_cos();
-    // Half the rotated square's extent along x and y.
-    let half = crop.side / 2.0;
-    let e = half * (c.abs() + s.abs()) + 1.0;
+    let e = crop.half_extent() + 1.0;
     let [cx, cy] = crop.center;
     let fits =
         cx - e >= 1.0 && cy - e >= 1.0 && cx + e <= w as f32 - 2.0 && cy + e <= h as f32 - 2.0;

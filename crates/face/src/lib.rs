@@ -81,22 +81,6 @@ impl FrameSource for facereel_media::LazyRgb<'_> {
     }
 }
 
-/// A picture that is already whole, as a [`FrameSource`].
-pub struct WholePicture<'a>(pub &'a image::RgbImage);
-
-impl FrameSource for WholePicture<'_> {
-    fn whole(&mut self) -> anyhow::Result<&image::RgbImage> {
-        Ok(self.0)
-    }
-    fn part(
-        &mut self,
-        _want: facereel_media::PixelRect,
-    ) -> anyhow::Result<(&image::RgbImage, facereel_media::PixelRect)> {
-        let all = facereel_media::PixelRect::whole(self.0.width(), self.0.height());
-        Ok((self.0, all))
-    }
-}
-
 /// Anything that turns an upright frame into a face record: the face stage,
 /// or several copies of it, one per worker thread.
 pub trait Analyzer: Send {

@@ -285,12 +285,10 @@ impl FaceStage {
             let (w, h) = (img.width(), img.height());
             let boxed = track::thumbnail_reads(rect, w, h);
             let l = &fit.landmarks;
-            let eyes = self
-                .iris
-                .as_ref()
-                .map(|_| super::iris::pair_reads((l[36], l[39]), (l[42], l[45]), w, h));
-            if !v.contains(&boxed) || matches!(eyes, Some(e) if !e.is_some_and(|e| v.contains(&e)))
-            {
+            let eyes_inside = self.iris.is_none()
+                || super::iris::pair_reads((l[36], l[39]), (l[42], l[45]), w, h)
+                    .is_some_and(|e| v.contains(&e));
+            if !v.contains(&boxed) || !eyes_inside {
                 return Ok(Followed::Outside);
             }
         }
@@ -337,16 +335,10 @@ impl FaceStage {
         // Sub-pixel points: openness, the alignment and the crops all read them.
         let landmarks = match valid {
             None => self.predictor.predict_rgb_unrounded(img, rect),
-            Some(v) => {
-                let window = [v.x0, v.y0, v.x1, v.y1].map(|c| c as usize);
-                match self
-                    .predictor
-                    .predict_rgb_unrounded_within(img, rect, window)
-                {
-                    Some(l) => l,
-                    None => return Ok(None),
-                }
-            }
+            Some(v) => match self.predictor.predict_rgb_unrounded_within(img, rect, v) {
+                Some(l) => l,
+                None => return Ok(None),
+            },
         };
         let transform = Similarity::fit(&landmarks, &self.template)?;
         let rms = {

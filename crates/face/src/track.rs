@@ -231,7 +231,6 @@ impl Track {
     }
 }
 
-/// A 16x16 grey thumbnail of the box (nearest samples, clamped to the frame).
 /// The pixels [`thumbnail`] of `r` reads in a `w` x `h` picture.
 pub(crate) fn thumbnail_reads(r: DlibRect, w: u32, h: u32) -> PixelRect {
     let side = (r.right - r.left + 1).max(1);
@@ -265,6 +264,7 @@ pub(crate) fn reads_around(r: DlibRect) -> PixelRect {
     }
 }
 
+/// A 16x16 grey thumbnail of the box (nearest samples, clamped to the frame).
 pub(crate) fn thumbnail(img: &RgbImage, r: DlibRect) -> Vec<u8> {
     let (w, h) = (img.width() as i64, img.height() as i64);
     if w == 0 || h == 0 {

@@ -94,6 +94,16 @@ impl PixelRect {
         }
     }
 
+    /// This rectangle cut to a `w` x `h` picture.
+    pub fn clipped(&self, w: u32, h: u32) -> PixelRect {
+        PixelRect {
+            x0: self.x0.min(w),
+            y0: self.y0.min(h),
+            x1: self.x1.min(w),
+            y1: self.y1.min(h),
+        }
+    }
+
     /// Whether `other` lies inside this one.
     pub fn contains(&self, other: &PixelRect) -> bool {
         other.x0 >= self.x0 && other.y0 >= self.y0 && other.x1 <= self.x1 && other.y1 <= self.y1
@@ -201,17 +211,7 @@ impl RgbConverter {
         {
             Some(i) => i,
             None => {
-                let ctx = ff::software::scaling::Context::get(
-                    fmt,
-                    rw,
-                    rh,
-                    ff::format::Pixel::RGB24,
-                    rw,
-                    rh,
-                    ff::software::scaling::Flags::BILINEAR
-                        | ff::software::scaling::Flags::ACCURATE_RND,
-                )
-                .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))?;
+                let ctx = rgb_scaler(fmt, (rw, rh), (rw, rh))?;
                 if self.regions.len() == REGION_SCALERS {
                     self.regions.remove(0);
                 }
@@ -251,6 +251,8 @@ impl RgbConverter {
                 "RGB conversion failed: the scaler wrote {done} of {rh} rows"
             ));
         }
+        // The scaler wrote into a frame of its own, with aligned rows as in the whole
+        // conversion; the rows are then copied into place in a picture of the frame's size.
         let row = w as usize * 3;
         let len = row * h as usize;
         let mut data = self.spare.pop().unwrap_or_default();
@@ -328,22 +330,7 @@ impl RgbConverter {
             if *f == fmt && *sw == w && *sh == h)
             || !matches!(&self.out, Some(o) if o.width() == ow && o.height() == oh);
         if stale {
-            // Area averaging when shrinking: every source pixel counts, no aliasing.
-            let flags = if (ow, oh) == (w, h) {
-                ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND
-            } else {
-                ff::software::scaling::Flags::AREA
-            };
-            let ctx = ff::software::scaling::Context::get(
-                fmt,
-                w,
-                h,
-                ff::format::Pixel::RGB24,
-                ow,
-                oh,
-                flags,
-            )
-            .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))?;
+            let ctx = rgb_scaler(fmt, (w, h), (ow, oh))?;
             self.scaler = Some((fmt, w, h, ctx));
             self.out = Some(ff::frame::Video::new(ff::format::Pixel::RGB24, ow, oh));
         }
@@ -379,6 +366,31 @@ impl RgbConverter {
         }
         .rotated(rotation))
     }
+}
+
+/// The scaler from `fmt` pictures of size `from` to RGB24 of size `to`. The whole picture
+/// and its regions share it, so that a region's pixels stay those of the whole conversion.
+fn rgb_scaler(
+    fmt: ff::format::Pixel,
+    from: (u32, u32),
+    to: (u32, u32),
+) -> Result<ff::software::scaling::Context> {
+    // Area averaging when shrinking: every source pixel counts, no aliasing.
+    let flags = if from == to {
+        ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND
+    } else {
+        ff::software::scaling::Flags::AREA
+    };
+    ff::software::scaling::Context::get(
+        fmt,
+        from.0,
+        from.1,
+        ff::format::Pixel::RGB24,
+        to.0,
+        to.1,
+        flags,
+    )
+    .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))
 }
 
 /// A decoded picture turned to RGB when, and as far as, it is asked for: a followed face
@@ -420,18 +432,8 @@ impl<'a> LazyRgb<'a> {
     /// rectangle, which holds `want` clipped to the picture (see
     /// [`RgbConverter::convert_region`]).
     pub fn part(&mut self, want: PixelRect) -> Result<(&image::RgbImage, PixelRect)> {
-        let have = match &self.img {
-            Some((i, v)) => {
-                let clipped = PixelRect {
-                    x0: want.x0.min(i.width()),
-                    y0: want.y0.min(i.height()),
-                    x1: want.x1.min(i.width()),
-                    y1: want.y1.min(i.height()),
-                };
-                v.contains(&clipped)
-            }
-            None => false,
-        };
+        let have =
+            matches!(&self.img, Some((i, v)) if v.contains(&want.clipped(i.width(), i.height())));
         if !have {
             self.give_back();
             let (f, v) = self.conv.convert_region(self.frame, self.rotation, want)?;

@@ -329,13 +329,13 @@ impl ShapePredictor {
     }
 
     /// As [`predict_rgb_unrounded`](Self::predict_rgb_unrounded) on a picture whose
-    /// pixels are known only inside `window` (x0, y0, x1, y1): `None` when the trees read
-    /// a pixel of the picture outside it, else the same points as on the whole picture.
+    /// pixels are known only inside `window`: `None` when the trees read a pixel of the
+    /// picture outside it, else the same points as on the whole picture.
     pub fn predict_rgb_unrounded_within(
         &self,
         img: &image::RgbImage,
         rect: DlibRect,
-        window: [usize; 4],
+        window: facereel_media::PixelRect,
     ) -> Option<Vec<Point>> {
         let within = Within {
             img,
@@ -448,7 +448,7 @@ impl GreyPixels for image::RgbImage {
 /// An RGB picture whose pixels are known inside `window` only; a read outside is noted.
 struct Within<'a> {
     img: &'a image::RgbImage,
-    window: [usize; 4],
+    window: facereel_media::PixelRect,
     outside: std::cell::Cell<bool>,
 }
 
@@ -458,7 +458,8 @@ impl GreyPixels for Within<'_> {
     }
     #[inline]
     fn grey(&self, x: usize, y: usize) -> u8 {
-        let [x0, y0, x1, y1] = self.window;
+        let w = &self.window;
+        let (x0, y0, x1, y1) = (w.x0 as usize, w.y0 as usize, w.x1 as usize, w.y1 as usize);
         if x < x0 || y < y0 || x >= x1 || y >= y1 {
             self.outside.set(true);
         }
