@@ -9,6 +9,7 @@ pub mod fps;
 mod probe;
 mod rgb;
 mod seek;
+mod yuv420;
 
 pub use decoder::{DecodeStats, Decoded, Fps30Decoder, Window};
 pub use fps::{Frame30, Rational};

@@ -1,5 +1,6 @@
 //! Turning decoded pictures into upright RGB images.
 
+use crate::yuv420::{self, Yuv420Rgb};
 use anyhow::{anyhow, Result};
 use ffmpeg_next as ff;
 
@@ -125,6 +126,10 @@ const REGION_SCALERS: usize = 4;
 /// Converts decoded pictures to RGB, reusing its scaler while the input format stays the same.
 #[derive(Default)]
 pub struct RgbConverter {
+    /// The direct 4:2:0 conversion for the last input format and size, `None` inside where
+    /// it does not give the scaler's pixels there; never tried when `scaler_only`.
+    direct: Option<(ff::format::Pixel, u32, u32, Option<Yuv420Rgb>)>,
+    scaler_only: bool,
     scaler: Option<(ff::format::Pixel, u32, u32, ff::software::scaling::Context)>,
     out: Option<ff::frame::Video>,
     /// Scalers and output frames for regions, by input format and region size.
@@ -143,6 +148,38 @@ impl RgbConverter {
     /// A converter with no scaler yet (made for the first picture's size).
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// A converter that always runs the scaler, never the direct 4:2:0 conversion (which
+    /// gives the same pixels): the reference the benchmarks and tests compare with.
+    pub fn scaler_only() -> Self {
+        RgbConverter {
+            scaler_only: true,
+            ..Self::default()
+        }
+    }
+
+    /// The direct conversion for `frame`'s format and size, where it runs and matches the
+    /// scaler there (checked once per format and size).
+    fn direct_for(&mut self, frame: &ff::frame::Video) -> Option<&Yuv420Rgb> {
+        let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
+        if self.scaler_only
+            || !matches!(
+                fmt,
+                ff::format::Pixel::YUV420P | ff::format::Pixel::YUVJ420P
+            )
+            || !yuv420::supported(w, h)
+            || !yuv420::simd_available()
+        {
+            return None;
+        }
+        let known =
+            matches!(&self.direct, Some((f, dw, dh, _)) if *f == fmt && *dw == w && *dh == h);
+        if !known {
+            let t = Yuv420Rgb::probe(fmt).filter(|t| t.matches_scaler(fmt, w, h));
+            self.direct = Some((fmt, w, h, t));
+        }
+        self.direct.as_ref().and_then(|(_, _, _, t)| t.as_ref())
     }
 
     /// Give back the buffer of a picture no longer needed (`RgbImage::into_raw`), for a
@@ -185,6 +222,21 @@ impl RgbConverter {
         if !rotation.is_multiple_of(360) || !yuv420 || w % 2 != 0 || h % 2 != 0 {
             return whole(self);
         }
+        let mut data = self.spare.pop().unwrap_or_default();
+        if let Some(direct) = self.direct_for(frame) {
+            // The direct conversion computes any pixel as the whole picture's: no margin.
+            let valid = want.clipped(w, h);
+            let row = w as usize * 3;
+            data.resize(row * h as usize, 0);
+            direct.convert(frame, valid, &mut data, row);
+            let f = RgbFrame {
+                width: w,
+                height: h,
+                data,
+            };
+            return Ok((f, valid));
+        }
+        self.spare.push(data);
         // The cut: the region with its margin, to even coordinates (a chroma sample covers
         // two pixels each way, so the chroma planes are cut at the same place), its size
         // rounded up to the step.
@@ -326,6 +378,21 @@ impl RgbConverter {
         oh: u32,
     ) -> Result<RgbFrame> {
         let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
+        if (ow, oh) == (w, h) {
+            let mut data = self.spare.pop().unwrap_or_default();
+            if let Some(direct) = self.direct_for(frame) {
+                let row = w as usize * 3;
+                data.resize(row * h as usize, 0);
+                direct.convert(frame, PixelRect::whole(w, h), &mut data, row);
+                return Ok(RgbFrame {
+                    width: w,
+                    height: h,
+                    data,
+                }
+                .rotated(rotation));
+            }
+            self.spare.push(data);
+        }
         let stale = !matches!(&self.scaler, Some((f, sw, sh, _))
             if *f == fmt && *sw == w && *sh == h)
             || !matches!(&self.out, Some(o) if o.width() == ow && o.height() == oh);
@@ -370,7 +437,7 @@ impl RgbConverter {
 
 /// The scaler from `fmt` pictures of size `from` to RGB24 of size `to`. The whole picture
 /// and its regions share it, so that a region's pixels stay those of the whole conversion.
-fn rgb_scaler(
+pub(crate) fn rgb_scaler(
     fmt: ff::format::Pixel,
     from: (u32, u32),
     to: (u32, u32),
@@ -623,41 +690,44 @@ mod scaler_tests {
         let (w, h) = (320u32, 240u32);
         let f = yuv(w, h);
         let want_all = through_a_frame(&f);
-        let mut conv = RgbConverter::new();
-        let mut seed = 0x853c_49e6_u64;
-        let mut next = |n: u32| {
-            seed = seed
-                .wrapping_mul(6_364_136_223_846_793_005)
-                .wrapping_add(1_442_695_040_888_963_407);
-            ((seed >> 33) % u64::from(n)) as u32
-        };
-        let mut cut = 0;
-        for _ in 0..200 {
-            let (x0, y0) = (next(w), next(h));
-            let want = PixelRect {
-                x0,
-                y0,
-                x1: (x0 + 1 + next(w / 2)).min(w),
-                y1: (y0 + 1 + next(h / 2)).min(h),
+        // The direct conversion (where this machine runs it) and the scaler's cut.
+        for mut conv in [RgbConverter::new(), RgbConverter::scaler_only()] {
+            let mut seed = 0x853c_49e6_u64;
+            let mut next = |n: u32| {
+                seed = seed
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((seed >> 33) % u64::from(n)) as u32
             };
-            let (got, valid) = conv.convert_region(&f, 0, want).unwrap();
-            assert_eq!((got.width, got.height), (w, h));
-            assert!(valid.contains(&want), "{valid:?} does not hold {want:?}");
-            assert!(PixelRect::whole(w, h).contains(&valid));
-            cut += usize::from(valid != PixelRect::whole(w, h));
-            for y in valid.y0..valid.y1 {
-                let (a, b) = (
-                    (y * w + valid.x0) as usize * 3,
-                    (y * w + valid.x1) as usize * 3,
-                );
-                assert!(
-                    got.data[a..b] == want_all[a..b],
-                    "row {y} of {valid:?} differs"
-                );
+            let mut cut = 0;
+            for _ in 0..200 {
+                let (x0, y0) = (next(w), next(h));
+                let want = PixelRect {
+                    x0,
+                    y0,
+                    x1: (x0 + 1 + next(w / 2)).min(w),
+                    y1: (y0 + 1 + next(h / 2)).min(h),
+                };
+                let (got, valid) = conv.convert_region(&f, 0, want).unwrap();
+                assert_eq!((got.width, got.height), (w, h));
+                assert!(valid.contains(&want), "{valid:?} does not hold {want:?}");
+                assert!(PixelRect::whole(w, h).contains(&valid));
+                cut += usize::from(valid != PixelRect::whole(w, h));
+                for y in valid.y0..valid.y1 {
+                    let (a, b) = (
+                        (y * w + valid.x0) as usize * 3,
+                        (y * w + valid.x1) as usize * 3,
+                    );
+                    assert!(
+                        got.data[a..b] == want_all[a..b],
+                        "row {y} of {valid:?} differs"
+                    );
+                }
+                conv.recycle(got.data);
             }
-            conv.recycle(got.data);
+            assert!(cut > 100, "only {cut} of 200 regions were cut");
         }
-        assert!(cut > 100, "only {cut} of 200 regions were cut");
+        let mut conv = RgbConverter::new();
         // A turned picture is converted whole.
         let want = PixelRect {
             x0: 10,
@@ -675,14 +745,15 @@ mod scaler_tests {
         for (w, h) in [(48, 20), (50, 21), (1280, 720)] {
             let f = yuv(w, h);
             let want = through_a_frame(&f);
-            let mut conv = RgbConverter::new();
-            for _ in 0..3 {
-                let got = conv.convert(&f, 0).unwrap();
-                assert_eq!((got.width, got.height), (w, h));
-                assert!(got.data == want, "{w}x{h}: pixels differ");
-                // The next conversion gets a buffer of another size: resized, not misread.
-                conv.recycle(got.data);
-                conv.recycle(vec![7u8; 10]);
+            for mut conv in [RgbConverter::new(), RgbConverter::scaler_only()] {
+                for _ in 0..3 {
+                    let got = conv.convert(&f, 0).unwrap();
+                    assert_eq!((got.width, got.height), (w, h));
+                    assert!(got.data == want, "{w}x{h}: pixels differ");
+                    // The next conversion gets a buffer of another size: resized, not misread.
+                    conv.recycle(got.data);
+                    conv.recycle(vec![7u8; 10]);
+                }
             }
         }
     }
