@@ -1,7 +1,7 @@
 //! Face-stage benchmark: `cargo bench --bench face`.
 //!
 //! Prints, in one run:
-//! - ms per frame of each step (decode + RGB, detect, landmarks, align + crops,
+//! - ms per frame of each step (decode, RGB beside the scaler's conversion, detect, landmarks, align + crops,
 //!   iris for both eyes, pose), one thread, on real footage at 720p (py-feat's
 //!   WolfgangLanger_Pexels.mp4 scaled to 1280x720 by the ffmpeg CLI);
 //! - end to end, `facereel decode` (decode + face stage on two workers) frames/s
@@ -85,6 +85,9 @@ fn main() {
 
     let mut dec = Fps30Decoder::open(&clip, Window::whole()).unwrap();
     let mut rgb = RgbConverter::new();
+    // The reference: the scaler's conversion of the same frames (the same pixels).
+    let mut scaler = RgbConverter::scaler_only();
+    let (mut t_rgb, mut t_scaler) = (0.0, 0.0);
     let (mut t_dec, mut t_det, mut t_lm, mut t_align, mut t_iris, mut t_pose) =
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut frames, mut faces) = (0u32, 0u32);
@@ -95,8 +98,18 @@ fn main() {
         let Some(f) = dec.next_frame().unwrap() else {
             break;
         };
-        let img = rgb.convert(f.frame, f.rotation).unwrap().into_image();
         t_dec += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let img = rgb.convert(f.frame, f.rotation).unwrap().into_image();
+        t_rgb += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let reference = scaler.convert(f.frame, f.rotation).unwrap();
+        t_scaler += t.elapsed().as_secs_f64();
+        assert!(
+            reference.data == *img.as_raw(),
+            "frame {frames}: the RGB conversion differs from the scaler's"
+        );
+        scaler.recycle(reference.data);
         frames += 1;
         let t = Instant::now();
         let dets = detector.detect(&img).unwrap();
@@ -146,7 +159,13 @@ fn main() {
     }
     let ms = |t: f64, n: u32| 1000.0 * t / n.max(1) as f64;
     println!("face stage, {frames} frames of real footage at 1280x720 ({faces} with a face), one thread, ms per frame:");
-    println!("  decode + RGB     {:7.2}", ms(t_dec, frames));
+    println!("  decode           {:7.2}", ms(t_dec, frames));
+    println!(
+        "  RGB              {:7.2}  (the scaler, the same pixels: {:.2}; scaler / this: {:.2})",
+        ms(t_rgb, frames),
+        ms(t_scaler, frames),
+        t_scaler / t_rgb
+    );
     println!("  detect           {:7.2}", ms(t_det, frames));
     println!(
         "  landmarks        {:7.2}  (grey read from the RGB frame)",
@@ -165,7 +184,7 @@ fn main() {
         t_int8 / t_iris
     );
     println!("  pose             {:7.2}", ms(t_pose, faces));
-    let total = ms(t_dec + t_det, frames) + ms(t_lm + t_align + t_iris + t_pose, faces);
+    let total = ms(t_dec + t_rgb + t_det, frames) + ms(t_lm + t_align + t_iris + t_pose, faces);
     println!(
         "  total            {total:7.2}  -> {:.0} frames/s on one thread",
         1000.0 / total

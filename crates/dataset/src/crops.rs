@@ -62,6 +62,8 @@ pub fn visit_clip(
             };
             f(pf, s, crop)?;
         }
+        // The next frame's conversion reuses the buffer rather than new pages.
+        rgb.recycle(img.into_raw());
     }
     if found != wanted.len() {
         bail!(

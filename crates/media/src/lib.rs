@@ -7,14 +7,17 @@
 mod decoder;
 pub mod fps;
 mod probe;
+mod rect;
 mod rgb;
+mod scaler;
 mod seek;
 mod yuv420;
 
 pub use decoder::{DecodeStats, Decoded, Fps30Decoder, Window};
 pub use fps::{Frame30, Rational};
 pub use probe::{probe, Probe};
-pub use rgb::{share_frame, LazyRgb, PixelRect, RgbConverter, RgbFrame};
+pub use rect::PixelRect;
+pub use rgb::{share_frame, LazyRgb, RgbConverter, RgbFrame};
 pub use seek::PtsReader;
 
 use std::sync::Once;

@@ -1,5 +1,7 @@
 //! Turning decoded pictures into upright RGB images.
 
+use crate::rect::PixelRect;
+use crate::scaler::rgb_scaler;
 use crate::yuv420::{self, Yuv420Rgb};
 use anyhow::{anyhow, Result};
 use ffmpeg_next as ff;
@@ -70,46 +72,6 @@ const SCALER_SLACK: usize = 64;
 /// At most this many buffers are kept for reuse (the decode pass has about as many
 /// pictures in flight: a queue of four and one per worker).
 const SPARE_BUFFERS: usize = 8;
-
-/// A rectangle of pixels: columns `x0..x1`, rows `y0..y1`.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct PixelRect {
-    /// First column.
-    pub x0: u32,
-    /// First row.
-    pub y0: u32,
-    /// One past the last column.
-    pub x1: u32,
-    /// One past the last row.
-    pub y1: u32,
-}
-
-impl PixelRect {
-    /// The whole of a `w` x `h` picture.
-    pub fn whole(w: u32, h: u32) -> PixelRect {
-        PixelRect {
-            x0: 0,
-            y0: 0,
-            x1: w,
-            y1: h,
-        }
-    }
-
-    /// This rectangle cut to a `w` x `h` picture.
-    pub fn clipped(&self, w: u32, h: u32) -> PixelRect {
-        PixelRect {
-            x0: self.x0.min(w),
-            y0: self.y0.min(h),
-            x1: self.x1.min(w),
-            y1: self.y1.min(h),
-        }
-    }
-
-    /// Whether `other` lies inside this one.
-    pub fn contains(&self, other: &PixelRect) -> bool {
-        other.x0 >= self.x0 && other.y0 >= self.y0 && other.x1 <= self.x1 && other.y1 <= self.y1
-    }
-}
 
 /// Rows and columns converted beyond a region's edge and then not counted as valid: the
 /// scaler's chroma filter reads the chroma line beyond a row, so the first and last rows of
@@ -433,31 +395,6 @@ impl RgbConverter {
         }
         .rotated(rotation))
     }
-}
-
-/// The scaler from `fmt` pictures of size `from` to RGB24 of size `to`. The whole picture
-/// and its regions share it, so that a region's pixels stay those of the whole conversion.
-pub(crate) fn rgb_scaler(
-    fmt: ff::format::Pixel,
-    from: (u32, u32),
-    to: (u32, u32),
-) -> Result<ff::software::scaling::Context> {
-    // Area averaging when shrinking: every source pixel counts, no aliasing.
-    let flags = if from == to {
-        ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND
-    } else {
-        ff::software::scaling::Flags::AREA
-    };
-    ff::software::scaling::Context::get(
-        fmt,
-        from.0,
-        from.1,
-        ff::format::Pixel::RGB24,
-        to.0,
-        to.1,
-        flags,
-    )
-    .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))
 }
 
 /// A decoded picture turned to RGB when, and as far as, it is asked for: a followed face

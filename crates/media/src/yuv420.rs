@@ -17,7 +17,8 @@
 //! random picture of the size in use. Where either fails (another library build, another
 //! colour range) the caller keeps the scaler.
 
-use crate::rgb::{rgb_scaler, PixelRect};
+use crate::rect::PixelRect;
+use crate::scaler::rgb_scaler;
 use ffmpeg_next as ff;
 
 /// The two chroma lines whose rounded-up mean row `y` of a picture `h` rows high takes

@@ -37,6 +37,9 @@ pub fn faces_in_order(
     let mut runs = facereel_face::track::Runs::new(first.run_length(), analyzers.len());
     type Done = (u32, Result<Option<FaceRecord>>, FrameCrops);
     let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
+    // Pictures' buffers go back to the converter: a fresh 720p buffer a frame costs the
+    // kernel 2.7 MB of new pages to map and zero.
+    let (spare_tx, spare_rx) = std::sync::mpsc::channel::<Vec<u8>>();
     let mut n = 0u32;
     let mut next = 0u32;
     let mut waiting: BTreeMap<u32, (Option<FaceRecord>, FrameCrops)> = BTreeMap::new();
@@ -48,6 +51,7 @@ pub fn faces_in_order(
             );
             job_txs.push(job_tx);
             let res_tx = res_tx.clone();
+            let spare_tx = spare_tx.clone();
             s.spawn(move || {
                 while let Ok((idx, img, follows)) = job_rx.recv() {
                     let face = a.analyze_next(&img, follows);
@@ -57,6 +61,8 @@ pub fn faces_in_order(
                         }
                         _ => FrameCrops::default(),
                     };
+                    // The converter may be gone after an error; the buffer is then dropped.
+                    let _ = spare_tx.send(img.into_raw());
                     if res_tx.send((idx, face, cut)).is_err() {
                         return;
                     }
@@ -77,6 +83,9 @@ pub fn faces_in_order(
         let result = (|| -> Result<()> {
             let mut rgb = RgbConverter::new();
             while let Some(f) = dec.next_frame().with_context(|| name.clone())? {
+                while let Ok(buf) = spare_rx.try_recv() {
+                    rgb.recycle(buf);
+                }
                 let img = rgb.convert(f.frame, f.rotation)?.into_image();
                 let (w, follows) = runs.next_frame();
                 job_txs[w]

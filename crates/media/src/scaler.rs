@@ -1,0 +1,30 @@
+//! The FFmpeg scaler set up as every RGB conversion here uses it.
+
+use anyhow::{anyhow, Result};
+use ffmpeg_next as ff;
+
+/// The scaler from `fmt` pictures of size `from` to RGB24 of size `to`. The whole picture,
+/// its regions and the direct 4:2:0 conversion's probes and checks share it, so that all of
+/// them give the pixels of the one conversion.
+pub(crate) fn rgb_scaler(
+    fmt: ff::format::Pixel,
+    from: (u32, u32),
+    to: (u32, u32),
+) -> Result<ff::software::scaling::Context> {
+    // Area averaging when shrinking: every source pixel counts, no aliasing.
+    let flags = if from == to {
+        ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND
+    } else {
+        ff::software::scaling::Flags::AREA
+    };
+    ff::software::scaling::Context::get(
+        fmt,
+        from.0,
+        from.1,
+        ff::format::Pixel::RGB24,
+        to.0,
+        to.1,
+        flags,
+    )
+    .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))
+}
