@@ -4,7 +4,8 @@
 //! - ms per frame of each step (decode, RGB beside the scaler's conversion, detect, landmarks, align + crops,
 //!   iris for both eyes, pose), one thread, on real footage at 720p (py-feat's
 //!   WolfgangLanger_Pexels.mp4 scaled to 1280x720 by the ffmpeg CLI);
-//! - end to end, `facereel decode` (decode + face stage on two workers) frames/s
+//! - end to end, `facereel decode` (decode + face stage on two workers) frames/s, best
+//!   of three rounds through all the rows,
 //!   on the same clip, without the iris model (the goal's pipeline: decode +
 //!   detect + landmarks + alignment, goal >= 100 fps on 2 cores) and with it,
 //!   and the same on a copy resampled to 30 fps before encoding (no repeated
@@ -25,6 +26,9 @@ use std::process::Command;
 use std::time::Instant;
 
 const BIN: &str = env!("CARGO_BIN_EXE_facereel");
+
+/// Rounds of the end-to-end runs (see where they are timed).
+const ROUNDS: usize = 3;
 
 fn main() {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
@@ -215,7 +219,7 @@ fn main() {
     let track = ["--detect", "track"];
     let int8 = ["--detect", "track", "--iris", "int8"];
     let mut rates: Vec<f64> = Vec::new();
-    for (what, clip_id, iris, detect, goal) in [
+    let rows = [
         ("without iris", "1", false, &every[..], 100.0),
         ("without iris, tracked", "1", false, &track[..], 100.0),
         ("whole stage", "1", true, &every[..], 150.0),
@@ -235,22 +239,33 @@ fn main() {
             &int8[..],
             150.0,
         ),
-    ] {
-        let mut args = vec!["decode", clip_id, "--force"];
-        if !iris {
-            args.push("--no-iris");
+    ];
+    // Three rounds through all the rows, each row keeping its best: the machine's speed
+    // drifts by 10-15% within minutes, and alternating spreads that drift over every row.
+    let mut best = vec![(f64::INFINITY, f64::NAN); rows.len()];
+    for _ in 0..ROUNDS {
+        for ((_, clip_id, iris, detect, _), best) in rows.iter().zip(best.iter_mut()) {
+            let mut args = vec!["decode", clip_id, "--force"];
+            if !iris {
+                args.push("--no-iris");
+            }
+            args.extend_from_slice(detect);
+            let t = Instant::now();
+            let out = run(&args);
+            let secs = t.elapsed().as_secs_f64();
+            // The frame count of this clip, from the decode's own report.
+            let n: f64 = out
+                .split_whitespace()
+                .zip(out.split_whitespace().skip(1))
+                .find(|(_, w)| *w == "frames")
+                .and_then(|(n, _)| n.parse().ok())
+                .unwrap_or(f64::NAN);
+            if secs < best.0 {
+                *best = (secs, n);
+            }
         }
-        args.extend_from_slice(detect);
-        let t = Instant::now();
-        let out = run(&args);
-        let secs = t.elapsed().as_secs_f64();
-        // The frame count of this clip, from the decode's own report.
-        let n: f64 = out
-            .split_whitespace()
-            .zip(out.split_whitespace().skip(1))
-            .find(|(_, w)| *w == "frames")
-            .and_then(|(n, _)| n.parse().ok())
-            .unwrap_or(f64::NAN);
+    }
+    for ((what, _, _, detect, goal), (secs, n)) in rows.into_iter().zip(best) {
         let fps = n / secs;
         let against = if detect == int8 {
             format!(
@@ -269,7 +284,7 @@ fn main() {
         rates.push(fps);
         println!(
             "facereel decode + face stage {what}, 2 workers: {n} frames in {secs:.2} s = {fps:.0} frames/s \
-             (goal >= {goal}: {:.2}x{against}; includes loading the models)",
+             (goal >= {goal}: {:.2}x{against}; best of {ROUNDS}, alternating; includes loading the models)",
             fps / goal
         );
     }
