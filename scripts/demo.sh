@@ -13,7 +13,10 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo build --release --quiet
-BIN=$PWD/target/release/facereel
+# Where cargo put the build: target/, or CARGO_TARGET_DIR (taken from here if relative).
+TARGET=${CARGO_TARGET_DIR:-target}
+[[ $TARGET == /* ]] || TARGET=$PWD/$TARGET
+BIN=$TARGET/release/facereel
 DATA=$PWD/.cache/data/py-feat
 OUT=$PWD/.cache/sample
 rm -rf "$OUT" && mkdir -p "$OUT"

@@ -10,7 +10,10 @@
 # follows the whole head. Needs a release build and the reference venv (numpy).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=target/release/facereel
+# Where cargo put the build: target/, or CARGO_TARGET_DIR (taken from here if relative).
+TARGET=${CARGO_TARGET_DIR:-target}
+[[ $TARGET == /* ]] || TARGET=$PWD/$TARGET
+BIN=$TARGET/release/facereel
 PY=.cache/venv-ref/bin/python
 WORK=$(mktemp -d)
 trap 'rm -rf "$WORK"' EXIT

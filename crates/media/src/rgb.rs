@@ -161,8 +161,10 @@ impl RgbConverter {
     /// Convert only the part of `frame` around `want` (upright pixels), as fast as the
     /// region is small. The picture has the frame's size; the returned rectangle, which
     /// holds `want` (clipped to the picture), has the same pixels as [`convert`] gives
-    /// there, and the pixels outside it are unspecified. Pictures that are turned, or not
-    /// YUV 4:2:0, or a region near the whole picture, are converted whole.
+    /// there, and the pixels outside it are unspecified. The direct 4:2:0 conversion
+    /// returns `want` itself; the scaler converts a cut a little larger, or the whole
+    /// picture when the region is near it. Pictures that are turned, or not YUV 4:2:0, are
+    /// converted whole.
     ///
     /// [`convert`]: RgbConverter::convert
     pub fn convert_region(
@@ -592,23 +594,7 @@ mod scaler_tests {
 
     /// What the scaler gives through an RGB frame of its own, row by row.
     fn through_a_frame(f: &ff::frame::Video) -> Vec<u8> {
-        let (w, h) = (f.width(), f.height());
-        let mut ctx = ff::software::scaling::Context::get(
-            f.format(),
-            w,
-            h,
-            ff::format::Pixel::RGB24,
-            w,
-            h,
-            ff::software::scaling::Flags::BILINEAR | ff::software::scaling::Flags::ACCURATE_RND,
-        )
-        .unwrap();
-        let mut out = ff::frame::Video::new(ff::format::Pixel::RGB24, w, h);
-        ctx.run(f, &mut out).unwrap();
-        let row = w as usize * 3;
-        (0..h as usize)
-            .flat_map(|y| out.data(0)[y * out.stride(0)..y * out.stride(0) + row].to_vec())
-            .collect()
+        crate::scaler::scaler_rgb(f).unwrap()
     }
 
     #[test]

@@ -28,3 +28,19 @@ pub(crate) fn rgb_scaler(
     )
     .map_err(|e| anyhow!("cannot convert {fmt:?} pictures to RGB: {e}"))
 }
+
+/// `frame` converted by the scaler at its own size, through an RGB frame of its own: packed
+/// RGB24 rows, no padding. The reference the direct conversion is checked against.
+pub(crate) fn scaler_rgb(frame: &ff::frame::Video) -> Result<Vec<u8>> {
+    let (w, h) = (frame.width(), frame.height());
+    let mut ctx = rgb_scaler(frame.format(), (w, h), (w, h))?;
+    let mut out = ff::frame::Video::new(ff::format::Pixel::RGB24, w, h);
+    ctx.run(frame, &mut out)
+        .map_err(|e| anyhow!("RGB conversion failed: {e}"))?;
+    let row = w as usize * 3;
+    let (stride, plane) = (out.stride(0), out.data(0));
+    Ok((0..h as usize)
+        .flat_map(|y| &plane[y * stride..y * stride + row])
+        .copied()
+        .collect())
+}

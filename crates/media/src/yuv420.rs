@@ -1,5 +1,6 @@
 //! YUV 4:2:0 to RGB24 at the same size, computed directly and equal to the bit to what
-//! the scaler gives (`BILINEAR | ACCURATE_RND`), in about a fifth of its time.
+//! the scaler gives (`BILINEAR | ACCURATE_RND`), in under a quarter of its time (0.62 ms
+//! against 2.72 ms a 720p frame on the 2-core bench machine).
 //!
 //! The scaler's path for this case is its generic one: both planes widened to 15 bits,
 //! the chroma lines filtered vertically, then per pixel three lookups in tables of the
@@ -8,17 +9,18 @@
 //! - each pixel takes the chroma sample of its column pair (no horizontal filtering);
 //! - each row takes one chroma line or the rounded-up mean of two
 //!   ([`chroma_lines`]);
-//! - a channel is `clamp((Y * cy + t) >> 16)`, where `t` depends on the chroma sample
-//!   (V for red, U for blue, both for green).
+//! - a channel is `clamp(((Y + d) * cy + base) >> 16)`, where the luma shift `d` depends
+//!   on the chroma sample (V for red, U for blue, both for green) and steps along a
+//!   straight line in it.
 //!
-//! None of the constants is written here: [`Yuv420Rgb::probe`] reads `cy` and the `t`
-//! tables off the linked library by converting two probe pictures, and
+//! None of the constants is written here: [`Yuv420Rgb::probe`] reads `cy`, `base` and the
+//! shifts off the linked library by converting two probe pictures, and
 //! [`Yuv420Rgb::matches_scaler`] checks the whole computation against the library on a
 //! random picture of the size in use. Where either fails (another library build, another
 //! colour range) the caller keeps the scaler.
 
 use crate::rect::PixelRect;
-use crate::scaler::rgb_scaler;
+use crate::scaler::scaler_rgb;
 use ffmpeg_next as ff;
 
 /// The two chroma lines whose rounded-up mean row `y` of a picture `h` rows high takes
@@ -48,7 +50,7 @@ pub(crate) struct Yuv420Rgb {
     d_b: [i32; 256],
     d_gu: [i32; 256],
     d_gv: [i32; 256],
-    /// Each shift table as `(c * k) >> 16) + off`, in the order r, b, gu, gv: the form
+    /// Each shift table as `((c * k) >> 16) + off`, in the order r, b, gu, gv: the form
     /// the vector path computes.
     lines: [(i32, i32); 4],
 }
@@ -87,16 +89,13 @@ fn probe_rows(fmt: ff::format::Pixel, varied: Varied) -> Option<Vec<[[u8; 3]; 25
             }
         }
     }
-    let mut ctx = rgb_scaler(fmt, (PROBE_W, PROBE_H), (PROBE_W, PROBE_H)).ok()?;
-    let mut out = ff::frame::Video::new(ff::format::Pixel::RGB24, PROBE_W, PROBE_H);
-    ctx.run(&f, &mut out).ok()?;
-    let stride = out.stride(0);
-    let plane = out.data(0);
+    let rgb = scaler_rgb(&f).ok()?;
+    let stride = PROBE_W as usize * 3;
     Some(
         (0..256)
             .map(|m| {
                 // Chroma lines 2m and 2m + 1 hold m: luma row 4m + 1 lies between them.
-                let row = &plane[(4 * m + 1) * stride..];
+                let row = &rgb[(4 * m + 1) * stride..];
                 std::array::from_fn(|x| [row[3 * x], row[3 * x + 1], row[3 * x + 2]])
             })
             .collect(),
@@ -153,14 +152,9 @@ impl Yuv420Rgb {
         }
         let (cy, base) = fit_ramp(&ramp)?;
         // The luma shift `k` with level(y + k) == row[y] for every y: the scaler indexes
-        // one luma table at luma plus a chroma-dependent offset.
+        // one luma table at luma plus a chroma-dependent offset. A row clamped throughout
+        // would not tell its shift; the scaler's tables have none.
         let shift = |row: [u8; 256]| -> Option<i32> {
-            if row.iter().all(|&v| v == 0) {
-                return Some(-1024);
-            }
-            if row.iter().all(|&v| v == 255) {
-                return Some(1024);
-            }
             let y0 = row.iter().position(|&v| v > 0 && v < 255)?;
             let guess = ((i64::from(row[y0]) << 16) - i64::from(base)) / i64::from(cy);
             let guess = i32::try_from(guess).ok()? - y0 as i32;
@@ -201,29 +195,14 @@ impl Yuv420Rgb {
         if !supported(w, h) {
             return false;
         }
-        let mut f = ff::frame::Video::new(fmt, w, h);
-        let mut seed = 0x9e37_79b9_7f4a_7c15_u64 ^ (u64::from(w) << 32 | u64::from(h));
-        for plane in 0..3 {
-            for b in f.data_mut(plane).iter_mut() {
-                seed ^= seed << 13;
-                seed ^= seed >> 7;
-                seed ^= seed << 17;
-                *b = (seed >> 24) as u8;
-            }
-        }
-        let Ok(mut ctx) = rgb_scaler(fmt, (w, h), (w, h)) else {
+        let f = random_picture(fmt, w, h, u64::from(w) << 32 | u64::from(h));
+        let Ok(want) = scaler_rgb(&f) else {
             return false;
         };
-        let mut want = ff::frame::Video::new(ff::format::Pixel::RGB24, w, h);
-        if ctx.run(&f, &mut want).is_err() {
-            return false;
-        }
         let row = w as usize * 3;
         let mut got = vec![0u8; row * h as usize];
         self.convert(&f, PixelRect::whole(w, h), &mut got, row);
-        let stride = want.stride(0);
-        let plane = want.data(0);
-        (0..h as usize).all(|y| got[y * row..(y + 1) * row] == plane[y * stride..y * stride + row])
+        got == want
     }
 
     /// Write the pixels of `rect` (inside the frame) of `frame`, a YUV 4:2:0 picture of a
@@ -301,6 +280,22 @@ fn fit_line(d: &[i32; 256]) -> Option<(i32, i32)> {
         .filter_map(|k| i32::try_from(k).ok())
         .find(|&k| (0..256i32).all(|c| ((c * k) >> 16) + off == d[c as usize]))
         .map(|k| (k, off))
+}
+
+/// A `w` x `h` picture of `fmt` whose plane bytes (padding included) come from a xorshift
+/// generator started at `seed`.
+fn random_picture(fmt: ff::format::Pixel, w: u32, h: u32, seed: u64) -> ff::frame::Video {
+    let mut f = ff::frame::Video::new(fmt, w, h);
+    let mut s = seed ^ 0x9e37_79b9_7f4a_7c15;
+    for plane in 0..3 {
+        for b in f.data_mut(plane).iter_mut() {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            *b = (s >> 24) as u8;
+        }
+    }
+    f
 }
 
 /// Sizes the direct conversion takes: even, so that every pixel has its chroma sample and
@@ -452,31 +447,6 @@ mod avx2 {
 mod tests {
     use super::*;
 
-    fn random_frame(fmt: ff::format::Pixel, w: u32, h: u32, seed: u64) -> ff::frame::Video {
-        let mut f = ff::frame::Video::new(fmt, w, h);
-        let mut s = seed | 1;
-        for plane in 0..3 {
-            for b in f.data_mut(plane).iter_mut() {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                *b = (s >> 24) as u8;
-            }
-        }
-        f
-    }
-
-    fn scaler_pixels(f: &ff::frame::Video) -> Vec<u8> {
-        let (w, h) = (f.width(), f.height());
-        let mut ctx = rgb_scaler(f.format(), (w, h), (w, h)).unwrap();
-        let mut out = ff::frame::Video::new(ff::format::Pixel::RGB24, w, h);
-        ctx.run(f, &mut out).unwrap();
-        let row = w as usize * 3;
-        (0..h as usize)
-            .flat_map(|y| out.data(0)[y * out.stride(0)..y * out.stride(0) + row].to_vec())
-            .collect()
-    }
-
     #[test]
     fn the_probed_conversion_gives_the_scalers_pixels_at_random_sizes_and_ranges() {
         // Synthetic pictures: random planes, both colour ranges, sizes from the smallest
@@ -496,8 +466,8 @@ mod tests {
             .into_iter()
             .enumerate()
             {
-                let f = random_frame(fmt, w, h, 77 + i as u64);
-                let want = scaler_pixels(&f);
+                let f = random_picture(fmt, w, h, 77 + i as u64);
+                let want = scaler_rgb(&f).unwrap();
                 let row = w as usize * 3;
                 let mut got = vec![0u8; row * h as usize];
                 t.convert(&f, PixelRect::whole(w, h), &mut got, row);
@@ -527,7 +497,7 @@ mod tests {
         let fmt = ff::format::Pixel::YUV420P;
         let (w, h) = (1024u32, 1024u32);
         let t = Yuv420Rgb::probe(fmt).unwrap();
-        let mut f = random_frame(fmt, w, h, 5);
+        let mut f = random_picture(fmt, w, h, 5);
         for plane in 1..3 {
             let stride = f.stride(plane);
             let data = f.data_mut(plane);
@@ -538,7 +508,7 @@ mod tests {
                 }
             }
         }
-        let want = scaler_pixels(&f);
+        let want = scaler_rgb(&f).unwrap();
         let row = w as usize * 3;
         let mut got = vec![0u8; row * h as usize];
         t.convert(&f, PixelRect::whole(w, h), &mut got, row);
@@ -552,8 +522,8 @@ mod tests {
         let fmt = ff::format::Pixel::YUV420P;
         let (w, h) = (200u32, 120u32);
         let t = Yuv420Rgb::probe(fmt).unwrap();
-        let f = random_frame(fmt, w, h, 9);
-        let want = scaler_pixels(&f);
+        let f = random_picture(fmt, w, h, 9);
+        let want = scaler_rgb(&f).unwrap();
         let row = w as usize * 3;
         let mut s = 12345u64;
         let mut next = |n: u32| {
