@@ -14,7 +14,7 @@ use crate::face::record::FaceRecord;
 use crate::face::Analyzer;
 use crate::l2w::solver::{catalog_neutral, ExpressionSolver, Neutral, Solver};
 use crate::models::l2w::Landmarks2Weights;
-use crate::retarget::classifiers::{Classifiers, FrameCrops, ModelOutputs, BATCH};
+use crate::retarget::classifiers::{Classifiers, ModelOutputs, BATCH};
 use crate::retarget::eyes::{EyeSummary, EyesFrame};
 use crate::retarget::runtime::{FrameWeights, RetargetConfig, Retargeter};
 use crate::retarget::{BlendshapeSet, ReasonableArray};
@@ -465,6 +465,8 @@ pub fn each_frame(
             }
             let (eyes, face) = models.wants();
             let template = models.template().clone();
+            // A frame that repeats the picture before it takes that frame's outputs.
+            let mut last = ModelOutputs::default();
             // The models run on a thread of their own, a batch at a time,
             // while this one decodes and the workers run the face stage.
             models.overlapped(
@@ -475,17 +477,19 @@ pub fn each_frame(
                         &mut analyzers,
                         Some((&template, eyes, face)),
                         &mut |i, f, cut| {
-                            let cut = if f.is_some() {
-                                cut
-                            } else {
-                                FrameCrops::default()
-                            };
-                            send((i, f), cut)
+                            let repeat = cut.is_none();
+                            let cut = cut.filter(|_| f.is_some()).unwrap_or_default();
+                            send((i, f, repeat), cut)
                         },
                     )
                     .map(|_| ())
                 },
-                &mut |(i, f): (u32, Option<FaceRecord>), m| emit(i, f.as_ref(), m),
+                &mut |(i, f, repeat): (u32, Option<FaceRecord>, bool), m| {
+                    if !repeat {
+                        last = m;
+                    }
+                    emit(i, f.as_ref(), last)
+                },
             )?;
         }
     }

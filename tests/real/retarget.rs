@@ -199,6 +199,61 @@ fn real_footage_video_file_retargets_without_a_catalog() {
 }
 
 #[test]
+fn real_footage_a_video_retargets_as_its_catalogued_clip_repeated_pictures_included() {
+    // Real footage at 23.976 fps: on the 30 fps grid one frame in five repeats the picture
+    // before it. The catalog's decode gives a repeat the record of that picture and
+    // `retarget VIDEO` does the same, so with tracking too (where analysing a picture
+    // again would follow the face from itself) the two give the same rows.
+    let env = Env::new();
+    let cut = env.path("cut.mp4");
+    let w = real("WolfgangLanger_Pexels.mp4");
+    ffmpeg(&[
+        "-i",
+        w.to_str().unwrap(),
+        "-t",
+        "1.5",
+        "-an",
+        "-c:v",
+        "libx264",
+        cut.to_str().unwrap(),
+    ]);
+    let cut = cut.to_str().unwrap();
+    env.ok(&[
+        "import",
+        cut,
+        "--actor",
+        "ana",
+        "--session",
+        "day1",
+        "--label",
+        "open",
+    ]);
+    let report = env.ok(&["decode", "--detect", "track", "--workers", "2"]);
+    let all = |args: &[&str]| -> Vec<Value> {
+        let mut rows = rows_of(&env.ok(args));
+        for r in &mut rows {
+            r.as_object_mut().unwrap().remove("source");
+        }
+        rows
+    };
+    let catalogued = all(&["retarget", "1", "--workers", "2"]);
+    let video = all(&["retarget", cut, "--detect", "track", "--workers", "2"]);
+    assert_eq!(catalogued.len(), 45, "{report}");
+    // Frames that show the picture before them: the same source timestamp.
+    let frames: Vec<Value> = serde_json::from_str(&env.ok(&["frames", "1", "--json"])).unwrap();
+    let pts: Vec<i64> = frames
+        .iter()
+        .map(|f| f["src_pts"].as_i64().unwrap())
+        .collect();
+    let repeats = pts.windows(2).filter(|p| p[0] == p[1]).count();
+    assert!(repeats >= 8, "only {repeats} repeated pictures in {pts:?}");
+    for (i, (c, v)) in catalogued.iter().zip(&video).enumerate() {
+        assert_eq!(c, v, "frame {i}");
+    }
+    assert_eq!(video.len(), catalogued.len());
+}
+
+#[test]
 fn real_footage_face_lost_mid_way_marks_rows_and_restarts_smoothing() {
     let env = Env::new();
     let v = real("single_face.mp4");

@@ -17,15 +17,26 @@ use facereel_media::{Fps30Decoder, RgbConverter, Window};
 /// (converted pictures are large, so the queue is kept short).
 const QUEUE: usize = 10;
 
+/// A frame as the workers leave it, waiting for its turn.
+enum Slot {
+    /// A picture of its own: its face, if any, and the classifiers' crops.
+    Analysed(Option<FaceRecord>, FrameCrops),
+    /// The same source picture as the frame before it (a source below 30 fps).
+    Repeat,
+}
+
 /// Run the face stage on every 30 fps frame of `path`; `on_face` gets them
 /// in order. Returns the number of frames.
 /// `crops` (the template, eyes?, face?) has the workers also cut the
-/// classifiers' crops of each frame with a face.
+/// classifiers' crops of each frame with a face. A frame that shows the same
+/// source picture as the one before it is not analysed again, as in the
+/// catalog's decode: it gets that frame's face, and no crops (`None`), for its
+/// outputs are that frame's too.
 pub fn faces_in_order(
     path: &Path,
     analyzers: &mut [Box<dyn Analyzer>],
     crops: Option<(&Template, bool, bool)>,
-    on_face: &mut dyn FnMut(u32, Option<FaceRecord>, FrameCrops) -> Result<()>,
+    on_face: &mut dyn FnMut(u32, Option<FaceRecord>, Option<FrameCrops>) -> Result<()>,
 ) -> Result<u32> {
     let name = path.display().to_string();
     let mut dec = Fps30Decoder::open(path, Window::whole()).with_context(|| name.clone())?;
@@ -42,7 +53,9 @@ pub fn faces_in_order(
     let (spare_tx, spare_rx) = std::sync::mpsc::channel::<Vec<u8>>();
     let mut n = 0u32;
     let mut next = 0u32;
-    let mut waiting: BTreeMap<u32, (Option<FaceRecord>, FrameCrops)> = BTreeMap::new();
+    let mut waiting: BTreeMap<u32, Slot> = BTreeMap::new();
+    // The face of the last frame handed on, for the frames that repeat its picture.
+    let mut last: Option<FaceRecord> = None;
     std::thread::scope(|s| -> Result<()> {
         let mut job_txs = Vec::with_capacity(analyzers.len());
         for a in analyzers.iter_mut() {
@@ -70,19 +83,31 @@ pub fn faces_in_order(
             });
         }
         drop(res_tx);
-        let mut take = |got: Done| -> Result<()> {
-            let (idx, face, cut) = got;
-            let face = face.with_context(|| format!("face stage on frame {idx}"))?;
-            waiting.insert(idx, (face, cut));
-            while let Some((face, cut)) = waiting.remove(&next) {
-                on_face(next, face, cut)?;
+        let mut take = |idx: u32, slot: Result<Slot>| -> Result<()> {
+            let slot = slot.with_context(|| format!("face stage on frame {idx}"))?;
+            waiting.insert(idx, slot);
+            while let Some(slot) = waiting.remove(&next) {
+                match slot {
+                    Slot::Analysed(face, cut) => {
+                        last.clone_from(&face);
+                        on_face(next, face, Some(cut))?;
+                    }
+                    Slot::Repeat => on_face(next, last.clone(), None)?,
+                }
                 next += 1;
             }
             Ok(())
         };
+        let analysed = |(idx, face, cut): Done| (idx, face.map(|f| Slot::Analysed(f, cut)));
         let result = (|| -> Result<()> {
             let mut rgb = RgbConverter::new();
+            let mut last_picture = None;
             while let Some(f) = dec.next_frame().with_context(|| name.clone())? {
+                n += 1;
+                if last_picture.replace(f.src_index) == Some(f.src_index) {
+                    take(f.slot.0, Ok(Slot::Repeat))?;
+                    continue;
+                }
                 while let Ok(buf) = spare_rx.try_recv() {
                     rgb.recycle(buf);
                 }
@@ -91,9 +116,9 @@ pub fn faces_in_order(
                 job_txs[w]
                     .send((f.slot.0, img, follows))
                     .map_err(|_| anyhow!("the face stage stopped"))?;
-                n += 1;
                 while let Ok(got) = res_rx.try_recv() {
-                    take(got)?;
+                    let (idx, slot) = analysed(got);
+                    take(idx, slot)?;
                 }
             }
             Ok(())
@@ -103,7 +128,8 @@ pub fn faces_in_order(
         let mut rest = Ok(());
         for got in res_rx.iter() {
             if rest.is_ok() {
-                rest = take(got);
+                let (idx, slot) = analysed(got);
+                rest = take(idx, slot);
             }
         }
         result.and(rest)
