@@ -17,7 +17,9 @@ use facereel_media::{Fps30Decoder, RgbConverter, Window};
 /// (converted pictures are large, so the queue is kept short).
 const QUEUE: usize = 10;
 
-/// A frame as the workers leave it, waiting for its turn.
+/// A frame as the workers leave it, waiting for its turn. The few waiting at a time are
+/// held in place in a map, so the size of the empty variant costs nothing worth a box.
+#[allow(clippy::large_enum_variant)]
 enum Slot {
     /// A picture of its own: its face, if any, and the classifiers' crops.
     Analysed(Option<FaceRecord>, FrameCrops),
