@@ -9,9 +9,11 @@
 //! few epochs on the sample catalog (speed does not depend on how well they
 //! are trained), when the crate is built with the `train` feature, with the
 //! classifiers' crops 16 frames per call (the default) and one frame per
-//! call (`--batch 1`); then with the int8 copies `train` made of them. The clip is real footage (py-feat's
-//! WolfgangLanger_Pexels.mp4) scaled to 1280x720 with the source's
-//! keyframes, made once into .cache/bench (the TUI benchmark makes the same).
+//! call (`--batch 1`); then with the int8 copies `train` made of them, on the
+//! clip and on a copy resampled to 30 fps (no repeated pictures). The clip is
+//! real footage (py-feat's WolfgangLanger_Pexels.mp4, 23.976 fps) scaled to
+//! 1280x720 with the source's keyframes, made once into .cache/bench (the TUI
+//! benchmark makes the same; the face benchmark the 30 fps copy).
 
 use std::path::Path;
 use std::process::Command;
@@ -51,15 +53,38 @@ fn main() {
             .success();
         assert!(ok, "ffmpeg could not make the 720p clip");
     }
+    // The same footage resampled to 30 fps before encoding (as the face bench makes it):
+    // every frame a picture of its own, where on the 24 fps clip one in five repeats the
+    // picture before it and takes its record and outputs.
+    let clip30 = bench.join("wolfgang_720p30.mp4");
+    if !clip30.exists() {
+        let ok = Command::new("ffmpeg")
+            .args(["-v", "error", "-y", "-nostdin", "-i"])
+            .arg(&src)
+            .args([
+                "-vf",
+                "fps=30,scale=1280:720",
+                "-c:v",
+                "libx264",
+                "-preset",
+                "veryfast",
+                "-an",
+            ])
+            .arg(&clip30)
+            .status()
+            .expect("ffmpeg CLI (scripts/setup.sh installs it)")
+            .success();
+        assert!(ok, "ffmpeg could not make the 30 fps clip");
+    }
     let out = bench.join("retarget.jsonl");
-    let retarget = |extra: &[&str], runs: usize| -> (f64, usize) {
+    let retarget_on = |video: &Path, extra: &[&str], runs: usize| -> (f64, usize) {
         let mut best = f64::INFINITY;
         let mut frames = 0;
         for _ in 0..runs {
             let t = Instant::now();
             let o = Command::new(BIN)
                 .arg("retarget")
-                .arg(&clip)
+                .arg(video)
                 .arg("--out")
                 .arg(&out)
                 .args(extra)
@@ -71,6 +96,7 @@ fn main() {
         }
         (best, frames)
     };
+    let retarget = |extra: &[&str], runs: usize| retarget_on(&clip, extra, runs);
     let (best, frames) = retarget(&[], 3);
     let mut ff = f64::INFINITY;
     for _ in 0..3 {
@@ -164,6 +190,17 @@ fn main() {
         "retarget with both classifiers, int8 / real time: {:.2}; / the 90 frames/s goal: {:.2}",
         fps8 / 30.0,
         fps8 / 90.0
+    );
+    let (best30, frames30) = retarget_on(&clip30, &quantised, 2);
+    let fps30 = frames30 as f64 / best30;
+    println!(
+        "{:<44} {:>8.1} frames/s",
+        "    the same, 30 fps source (nothing repeats)", fps30
+    );
+    println!(
+        "30 fps source, int8 / the 90 frames/s goal: {:.2}; / the 24 fps source: {:.2}",
+        fps30 / 90.0,
+        fps30 / fps8
     );
 
     // The same video as a catalogued clip: its face records are stored, so
