@@ -144,6 +144,19 @@ impl RgbConverter {
         self.direct.as_ref().and_then(|(_, _, _, t)| t.as_ref())
     }
 
+    /// A buffer of `frame`'s size (a spare one where there is one) with the pixels of
+    /// `rect` converted directly; the caller has checked that `direct_for(frame)` holds
+    /// the conversion.
+    fn direct_into(&mut self, frame: &ff::frame::Video, rect: PixelRect) -> Vec<u8> {
+        let row = frame.width() as usize * 3;
+        let mut data = self.spare.pop().unwrap_or_default();
+        data.resize(row * frame.height() as usize, 0);
+        if let Some((_, _, _, Some(direct))) = &self.direct {
+            direct.convert(frame, rect, &mut data, row);
+        }
+        data
+    }
+
     /// Give back the buffer of a picture no longer needed (`RgbImage::into_raw`), for a
     /// later conversion to fill. At 720p a fresh buffer per frame costs more than the
     /// copy into it: the kernel maps and zeroes 2.7 MB of new pages every time.
@@ -186,13 +199,10 @@ impl RgbConverter {
         if !rotation.is_multiple_of(360) || !yuv420 || w % 2 != 0 || h % 2 != 0 {
             return whole(self);
         }
-        let mut data = self.spare.pop().unwrap_or_default();
-        if let Some(direct) = self.direct_for(frame) {
+        if self.direct_for(frame).is_some() {
             // The direct conversion computes any pixel as the whole picture's: no margin.
             let valid = want.clipped(w, h);
-            let row = w as usize * 3;
-            data.resize(row * h as usize, 0);
-            direct.convert(frame, valid, &mut data, row);
+            let data = self.direct_into(frame, valid);
             let f = RgbFrame {
                 width: w,
                 height: h,
@@ -200,7 +210,6 @@ impl RgbConverter {
             };
             return Ok((f, valid));
         }
-        self.spare.push(data);
         // The cut: the region with its margin, to even coordinates (a chroma sample covers
         // two pixels each way, so the chroma planes are cut at the same place), its size
         // rounded up to the step.
@@ -342,20 +351,14 @@ impl RgbConverter {
         oh: u32,
     ) -> Result<RgbFrame> {
         let (fmt, w, h) = (frame.format(), frame.width(), frame.height());
-        if (ow, oh) == (w, h) {
-            let mut data = self.spare.pop().unwrap_or_default();
-            if let Some(direct) = self.direct_for(frame) {
-                let row = w as usize * 3;
-                data.resize(row * h as usize, 0);
-                direct.convert(frame, PixelRect::whole(w, h), &mut data, row);
-                return Ok(RgbFrame {
-                    width: w,
-                    height: h,
-                    data,
-                }
-                .rotated(rotation));
+        if (ow, oh) == (w, h) && self.direct_for(frame).is_some() {
+            let data = self.direct_into(frame, PixelRect::whole(w, h));
+            return Ok(RgbFrame {
+                width: w,
+                height: h,
+                data,
             }
-            self.spare.push(data);
+            .rotated(rotation));
         }
         let stale = !matches!(&self.scaler, Some((f, sw, sh, _))
             if *f == fmt && *sw == w && *sh == h)
