@@ -29,53 +29,38 @@ fn main() {
     std::fs::create_dir_all(&bench).unwrap();
     let src = root.join(".cache/data/py-feat/WolfgangLanger_Pexels.mp4");
     assert!(src.exists(), "run scripts/setup.sh first (real footage)");
-    let clip = bench.join("wolfgang_720p_gop.mp4");
-    if !clip.exists() {
-        let ok = Command::new("ffmpeg")
-            .args(["-v", "error", "-y", "-nostdin", "-i"])
-            .arg(&src)
-            .args([
-                "-vf",
-                "scale=1280:720",
-                "-force_key_frames",
-                "source",
-                "-c:v",
-                "libx264",
-                "-preset",
-                "veryfast",
-                "-pix_fmt",
-                "yuv420p",
-                "-an",
-            ])
-            .arg(&clip)
-            .status()
-            .expect("ffmpeg CLI (scripts/setup.sh installs it)")
-            .success();
-        assert!(ok, "ffmpeg could not make the 720p clip");
-    }
+    // Made once from the real footage by the ffmpeg CLI with `args` (filters and encoder).
+    let make = |name: &str, args: &[&str]| {
+        let made = bench.join(name);
+        if !made.exists() {
+            let ok = Command::new("ffmpeg")
+                .args(["-v", "error", "-y", "-nostdin", "-i"])
+                .arg(&src)
+                .args(args)
+                .args(["-c:v", "libx264", "-preset", "veryfast", "-an"])
+                .arg(&made)
+                .status()
+                .expect("ffmpeg CLI (scripts/setup.sh installs it)")
+                .success();
+            assert!(ok, "ffmpeg could not make {name}");
+        }
+        made
+    };
+    let clip = make(
+        "wolfgang_720p_gop.mp4",
+        &[
+            "-vf",
+            "scale=1280:720",
+            "-force_key_frames",
+            "source",
+            "-pix_fmt",
+            "yuv420p",
+        ],
+    );
     // The same footage resampled to 30 fps before encoding (as the face bench makes it):
     // every frame a picture of its own, where on the 24 fps clip one in five repeats the
     // picture before it and takes its record and outputs.
-    let clip30 = bench.join("wolfgang_720p30.mp4");
-    if !clip30.exists() {
-        let ok = Command::new("ffmpeg")
-            .args(["-v", "error", "-y", "-nostdin", "-i"])
-            .arg(&src)
-            .args([
-                "-vf",
-                "fps=30,scale=1280:720",
-                "-c:v",
-                "libx264",
-                "-preset",
-                "veryfast",
-                "-an",
-            ])
-            .arg(&clip30)
-            .status()
-            .expect("ffmpeg CLI (scripts/setup.sh installs it)")
-            .success();
-        assert!(ok, "ffmpeg could not make the 30 fps clip");
-    }
+    let clip30 = make("wolfgang_720p30.mp4", &["-vf", "fps=30,scale=1280:720"]);
     let out = bench.join("retarget.jsonl");
     let retarget_on = |video: &Path, extra: &[&str], runs: usize| -> (f64, usize) {
         let mut best = f64::INFINITY;

@@ -218,16 +218,7 @@ fn real_footage_a_video_retargets_as_its_catalogued_clip_repeated_pictures_inclu
         cut.to_str().unwrap(),
     ]);
     let cut = cut.to_str().unwrap();
-    env.ok(&[
-        "import",
-        cut,
-        "--actor",
-        "ana",
-        "--session",
-        "day1",
-        "--label",
-        "open",
-    ]);
+    env.import_take(cut, "ana", "open");
     let report = env.ok(&["decode", "--detect", "track", "--workers", "2"]);
     let all = |args: &[&str]| -> Vec<Value> {
         let mut rows = rows_of(&env.ok(args));
