@@ -169,18 +169,38 @@ fn sample_rgb(img: &RgbImage, p: Point) -> [f32; 3] {
 /// The aligned 128x128 RGB face crop.
 pub fn face_crop(img: &RgbImage, t: &Similarity) -> RgbImage {
     let mut out = RgbImage::new(FACE_SIZE, FACE_SIZE);
+    // Eight pixels at a time on a CPU with AVX2, to the same bytes: the crop is read for
+    // every frame of `retarget` and `export`, and one sample at a time it takes as long
+    // as the landmarks.
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && img.as_raw().len() < i32::MAX as usize {
+        for y in 0..FACE_SIZE {
+            for x in (0..FACE_SIZE).step_by(8) {
+                // SAFETY: AVX2 is present and the picture's byte offsets fit in an i32
+                // (both checked above); the kernel reads only inside the picture.
+                let done = unsafe { avx2::eight_face_pixels(img, t, x, y, &mut out) };
+                if !done {
+                    for x in x..x + 8 {
+                        out.put_pixel(x, y, face_pixel(img, t, x, y));
+                    }
+                }
+            }
+        }
+        return out;
+    }
     for y in 0..FACE_SIZE {
         for x in 0..FACE_SIZE {
-            let p = t.invert(TemplatePoint([x as f32, y as f32]));
-            let v = sample_rgb(img, p);
-            out.put_pixel(
-                x,
-                y,
-                Rgb([v[0].round() as u8, v[1].round() as u8, v[2].round() as u8]),
-            );
+            out.put_pixel(x, y, face_pixel(img, t, x, y));
         }
     }
     out
+}
+
+/// Pixel (`x`, `y`) of the face crop.
+fn face_pixel(img: &RgbImage, t: &Similarity, x: u32, y: u32) -> Rgb<u8> {
+    let p = t.invert(TemplatePoint([x as f32, y as f32]));
+    let v = sample_rgb(img, p);
+    Rgb([v[0].round() as u8, v[1].round() as u8, v[2].round() as u8])
 }
 
 /// The aligned 16x40 grey crop of one eye. The window is fixed in the
@@ -221,6 +241,140 @@ pub fn openness(landmarks: &[Point], right: bool) -> f32 {
         return 0.0;
     }
     (d(1, 5) + d(2, 4)) / (2.0 * width)
+}
+
+/// The face crop eight pixels at a time, one per AVX2 lane. Each lane does
+/// [`face_pixel`]'s operations in its order (no fused multiply-adds), so the bytes are
+/// the same.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::Similarity;
+    use image::RgbImage;
+    use std::arch::x86_64::*;
+
+    /// Writes crop pixels `x..x + 8` of row `y` into `out` and returns true, or writes
+    /// nothing and returns false when any of their samples has a neighbour outside the
+    /// picture (or not a number), where the scalar code's black border applies.
+    ///
+    /// # Safety
+    /// AVX2 must be present, and every byte offset into `img` must fit in an i32.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn eight_face_pixels(
+        img: &RgbImage,
+        t: &Similarity,
+        x: u32,
+        y: u32,
+        out: &mut RgbImage,
+    ) -> bool {
+        let (w, h) = (img.width() as i32, img.height() as i32);
+        let raw = img.as_raw();
+        // `Similarity::invert`, in f64, four lanes at a time.
+        let d = _mm256_set1_pd(t.a * t.a + t.b * t.b);
+        let (a, b, nb) = (
+            _mm256_set1_pd(t.a),
+            _mm256_set1_pd(t.b),
+            _mm256_set1_pd(-t.b),
+        );
+        let ty = _mm256_set1_pd((y as f32) as f64 - t.ty);
+        let half = |from: u32| {
+            let xs = _mm256_setr_pd(
+                from as f64,
+                (from + 1) as f64,
+                (from + 2) as f64,
+                (from + 3) as f64,
+            );
+            let tx = _mm256_sub_pd(xs, _mm256_set1_pd(t.tx));
+            let px = _mm256_div_pd(_mm256_add_pd(_mm256_mul_pd(a, tx), _mm256_mul_pd(b, ty)), d);
+            let py = _mm256_div_pd(
+                _mm256_add_pd(_mm256_mul_pd(nb, tx), _mm256_mul_pd(a, ty)),
+                d,
+            );
+            (_mm256_cvtpd_ps(px), _mm256_cvtpd_ps(py))
+        };
+        let (px0, py0) = half(x);
+        let (px1, py1) = half(x + 4);
+        let px = _mm256_set_m128(px1, px0);
+        let py = _mm256_set_m128(py1, py0);
+        // `sample_rgb`: its f64 floor and fraction are exact, as they are in f32.
+        let x0f = _mm256_floor_ps(px);
+        let y0f = _mm256_floor_ps(py);
+        let x0 = _mm256_cvttps_epi32(x0f);
+        let y0 = _mm256_cvttps_epi32(y0f);
+        let three = _mm256_set1_epi32(3);
+        let tl = _mm256_mullo_epi32(
+            _mm256_add_epi32(_mm256_mullo_epi32(y0, _mm256_set1_epi32(w)), x0),
+            three,
+        );
+        let tr = _mm256_add_epi32(tl, three);
+        let bl = _mm256_add_epi32(tl, _mm256_set1_epi32(3 * w));
+        let br = _mm256_add_epi32(bl, three);
+        // All four neighbours inside, and four bytes readable at the last one. A sample
+        // that is not a number converts to i32::MIN and fails the first test.
+        let minus1 = _mm256_set1_epi32(-1);
+        let inside = _mm256_and_si256(
+            _mm256_and_si256(
+                _mm256_cmpgt_epi32(x0, minus1),
+                _mm256_cmpgt_epi32(_mm256_set1_epi32(w - 1), x0),
+            ),
+            _mm256_and_si256(
+                _mm256_and_si256(
+                    _mm256_cmpgt_epi32(y0, minus1),
+                    _mm256_cmpgt_epi32(_mm256_set1_epi32(h - 1), y0),
+                ),
+                _mm256_cmpgt_epi32(_mm256_set1_epi32(raw.len() as i32 - 3), br),
+            ),
+        );
+        if _mm256_movemask_epi8(inside) != -1 {
+            return false;
+        }
+        let one = _mm256_set1_ps(1.0);
+        let fx = _mm256_sub_ps(px, x0f);
+        let fy = _mm256_sub_ps(py, y0f);
+        let (gx, gy) = (_mm256_sub_ps(one, fx), _mm256_sub_ps(one, fy));
+        let wgt = [
+            _mm256_mul_ps(gx, gy),
+            _mm256_mul_ps(fx, gy),
+            _mm256_mul_ps(gx, fy),
+            _mm256_mul_ps(fx, fy),
+        ];
+        let base = raw.as_ptr() as *const i32;
+        let g = [
+            _mm256_i32gather_epi32::<1>(base, tl),
+            _mm256_i32gather_epi32::<1>(base, tr),
+            _mm256_i32gather_epi32::<1>(base, bl),
+            _mm256_i32gather_epi32::<1>(base, br),
+        ];
+        let byte = _mm256_set1_epi32(0xFF);
+        let half_ = _mm256_set1_ps(0.5);
+        let mut rgb = [[0i32; 8]; 3];
+        for (ch, dst) in rgb.iter_mut().enumerate() {
+            let shift = _mm_cvtsi32_si128(8 * ch as i32);
+            let v =
+                |x: __m256i| _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srl_epi32(x, shift), byte));
+            // The scalar sum starts at zero and skips a zero weight; adding a
+            // weight of zero times a pixel adds +0, which changes nothing here.
+            let mut acc = _mm256_mul_ps(wgt[0], v(g[0]));
+            for (&wk, &gk) in wgt.iter().zip(&g).skip(1) {
+                acc = _mm256_add_ps(acc, _mm256_mul_ps(wk, v(gk)));
+            }
+            // `f32::round` (halves away from zero) of a sum that is never negative.
+            let fl = _mm256_floor_ps(acc);
+            let up = _mm256_and_ps(
+                _mm256_cmp_ps::<_CMP_GE_OQ>(_mm256_sub_ps(acc, fl), half_),
+                one,
+            );
+            let r = _mm256_min_ps(_mm256_add_ps(fl, up), _mm256_set1_ps(255.0));
+            _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, _mm256_cvttps_epi32(r));
+        }
+        for l in 0..8 {
+            out.put_pixel(
+                x + l as u32,
+                y,
+                image::Rgb([rgb[0][l] as u8, rgb[1][l] as u8, rgb[2][l] as u8]),
+            );
+        }
+        true
+    }
 }
 
 #[cfg(test)]
@@ -302,6 +456,97 @@ mod tests {
         assert_eq!((le.width(), le.height()), (EYE_W, EYE_H));
         assert!(le.get_pixel(0, 8)[0] + 10 < le.get_pixel(39, 8)[0]);
         assert!(re.get_pixel(0, 8)[0] > re.get_pixel(39, 8)[0] + 10);
+    }
+
+    /// The face crop one sample at a time, as [`face_pixel`] defines it.
+    fn face_crop_by_definition(img: &RgbImage, t: &Similarity) -> RgbImage {
+        RgbImage::from_fn(FACE_SIZE, FACE_SIZE, |x, y| face_pixel(img, t, x, y))
+    }
+
+    #[test]
+    fn face_crop_equals_its_definition_for_random_transforms() {
+        // Crops inside the picture take the eight-pixel path, crops across its edge fall
+        // back to one sample at a time for the pixels whose neighbours leave it; both
+        // must give the definition's bytes. Pictures of several sizes, down to one pixel;
+        // transforms at any turn, tiny and huge scales, and degenerate ones whose
+        // samples are not numbers. A small linear congruential generator keeps
+        // the cases the same from run to run.
+        let mut seed = 0x9e37_79b9_u64;
+        let mut next = |lo: f64, hi: f64| {
+            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+            lo + (hi - lo) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
+        };
+        let mut inside = 0;
+        for k in 0..200 {
+            let (w, h) = match k % 5 {
+                0 => (1, 1),
+                1 => (3, 200),
+                _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
+            };
+            let img = RgbImage::from_fn(w, h, |x, y| {
+                image::Rgb([
+                    ((x * 7 + y * 3 + k) % 256) as u8,
+                    ((x * y + k) % 253) as u8,
+                    ((x + y * 5) % 256) as u8,
+                ])
+            });
+            // Mostly a crop of 4 pixels to a third more than the picture, anywhere on it.
+            let side = next(4.0, 1.3 * w.min(h) as f64);
+            let scale = match k % 7 {
+                0 => 0.0,
+                1 => f64::NAN,
+                2 => next(1e-4, 1e-2),
+                3 => next(50.0, 1e4),
+                _ => 128.0 / side,
+            };
+            let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
+            let (a, b) = (scale * turn.cos(), scale * turn.sin());
+            let (cx, cy) = (next(0.0, w as f64), next(0.0, h as f64));
+            // The crop's centre (64, 64) on (cx, cy).
+            let t = Similarity {
+                a,
+                b,
+                tx: 64.0 - (a * cx - b * cy),
+                ty: 64.0 - (b * cx + a * cy),
+            };
+            let got = face_crop(&img, &t);
+            let want = face_crop_by_definition(&img, &t);
+            assert!(got == want, "picture {w}x{h}, {t:?}");
+            // How many crops lay wholly inside: the fast path must have been taken.
+            let corners = [[0.0, 0.0], [127.0, 0.0], [0.0, 127.0], [127.0, 127.0]];
+            inside += usize::from(corners.iter().all(|&[x, y]| {
+                let p = t.invert(TemplatePoint([x, y]));
+                p[0] >= 0.0 && p[1] >= 0.0 && p[0] < w as f32 - 1.0 && p[1] < h as f32 - 1.0
+            }));
+        }
+        assert!(
+            inside >= 10,
+            "only {inside} of 200 crops inside their picture"
+        );
+    }
+
+    #[test]
+    fn face_crop_of_a_real_sized_face_keeps_its_rounding() {
+        // Half-way values: a picture of alternating 0 and 1 columns sampled half-way
+        // between them gives 0.5 everywhere, which rounds up (away from zero), and
+        // 254/255 columns give 254.5, up to 255.
+        let img = RgbImage::from_fn(400, 300, |x, _| {
+            let v = if x % 2 == 0 { 0 } else { 1 };
+            image::Rgb([v, 254 + v, 0])
+        });
+        let t = Similarity {
+            a: 1.0,
+            b: 0.0,
+            tx: -100.5,
+            ty: -50.0,
+        };
+        let c = face_crop(&img, &t);
+        assert!(c == face_crop_by_definition(&img, &t));
+        assert!(
+            c.pixels().all(|p| p.0 == [1, 255, 0]),
+            "{:?}",
+            c.get_pixel(0, 0)
+        );
     }
 
     #[test]
