@@ -366,12 +366,9 @@ mod avx2 {
             let r = _mm256_min_ps(_mm256_add_ps(fl, up), _mm256_set1_ps(255.0));
             _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, _mm256_cvttps_epi32(r));
         }
-        for l in 0..8 {
-            out.put_pixel(
-                x + l as u32,
-                y,
-                image::Rgb([rgb[0][l] as u8, rgb[1][l] as u8, rgb[2][l] as u8]),
-            );
+        let [r, g, b] = &rgb;
+        for (l, ((&r, &g), &b)) in r.iter().zip(g).zip(b).enumerate() {
+            out.put_pixel(x + l as u32, y, image::Rgb([r as u8, g as u8, b as u8]));
         }
         true
     }
