@@ -222,9 +222,22 @@ pub fn retarget_cmd(db: &Path, targets: &[String], mut opts: Options) -> Result<
         {
             Ok(0)
         }
-        Err(e) => Err(e),
+        Err(e) => {
+            // The rows of a run that stopped are not kept: the next run writes them all.
+            if let Some(part) = opts.out.as_deref().map(part_path) {
+                let _ = std::fs::remove_file(part);
+            }
+            Err(e)
+        }
         Ok(()) => Ok(0),
     }
+}
+
+/// Where the weights are written before they are renamed to `out`.
+fn part_path(out: &Path) -> PathBuf {
+    let mut name = out.file_name().unwrap_or_default().to_os_string();
+    name.push(".part");
+    out.with_file_name(name)
 }
 
 fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
@@ -238,18 +251,12 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     };
     let mut rt = Retargeter::new(cfg, ra);
     // The classifiers load on a thread of their own while the face stage of the first video
-    // loads here: each takes a few tenths of a second, mostly on one core.
+    // loads here and starts on its frames: they are first needed when its first frames'
+    // crops are ready.
     let first_video = sources.iter().any(|s| matches!(s, Source::Video { .. }));
-    let (blink, special) = (opts.blink_model.as_deref(), opts.special_model.as_deref());
-    let factory = &mut opts.analyzers;
-    let (mut models, mut preloaded) = std::thread::scope(|s| {
-        let loading = s.spawn(move || Classifiers::load(blink, special));
-        let stage = first_video.then(factory);
-        let models = loading
-            .join()
-            .map_err(|_| anyhow::anyhow!("loading the classifiers failed unexpectedly"))?;
-        anyhow::Ok((models?, stage))
-    })?;
+    let mut models =
+        Classifiers::load_in_background(opts.blink_model.clone(), opts.special_model.clone())?;
+    let mut preloaded = first_video.then(&mut opts.analyzers);
     let mut analyzers = || preloaded.take().unwrap_or_else(|| (opts.analyzers)());
     let net = opts
         .l2w_model
@@ -280,11 +287,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     let keep: std::collections::BTreeSet<String> = set.blendshapes.iter().cloned().collect();
     // A file is written beside its name and renamed at the end: a killed
     // run leaves no half file under the name asked for.
-    let tmp = opts.out.as_ref().map(|p| {
-        let mut name = p.file_name().unwrap_or_default().to_os_string();
-        name.push(".part");
-        p.with_file_name(name)
-    });
+    let tmp = opts.out.as_deref().map(part_path);
     let mut sink: Box<dyn Write> = match &tmp {
         Some(p) => Box::new(std::io::BufWriter::new(
             std::fs::File::create(p).with_context(|| format!("cannot write {}", p.display()))?,

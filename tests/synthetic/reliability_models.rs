@@ -132,6 +132,24 @@ fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
         String::from_utf8_lossy(&o.stdout)
     );
     assert!(String::from_utf8_lossy(&o.stderr).contains("nan.onnx"));
+    // The model loads while the face stage starts on the video; its failure still
+    // leaves neither the weights file nor a part of it.
+    let out = env.path("weights.jsonl");
+    let o = env.run(&[
+        "retarget",
+        video.to_str().unwrap(),
+        "--blink-model",
+        nan_path.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("nan.onnx") && err.contains("--blink-model"),
+        "{err}"
+    );
+    assert!(!out.exists() && !env.path("weights.jsonl.part").exists());
     // A folder given as the model says so.
     let o = env.run(&[
         "retarget",

@@ -43,9 +43,8 @@ pub fn metadata(session: &Session) -> Result<BTreeMap<String, String>> {
         .collect())
 }
 
-/// Open `path` as an ONNX session; a file that is not ONNX, or whose stored
-/// weights hold a NaN or an infinity, is an error saying so.
-pub fn open_session(path: &Path, threads: usize) -> Result<Session> {
+/// That `path` names a file: a folder or a missing file is an error saying so.
+pub fn check_model_path(path: &Path) -> Result<()> {
     if path.is_dir() {
         bail!(
             "model {} is a folder: give the .onnx file (`facereel models list --dir {}` lists them)",
@@ -56,6 +55,13 @@ pub fn open_session(path: &Path, threads: usize) -> Result<Session> {
     if !path.is_file() {
         bail!("model {} does not exist", path.display());
     }
+    Ok(())
+}
+
+/// Open `path` as an ONNX session; a file that is not ONNX, or whose stored
+/// weights hold a NaN or an infinity, is an error saying so.
+pub fn open_session(path: &Path, threads: usize) -> Result<Session> {
+    check_model_path(path)?;
     let bytes =
         std::fs::read(path).map_err(|e| anyhow!("cannot read model {}: {e}", path.display()))?;
     super::weights::check_finite(&bytes)

@@ -8,7 +8,7 @@
 use anyhow::{Context, Result};
 use image::RgbImage;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use facereel_catalog::{Catalog, ClipFilter};
 use facereel_core::labels::Side;
@@ -39,42 +39,114 @@ pub struct FrameCrops {
     pub face: Option<Vec<u8>>,
 }
 
+/// Both models' sessions, each checked against its kind; an error names the flag and file.
+fn load_both(blink: Option<&Path>, special: Option<&Path>) -> Result<Loaded> {
+    let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
+        p.map(|p| {
+            Classifier::load(p, Some(kind), 1).with_context(|| format!("--{flag} {}", p.display()))
+        })
+        .transpose()
+    };
+    Ok((
+        load(blink, ModelKind::Blink, "blink-model")?,
+        load(special, ModelKind::Special, "special-model")?,
+    ))
+}
+
 /// Frames per ONNX Runtime call when several frames' crops are run
 /// together: each call then feeds the network a batch, not one crop.
 pub const BATCH: usize = 16;
 
 /// The blink and puff/sneer models a retargeting run uses, either or both.
 pub struct Classifiers {
-    blink: Option<Classifier>,
-    special: Option<Classifier>,
+    models: Models,
+    /// Which models were asked for: known before they have loaded.
+    wants: (bool, bool),
     template: Template,
 }
+
+/// The blink and puff/sneer sessions, or the thread still making them.
+enum Models {
+    Ready {
+        blink: Option<Classifier>,
+        special: Option<Classifier>,
+    },
+    Loading(std::thread::JoinHandle<Result<Loaded>>),
+    /// Loading failed; the cause, for every later call.
+    Failed(String),
+}
+
+type Loaded = (Option<Classifier>, Option<Classifier>);
 
 impl Classifiers {
     /// Load the given models, each checked against its kind.
     pub fn load(blink: Option<&Path>, special: Option<&Path>) -> Result<Classifiers> {
-        let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
-            p.map(|p| {
-                Classifier::load(p, Some(kind), 1)
-                    .with_context(|| format!("--{flag} {}", p.display()))
-            })
-            .transpose()
-        };
+        let (b, s) = load_both(blink, special)?;
         Ok(Classifiers {
-            blink: load(blink, ModelKind::Blink, "blink-model")?,
-            special: load(special, ModelKind::Special, "special-model")?,
+            wants: (b.is_some(), s.is_some()),
+            models: Models::Ready {
+                blink: b,
+                special: s,
+            },
             template: Template::default_template()?,
         })
     }
 
-    /// Whether no model is loaded.
-    pub fn is_empty(&self) -> bool {
-        self.blink.is_none() && self.special.is_none()
+    /// As [`load`](Self::load), the sessions made on a thread of their own while
+    /// the caller goes on (a few tenths of a second, mostly on one core): the first
+    /// call that runs a model waits for them and fails with their error, if any. A
+    /// model file that is missing or a folder is an error here, at once.
+    pub fn load_in_background(
+        blink: Option<PathBuf>,
+        special: Option<PathBuf>,
+    ) -> Result<Classifiers> {
+        for (p, flag) in [(&blink, "blink-model"), (&special, "special-model")] {
+            if let Some(p) = p {
+                facereel_models::infer::check_model_path(p)
+                    .with_context(|| format!("--{flag} {}", p.display()))?;
+            }
+        }
+        let wants = (blink.is_some(), special.is_some());
+        let loading = std::thread::Builder::new()
+            .name("load classifiers".into())
+            .spawn(move || load_both(blink.as_deref(), special.as_deref()))
+            .context("cannot start a thread to load the classifiers")?;
+        Ok(Classifiers {
+            models: Models::Loading(loading),
+            wants,
+            template: Template::default_template()?,
+        })
     }
 
-    /// Which crops the loaded models need.
+    /// The sessions, waiting for them if they are still loading.
+    fn sessions(&mut self) -> Result<(&mut Option<Classifier>, &mut Option<Classifier>)> {
+        if let Models::Loading(_) = self.models {
+            let Models::Loading(h) =
+                std::mem::replace(&mut self.models, Models::Failed(String::new()))
+            else {
+                unreachable!("matched just above")
+            };
+            self.models = match h.join() {
+                Ok(Ok((blink, special))) => Models::Ready { blink, special },
+                Ok(Err(e)) => Models::Failed(format!("{e:#}")),
+                Err(_) => Models::Failed("loading the classifiers failed unexpectedly".into()),
+            };
+        }
+        match &mut self.models {
+            Models::Ready { blink, special } => Ok((blink, special)),
+            Models::Failed(e) => Err(anyhow::anyhow!("{e}")),
+            Models::Loading(_) => unreachable!("joined above"),
+        }
+    }
+
+    /// Whether no model was asked for.
+    pub fn is_empty(&self) -> bool {
+        self.wants == (false, false)
+    }
+
+    /// Which crops the models need.
     pub fn wants(&self) -> (bool, bool) {
-        (self.blink.is_some(), self.special.is_some())
+        self.wants
     }
 
     /// The template the crops are aligned to.
@@ -98,11 +170,12 @@ impl Classifiers {
         batch: usize,
     ) -> Result<Vec<ModelOutputs>> {
         let mut out = vec![ModelOutputs::default(); frames.len()];
-        if let Some(m) = self.blink.as_mut() {
+        let (blink, special) = self.sessions()?;
+        if let Some(m) = blink.as_mut() {
             let eyes = frames.iter().map(|f| f.eyes.as_deref());
             run_batched(m, eyes, batch, &mut |i, v| out[i].blink = Some(v))?;
         }
-        if let Some(m) = self.special.as_mut() {
+        if let Some(m) = special.as_mut() {
             let faces = frames.iter().map(|f| f.face.as_deref());
             run_batched(m, faces, batch, &mut |i, v| out[i].special = Some(v))?;
         }
