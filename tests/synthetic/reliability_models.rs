@@ -150,6 +150,20 @@ fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
         "{err}"
     );
     assert!(!out.exists() && !env.path("weights.jsonl.part").exists());
+    // A run that fails while a good model is still loading ends with its own error
+    // (and the exit code of an error, not of a crash at exit).
+    let nowhere = env.path("no such folder").join("weights.jsonl");
+    let o = env.run(&[
+        "retarget",
+        video.to_str().unwrap(),
+        "--blink-model",
+        good.to_str().unwrap(),
+        "--out",
+        nowhere.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("no such folder"), "{err}");
     // A folder given as the model says so.
     let o = env.run(&[
         "retarget",

@@ -39,6 +39,19 @@ pub struct FrameCrops {
     pub face: Option<Vec<u8>>,
 }
 
+impl Drop for Classifiers {
+    /// Waits for a load still in progress: a process must not exit while another thread
+    /// is inside ONNX Runtime's session set-up (a run that fails before its first model
+    /// call returns here).
+    fn drop(&mut self) {
+        if let Models::Loading(h) =
+            std::mem::replace(&mut self.models, Models::Failed(String::new()))
+        {
+            let _ = h.join();
+        }
+    }
+}
+
 /// Both models' sessions, each checked against its kind; an error names the flag and file.
 fn load_both(blink: Option<&Path>, special: Option<&Path>) -> Result<Loaded> {
     let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
