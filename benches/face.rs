@@ -1,7 +1,8 @@
 //! Face-stage benchmark: `cargo bench --bench face`.
 //!
 //! Prints, in one run:
-//! - ms per frame of each step (decode, RGB beside the scaler's conversion, detect, landmarks, align + crops,
+//! - ms per frame of each step (decode, RGB beside the scaler's conversion, detect, landmarks, align + crops
+//!   with the face crop beside its one-sample-at-a-time definition,
 //!   iris for both eyes, pose), one thread, on real footage at 720p (py-feat's
 //!   WolfgangLanger_Pexels.mp4 scaled to 1280x720 by the ffmpeg CLI);
 //! - end to end, `facereel decode` (decode + face stage on two workers) frames/s, best
@@ -15,7 +16,9 @@
 
 mod common;
 
-use facereel::face::align::{eye_crop, face_crop, Similarity, Template};
+use facereel::face::align::{
+    eye_crop, face_crop, face_crop_one_sample_at_a_time, Similarity, Template,
+};
 use facereel::face::detect::{Detector, DetectorConfig};
 use facereel::face::iris::{IrisModel, IrisPrecision};
 use facereel::face::landmarks::{rgb_to_gray_like_dlib, DlibRect, ShapePredictor};
@@ -92,6 +95,8 @@ fn main() {
     // The reference: the scaler's conversion of the same frames (the same pixels).
     let mut scaler = RgbConverter::scaler_only();
     let (mut t_rgb, mut t_scaler) = (0.0, 0.0);
+    // And the face crop one sample at a time beside its vector kernel (the same bytes).
+    let (mut t_crop, mut t_crop_ref) = (0.0, 0.0);
     let (mut t_dec, mut t_det, mut t_lm, mut t_align, mut t_iris, mut t_pose) =
         (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
     let (mut frames, mut faces) = (0u32, 0u32);
@@ -136,6 +141,16 @@ fn main() {
         );
         t_align += t.elapsed().as_secs_f64();
         let t = Instant::now();
+        let one_by_one = face_crop_one_sample_at_a_time(&img, &s);
+        t_crop_ref += t.elapsed().as_secs_f64();
+        let t = Instant::now();
+        let crop = face_crop(&img, &s);
+        t_crop += t.elapsed().as_secs_f64();
+        assert!(
+            crop == one_by_one,
+            "frame {frames}: the face crop differs from its definition"
+        );
+        let t = Instant::now();
         iris.predict(&img, (lm[36], lm[39]), false).unwrap();
         iris.predict(&img, (lm[42], lm[45]), true).unwrap();
         t_iris += t.elapsed().as_secs_f64();
@@ -176,6 +191,12 @@ fn main() {
         ms(t_lm, faces)
     );
     println!("  align + crops    {:7.2}", ms(t_align, faces));
+    println!(
+        "    face crop      {:7.2}  (one sample at a time, the same bytes: {:.2}; that / this: {:.2})",
+        ms(t_crop, faces),
+        ms(t_crop_ref, faces),
+        t_crop_ref / t_crop
+    );
     println!("  iris (2 eyes)    {:7.2}", ms(t_iris, faces));
     println!(
         "    one batch      {:7.2}  ({:.2}x the two inferences)",

@@ -188,12 +188,13 @@ pub fn face_crop(img: &RgbImage, t: &Similarity) -> RgbImage {
         }
         return out;
     }
-    for y in 0..FACE_SIZE {
-        for x in 0..FACE_SIZE {
-            out.put_pixel(x, y, face_pixel(img, t, x, y));
-        }
-    }
-    out
+    face_crop_one_sample_at_a_time(img, t)
+}
+
+/// [`face_crop`] one bilinear sample at a time, without the vector kernel: its
+/// definition, the reference the benchmark times it against and the tests compare it to.
+pub fn face_crop_one_sample_at_a_time(img: &RgbImage, t: &Similarity) -> RgbImage {
+    RgbImage::from_fn(FACE_SIZE, FACE_SIZE, |x, y| face_pixel(img, t, x, y))
 }
 
 /// Pixel (`x`, `y`) of the face crop.
@@ -455,11 +456,6 @@ mod tests {
         assert!(re.get_pixel(0, 8)[0] > re.get_pixel(39, 8)[0] + 10);
     }
 
-    /// The face crop one sample at a time, as [`face_pixel`] defines it.
-    fn face_crop_by_definition(img: &RgbImage, t: &Similarity) -> RgbImage {
-        RgbImage::from_fn(FACE_SIZE, FACE_SIZE, |x, y| face_pixel(img, t, x, y))
-    }
-
     #[test]
     fn face_crop_equals_its_definition_for_random_transforms() {
         // Crops inside the picture take the eight-pixel path, crops across its edge fall
@@ -507,7 +503,7 @@ mod tests {
                 ty: 64.0 - (b * cx + a * cy),
             };
             let got = face_crop(&img, &t);
-            let want = face_crop_by_definition(&img, &t);
+            let want = face_crop_one_sample_at_a_time(&img, &t);
             assert!(got == want, "picture {w}x{h}, {t:?}");
             // How many crops lay wholly inside: the fast path must have been taken.
             let corners = [[0.0, 0.0], [127.0, 0.0], [0.0, 127.0], [127.0, 127.0]];
@@ -538,7 +534,7 @@ mod tests {
             ty: -50.0,
         };
         let c = face_crop(&img, &t);
-        assert!(c == face_crop_by_definition(&img, &t));
+        assert!(c == face_crop_one_sample_at_a_time(&img, &t));
         assert!(
             c.pixels().all(|p| p.0 == [1, 255, 0]),
             "{:?}",
