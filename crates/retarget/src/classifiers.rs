@@ -39,33 +39,6 @@ pub struct FrameCrops {
     pub face: Option<Vec<u8>>,
 }
 
-impl Drop for Classifiers {
-    /// Waits for a load still in progress: a process must not exit while another thread
-    /// is inside ONNX Runtime's session set-up (a run that fails before its first model
-    /// call returns here).
-    fn drop(&mut self) {
-        if let Models::Loading(h) =
-            std::mem::replace(&mut self.models, Models::Failed(String::new()))
-        {
-            let _ = h.join();
-        }
-    }
-}
-
-/// Both models' sessions, each checked against its kind; an error names the flag and file.
-fn load_both(blink: Option<&Path>, special: Option<&Path>) -> Result<Loaded> {
-    let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
-        p.map(|p| {
-            Classifier::load(p, Some(kind), 1).with_context(|| format!("--{flag} {}", p.display()))
-        })
-        .transpose()
-    };
-    Ok((
-        load(blink, ModelKind::Blink, "blink-model")?,
-        load(special, ModelKind::Special, "special-model")?,
-    ))
-}
-
 /// Frames per ONNX Runtime call when several frames' crops are run
 /// together: each call then feeds the network a batch, not one crop.
 pub const BATCH: usize = 16;
@@ -133,22 +106,18 @@ impl Classifiers {
 
     /// The sessions, waiting for them if they are still loading.
     fn sessions(&mut self) -> Result<(&mut Option<Classifier>, &mut Option<Classifier>)> {
-        if let Models::Loading(_) = self.models {
-            let Models::Loading(h) =
-                std::mem::replace(&mut self.models, Models::Failed(String::new()))
-            else {
-                unreachable!("matched just above")
-            };
-            self.models = match h.join() {
+        self.models = match std::mem::replace(&mut self.models, Models::Failed(String::new())) {
+            Models::Loading(h) => match h.join() {
                 Ok(Ok((blink, special))) => Models::Ready { blink, special },
                 Ok(Err(e)) => Models::Failed(format!("{e:#}")),
                 Err(_) => Models::Failed("loading the classifiers failed unexpectedly".into()),
-            };
-        }
+            },
+            done => done,
+        };
         match &mut self.models {
             Models::Ready { blink, special } => Ok((blink, special)),
             Models::Failed(e) => Err(anyhow::anyhow!("{e}")),
-            Models::Loading(_) => unreachable!("joined above"),
+            Models::Loading(_) => Err(anyhow::anyhow!("the classifiers have not loaded")),
         }
     }
 
@@ -376,6 +345,33 @@ impl Classifiers {
     }
 }
 
+impl Drop for Classifiers {
+    /// Waits for a load still in progress: a process must not exit while another thread
+    /// is inside ONNX Runtime's session set-up (a run that fails before its first model
+    /// call returns here).
+    fn drop(&mut self) {
+        if let Models::Loading(h) =
+            std::mem::replace(&mut self.models, Models::Failed(String::new()))
+        {
+            let _ = h.join();
+        }
+    }
+}
+
+/// Both models' sessions, each checked against its kind; an error names the flag and file.
+fn load_both(blink: Option<&Path>, special: Option<&Path>) -> Result<Loaded> {
+    let load = |p: Option<&Path>, kind: ModelKind, flag: &str| -> Result<Option<Classifier>> {
+        p.map(|p| {
+            Classifier::load(p, Some(kind), 1).with_context(|| format!("--{flag} {}", p.display()))
+        })
+        .transpose()
+    };
+    Ok((
+        load(blink, ModelKind::Blink, "blink-model")?,
+        load(special, ModelKind::Special, "special-model")?,
+    ))
+}
+
 /// Run `model` on the inputs that are there, `batch` at a time, and hand
 /// each output to `put` with its input's position.
 fn run_batched<'a>(
@@ -507,5 +503,43 @@ mod tests {
             .unwrap_err();
         assert_eq!(err.to_string(), "the output pipe closed at frame 5");
         assert!(sent < 10_000, "frames went on after the error");
+    }
+
+    /// A missing model is an error at once, before any thread starts; one that is not
+    /// ONNX is an error at the first model call, and at every one after it.
+    #[test]
+    fn background_loading_reports_each_failure_where_it_is_found() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.onnx");
+        let e = Classifiers::load_in_background(Some(missing), None)
+            .err()
+            .unwrap();
+        let e = format!("{e:#}");
+        assert!(
+            e.contains("--blink-model") && e.contains("missing.onnx"),
+            "{e}"
+        );
+
+        let junk = dir.path().join("junk.onnx");
+        std::fs::write(&junk, b"not a model").unwrap();
+        let mut models = Classifiers::load_in_background(None, Some(junk)).unwrap();
+        assert_eq!(models.wants(), (false, true));
+        assert!(!models.is_empty());
+        let crops = [FrameCrops::default()];
+        for _ in 0..2 {
+            let e = format!("{:#}", models.predict_frames(&crops, 1).unwrap_err());
+            assert!(
+                e.contains("--special-model") && e.contains("junk.onnx"),
+                "{e}"
+            );
+        }
+
+        // Nothing asked for: nothing to wait for, and empty outputs.
+        let mut none = Classifiers::load_in_background(None, None).unwrap();
+        assert!(none.is_empty());
+        assert_eq!(
+            none.predict_frames(&crops, 1).unwrap(),
+            vec![ModelOutputs::default()]
+        );
     }
 }
