@@ -464,11 +464,8 @@ mod tests {
         // transforms at any turn, tiny and huge scales, and degenerate ones whose
         // samples are not numbers. A small linear congruential generator keeps
         // the cases the same from run to run.
-        let mut seed = 0x9e37_79b9_u64;
-        let mut next = |lo: f64, hi: f64| {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-            lo + (hi - lo) * ((seed >> 11) as f64 / (1u64 << 53) as f64)
-        };
+        let mut rng = crate::test_rng::Lcg::new(0x9e37_79b9);
+        let mut next = |lo: f64, hi: f64| rng.uniform(lo, hi);
         let mut inside = 0;
         for k in 0..200 {
             let (w, h) = match k % 5 {

@@ -730,11 +730,8 @@ mod tests {
                 ((x + y * 5) % 256) as u8,
             ])
         });
-        let mut seed = 0x2545_f491_u64;
-        let mut next = |lo: f32, hi: f32| {
-            seed = seed.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
-            lo + (hi - lo) * ((seed >> 40) as f32 / (1u64 << 24) as f32)
-        };
+        let mut rng = crate::test_rng::Lcg::new(0x2545_f491);
+        let mut next = |lo: f32, hi: f32| rng.uniform(lo as f64, hi as f64) as f32;
         let mut inside = 0;
         for k in 0..60 {
             let a = [next(-20.0, 180.0), next(-20.0, 140.0)];

@@ -18,6 +18,8 @@ pub mod models;
 pub mod pipeline;
 pub mod pose;
 pub mod record;
+#[cfg(test)]
+mod test_rng;
 pub mod track;
 
 use serde::{Deserialize, Serialize};
