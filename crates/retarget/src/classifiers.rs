@@ -106,14 +106,17 @@ impl Classifiers {
 
     /// The sessions, waiting for them if they are still loading.
     fn sessions(&mut self) -> Result<(&mut Option<Classifier>, &mut Option<Classifier>)> {
-        self.models = match std::mem::replace(&mut self.models, Models::Failed(String::new())) {
-            Models::Loading(h) => match h.join() {
-                Ok(Ok((blink, special))) => Models::Ready { blink, special },
-                Ok(Err(e)) => Models::Failed(format!("{e:#}")),
-                Err(_) => Models::Failed("loading the classifiers failed unexpectedly".into()),
-            },
-            done => done,
-        };
+        // Only the first call finds the thread; every later one goes straight to the match.
+        if matches!(self.models, Models::Loading(_)) {
+            let pending = std::mem::replace(&mut self.models, Models::Failed(String::new()));
+            if let Models::Loading(h) = pending {
+                self.models = match h.join() {
+                    Ok(Ok((blink, special))) => Models::Ready { blink, special },
+                    Ok(Err(e)) => Models::Failed(format!("{e:#}")),
+                    Err(_) => Models::Failed("loading the classifiers failed unexpectedly".into()),
+                };
+            }
+        }
         match &mut self.models {
             Models::Ready { blink, special } => Ok((blink, special)),
             Models::Failed(e) => Err(anyhow::anyhow!("{e}")),
