@@ -149,11 +149,25 @@ fn real_footage_carphone_blinks_scored_from_csv_and_tag_and_stored() {
     assert!(err.contains("bad.csv") && err.contains("line 2"), "{err}");
 }
 
+/// With detection on every frame and with tracking alike.
 #[test]
 fn real_footage_wolfgang_closure_reads_closed_open_reads_open_downcast_reads_down() {
+    for detect in ["every-frame", "track"] {
+        wolfgang_eyes(detect);
+    }
+}
+
+fn wolfgang_eyes(detect: &str) {
     let env = Env::new();
     let w = real("WolfgangLanger_Pexels.mp4");
-    let rows = rows_of(&env.ok(&["retarget", w.to_str().unwrap(), "--workers", "2"]));
+    let rows = rows_of(&env.ok(&[
+        "retarget",
+        w.to_str().unwrap(),
+        "--workers",
+        "2",
+        "--detect",
+        detect,
+    ]));
     // 472 frames at 23.976 fps: 589 frames at 30 fps; frame f of the source is at 1.25 f here.
     assert_eq!(rows.len(), 589);
     let at = |a: usize, b: usize| rows[a..b].iter().filter(|r| r["face"] == true);
@@ -163,23 +177,29 @@ fn real_footage_wolfgang_closure_reads_closed_open_reads_open_downcast_reads_dow
     };
     // The eyes shut while crying (source 20-92, before a hand covers the face).
     let closed = share(25, 116, &|r| both(r, "eyeBlink") >= 0.5);
-    assert!(closed >= 0.9, "the closure reads closed on {closed}");
+    assert!(
+        closed >= 0.9,
+        "{detect}: the closure reads closed on {closed}"
+    );
     // Open stretches read open (the blinks at source 248, 288 and 385 left out).
     let open = share(180, 305, &|r| both(r, "eyeBlink") < 0.5)
         .min(share(316, 355, &|r| both(r, "eyeBlink") < 0.5))
         .min(share(366, 478, &|r| both(r, "eyeBlink") < 0.5));
-    assert!(open >= 0.97, "open eyes read open on {open}");
+    assert!(open >= 0.97, "{detect}: open eyes read open on {open}");
     // The blink at source 288 reads closed.
     let blink = at(358, 364)
         .map(|r| both(r, "eyeBlink"))
         .fold(0.0, f64::max);
-    assert!(blink >= 0.5, "the blink reads {blink}");
+    assert!(blink >= 0.5, "{detect}: the blink reads {blink}");
     // The downcast look at the start: the lids low, yet no blink; the gaze reads down.
     let start = at(0, 19).map(|r| both(r, "eyeBlink")).fold(0.0, f64::max);
-    assert!(start < 0.5, "the downcast look reads as a blink ({start})");
+    assert!(
+        start < 0.5,
+        "{detect}: the downcast look reads as a blink ({start})"
+    );
     let down = mean(at(0, 19).map(|r| both(r, "eyeLookDown")));
     let up = mean(at(0, 19).map(|r| both(r, "eyeLookUp")));
-    assert!(down >= 0.4 && down > up, "down {down}, up {up}");
+    assert!(down >= 0.4 && down > up, "{detect}: down {down}, up {up}");
     // With the lids shut the gaze holds and eases to neutral, instead of
     // reading the iris model's guess under the lid.
     let gaze = mean(at(40, 110).map(|r| {
@@ -191,7 +211,37 @@ fn real_footage_wolfgang_closure_reads_closed_open_reads_open_downcast_reads_dow
             .map(|(_, v)| v.as_f64().unwrap())
             .fold(0.0, f64::max)
     }));
-    assert!(gaze < 0.35, "shut eyes look about: {gaze}");
+    assert!(gaze < 0.35, "{detect}: shut eyes look about: {gaze}");
+}
+
+/// A clip that starts with the eyes shut (the crying woman, source frames 36-84) has
+/// no open frame to calibrate from; tracking reads one eye a little more open than
+/// detection does, and the iris model's guess under that lid sits low. Both read a
+/// closure, not a downward look.
+#[test]
+fn real_footage_a_clip_that_starts_shut_reads_closed_with_either_detection() {
+    let env = Env::new();
+    let w = real("WolfgangLanger_Pexels.mp4");
+    env.import_segment(w.to_str().unwrap(), "ana", "closed", "1.5", "3.5");
+    for detect in ["every-frame", "track"] {
+        env.ok(&[
+            "decode",
+            "1",
+            "--force",
+            "--detect",
+            detect,
+            "--workers",
+            "2",
+        ]);
+        let o = env.run(&["retarget", "1", "--json"]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let summary: Value = serde_json::from_slice(&o.stderr).unwrap();
+        let s = &summary["sources"][0];
+        assert_eq!(s["face_frames"], 60, "{detect}: {s}");
+        let closed = s["closed_frames"].as_u64().unwrap();
+        let look = s["look_frames"].as_u64().unwrap();
+        assert!(closed >= 57 && look <= 3, "{detect}: {s}");
+    }
 }
 
 #[test]

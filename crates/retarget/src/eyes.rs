@@ -24,11 +24,14 @@
 //!   deliberate closure (the look evidence is dropped), `SLOW_ONSET` frames
 //!   or more is the lids following a look;
 //! - the head pitched down from its running centre (`LOOK_PITCH`, raising
-//!   the evidence by up to `PITCH_BOOST`).
+//!   the evidence by up to `PITCH_BOOST`);
+//! - both eyes: the lids move together in a vertical look, so while the
+//!   more closed eye shuts (`ONE_SHUT`) the other eye's iris loses its say,
+//!   and once it is shut the evidence fades at the closure's rate.
 //!
 //! The look evidence `L` in [0, 1] follows trusted frames and fades on the
-//! others (`LOOK_TAU_S` while the lids are lowered, `SHUT_TAU_S` once they
-//! are fully shut), and it caps the blink: `eyeBlink = c * (1 - LOOK_CAP *
+//! others (`LOOK_TAU_S` while the lids are lowered, `SHUT_TAU_S` once one
+//! of them is fully shut), and it caps the blink: `eyeBlink = c * (1 - LOOK_CAP *
 //! L)`. A clear look with the lids nearly shut reads `eyeBlink` about
 //! 0.3-0.45 and `eyeLookDown` high; a closure that shut fast, or that went
 //! fully shut, reads closed throughout.
@@ -374,6 +377,9 @@ pub(crate) const LOOK_TAU_S: f32 = 8.0;
 pub(crate) const SHUT_TAU_S: f32 = 0.3;
 /// The closure at which the lids count as shut; see [`LOOK_TAU_S`].
 pub(crate) const SHUT: f32 = 0.95;
+/// The closure of the more closed eye over which the look evidence loses its trust
+/// (from, to): a look lowers both lids nearly shut, a closure shuts them.
+pub(crate) const ONE_SHUT: (f32, f32) = (0.85, SHUT);
 
 impl Eyes {
     /// `learn = false` keeps every prior (`--calibration off`).
@@ -502,9 +508,13 @@ impl Eyes {
         let fast = self.onset.is_some_and(|k| k <= FAST_ONSET);
         // Look evidence: trusted frames move it toward what they see; the
         // rest let it fade.
-        let trust = present.iter().map(|s| s.trust).sum::<f32>() / n;
+        // The lids move together in a vertical look: with one of them shut the eyes are
+        // closed, and what the other eye's iris model sees is no look.
+        let most_shut = present.iter().map(|s| s.closure).fold(0.0f32, f32::max);
+        let trust =
+            present.iter().map(|s| s.trust).sum::<f32>() / n * (1.0 - ramp(most_shut, ONE_SHUT));
         let target = present.iter().map(|s| s.target).sum::<f32>() / n;
-        let tau = if closure >= SHUT {
+        let tau = if most_shut >= SHUT {
             SHUT_TAU_S
         } else {
             LOOK_TAU_S
@@ -842,6 +852,38 @@ mod tests {
         let s = eyes.summary();
         assert_eq!(s.blinks, 1, "{s:?}");
         assert!(s.look_frames >= 30, "{s:?}");
+    }
+
+    #[test]
+    fn synthetic_one_eye_shut_is_no_look_whatever_the_other_eye_reads() {
+        // A clip that starts with the eyes shut, where the landmarks read the
+        // left eye open over an iris the model places low: the lids move
+        // together in a look, so with the right one shut this is no look.
+        let mut eyes = Eyes::new(CalibrationConfig::default(), true);
+        let mut closed = 0;
+        for _ in 0..60 {
+            let mut rec = face(0.03, 0.06, 0.0, 0.02, 0.0);
+            let half = face(0.18, 0.06, 0.0, 0.03, 0.0);
+            rec.landmarks[42..48].copy_from_slice(&half.landmarks[42..48]);
+            rec.iris_left = half.iris_left.clone();
+            let f = eyes.frame(&rec, None);
+            assert!(f.right.look < 0.2, "{f:?}");
+            closed += usize::from(mean_blink(&f) >= 0.5);
+        }
+        assert!(closed >= 57, "{closed} of 60 frames read closed");
+        // Both eyes lowered that far over an iris as low, after open frames, is a look.
+        let mut look = Eyes::new(CalibrationConfig::default(), true);
+        warm(&mut look);
+        let mut last = EyesFrame::default();
+        for k in 0..40 {
+            let t = (k as f32 / 8.0).min(1.0);
+            let rec = face(0.26 - 0.13 * t, 0.06 + 0.02 * t, 0.0, -0.12 + 0.15 * t, 0.0);
+            last = look.frame(&rec, None);
+        }
+        assert!(
+            last.right.look >= 0.5 && mean_blink(&last) < 0.5,
+            "{last:?}"
+        );
     }
 
     #[test]
