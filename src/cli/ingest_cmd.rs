@@ -71,7 +71,7 @@ pub struct DecodeArgs {
     /// Also retry clips whose decode failed.
     #[arg(long)]
     retry_failed: bool,
-    /// Decode the given clips again even if decoded.
+    /// Decode the given clips again even if decoded (clip ids required).
     #[arg(long)]
     force: bool,
     /// Only frames: skip the face stage.
@@ -373,6 +373,12 @@ struct DecodeOpts {
 }
 
 fn decode_cmd(db: &Path, ids: Vec<i64>, o: DecodeOpts) -> Result<i32> {
+    // A stray --force must not redo a whole catalog, nor silently do nothing.
+    if o.force && ids.is_empty() {
+        bail!(
+            "--force decodes again the clips it is given: name them (`facereel decode 3 4 --force`; `facereel clips` lists them)"
+        );
+    }
     let cat = Catalog::open(db)?;
     let all = cat.clips(&ClipFilter {
         ids: ids.clone(),

@@ -479,4 +479,13 @@ fn real_footage_clip_counts_follow_every_write() {
     assert_eq!(check("faces").1, 72);
     env.ok(&["decode", "1", "--force", "--no-faces"]);
     assert_eq!(check("forced decode without faces"), (40, 0, 0));
+    // --force without clip ids is refused, naming what to give, and changes nothing.
+    let o = env.run(&["decode", "--force"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--force") && err.contains("facereel clips"),
+        "{err}"
+    );
+    assert_eq!(check("refused forced decode"), (40, 0, 0));
 }
