@@ -235,17 +235,35 @@ fn main() {
     // The stage without iris (decode + detect + landmarks + alignment; crops are
     // rebuilt on demand, not in this pass: their cost is in the table above),
     // then the whole stage with the iris model; clip 2 is the 30 fps one. Tracking
-    // beside detection on every frame (the default) in the same run.
-    let every: [&str; 0] = [];
+    // (the default) beside detection on every frame in the same run.
+    let every = ["--detect", "every-frame"];
     let track = ["--detect", "track"];
     let int8 = ["--detect", "track", "--iris", "int8"];
     let mut rates: Vec<f64> = Vec::new();
     let rows = [
-        ("without iris", "1", false, &every[..], 100.0),
+        (
+            "without iris, every frame detected",
+            "1",
+            false,
+            &every[..],
+            100.0,
+        ),
         ("without iris, tracked", "1", false, &track[..], 100.0),
-        ("whole stage", "1", true, &every[..], 150.0),
+        (
+            "whole stage, every frame detected",
+            "1",
+            true,
+            &every[..],
+            150.0,
+        ),
         ("whole stage, tracked", "1", true, &track[..], 150.0),
-        ("whole stage, 30 fps source", "2", true, &every[..], 150.0),
+        (
+            "whole stage, 30 fps source, every frame detected",
+            "2",
+            true,
+            &every[..],
+            150.0,
+        ),
         (
             "whole stage, 30 fps source, tracked",
             "2",

@@ -187,6 +187,20 @@ fn main() {
         fps30 / 90.0,
         fps30 / fps8
     );
+    // Tracking is the default; detection on every frame beside it, on the same source.
+    let mut every = quantised.to_vec();
+    every.extend(["--detect", "every-frame"]);
+    let (best_every, frames_every) = retarget_on(&clip30, &every, 2);
+    assert_eq!(frames_every, frames30);
+    let fps_every = frames_every as f64 / best_every;
+    println!(
+        "{:<44} {:>8.1} frames/s",
+        "    the same, every frame detected", fps_every
+    );
+    println!(
+        "30 fps source, int8, tracked (the default) / every frame detected: {:.2}",
+        fps30 / fps_every
+    );
 
     // The same video as a catalogued clip: its face records are stored, so
     // what is timed is one decode for the crops, and the models.

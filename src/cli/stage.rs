@@ -18,11 +18,11 @@ pub struct StageArgs {
     /// Skip the iris model (over half of the stage's time); records are flagged NO_IRIS.
     #[arg(long)]
     pub no_iris: bool,
-    /// How each frame's face is found: `every-frame` runs the detector on
-    /// every frame; `track` detects every 10th frame and when tracking may
-    /// be lost, following the landmarks in between (faster; see
+    /// How each frame's face is found: `track` detects every 10th frame and
+    /// when tracking may be lost, following the landmarks in between;
+    /// `every-frame` runs the detector on every frame (slower; see
     /// docs/pipeline.md for what it changes).
-    #[arg(long, value_enum, default_value_t = DetectMode::EveryFrame)]
+    #[arg(long, value_enum, default_value_t = DetectMode::Track)]
     pub detect: DetectMode,
     /// Which iris model: `float`, or `int8`, its quantisation (faster; see
     /// docs/pipeline.md for how far its points are from the float model's).

@@ -83,9 +83,10 @@ fn decode_fills_faces_and_closed_eyes_read_lower_than_open_eyes() {
     assert_eq!(out["ok"][0]["frames"], 120);
     let after = env.json(&["frames", "2", "--limit", "1000"]);
     assert_eq!(before, after, "the same models give the same records");
-    // `--detect track` follows the face between detections, with the same
-    // records on any number of workers (a run of frames goes to one worker,
-    // and each run starts with a detection), and finds the same faces.
+    // By default the face is followed between detections, with the same records on
+    // any number of workers (a run of frames goes to one worker, and each run starts
+    // with a detection); `--detect every-frame` detects on every frame and finds the
+    // same faces.
     let tracked = |v: &Value| {
         v.as_array()
             .unwrap()
@@ -93,13 +94,17 @@ fn decode_fills_faces_and_closed_eyes_read_lower_than_open_eyes() {
             .filter(|f| f["face"]["flags"].as_u64().unwrap_or(0) & 16 != 0)
             .count()
     };
-    assert_eq!(tracked(&before), 0, "detection on every frame by default");
+    assert!(
+        tracked(&before) >= 60,
+        "{} tracked frames",
+        tracked(&before)
+    );
+    env.json(&["faces", "2", "--detect", "every-frame", "--workers", "2"]);
+    let every = env.json(&["frames", "2", "--limit", "1000"]);
+    assert_eq!(tracked(&every), 0, "detection on every frame");
+    assert_eq!(openness(&every).len(), openness(&before).len());
     env.json(&["faces", "2", "--detect", "track", "--workers", "2"]);
-    let two = env.json(&["frames", "2", "--limit", "1000"]);
-    assert!(tracked(&two) >= 60, "{} tracked frames", tracked(&two));
-    assert_eq!(openness(&two).len(), openness(&before).len());
-    env.json(&["faces", "2", "--detect", "track", "--workers", "1"]);
-    assert_eq!(two, env.json(&["frames", "2", "--limit", "1000"]));
+    assert_eq!(before, env.json(&["frames", "2", "--limit", "1000"]));
     env.json(&["faces", "2"]);
     let clips = env.json(&["clips"]);
     assert!(

@@ -90,7 +90,7 @@ impl Default for StageOptions {
             pick: Pick::Confident,
             far: false,
             iris: true,
-            detect: DetectMode::EveryFrame,
+            detect: DetectMode::Track,
             iris_precision: IrisPrecision::Float,
         }
     }

@@ -41,11 +41,11 @@ use super::Point;
 #[serde(rename_all = "kebab-case")]
 pub enum DetectMode {
     /// Detect on the first frame of each run and after a gate; follow the
-    /// landmarks in between.
-    Track,
-    /// Run the detector on every frame (the default: see docs/pipeline.md
-    /// for what tracking changes downstream).
+    /// landmarks in between (the default).
     #[default]
+    Track,
+    /// Run the detector on every frame: the records of the detector's own
+    /// box on each (see docs/pipeline.md for what tracking changes).
     EveryFrame,
 }
 
