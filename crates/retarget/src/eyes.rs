@@ -863,9 +863,9 @@ mod tests {
         let mut closed = 0;
         for _ in 0..60 {
             let mut rec = face(0.03, 0.06, 0.0, 0.02, 0.0);
-            let half = face(0.18, 0.06, 0.0, 0.03, 0.0);
-            rec.landmarks[42..48].copy_from_slice(&half.landmarks[42..48]);
-            rec.iris_left = half.iris_left.clone();
+            let open = face(0.18, 0.06, 0.0, 0.03, 0.0);
+            rec.landmarks[42..48].copy_from_slice(&open.landmarks[42..48]);
+            rec.iris_left = open.iris_left.clone();
             let f = eyes.frame(&rec, None);
             assert!(f.right.look < 0.2, "{f:?}");
             closed += usize::from(mean_blink(&f) >= 0.5);
