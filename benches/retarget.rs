@@ -116,14 +116,16 @@ fn main() {
     };
     let (b, s) = (blink.to_str().unwrap(), special.to_str().unwrap());
     let both = ["--blink-model", b, "--special-model", s];
-    let (best2, frames2) = retarget(&both, 2);
-    assert_eq!(frames2, frames);
-    let fps2 = frames as f64 / best2;
+    // Frames/s, best of 2, of a run that must give `rows` rows.
+    let rate = |video: &Path, extra: &[&str], rows: usize| -> f64 {
+        let (best, n) = retarget_on(video, extra, 2);
+        assert_eq!(n, rows);
+        rows as f64 / best
+    };
+    let fps2 = rate(&clip, &both, frames);
     let mut one_by_one = both.to_vec();
     one_by_one.extend(["--batch", "1"]);
-    let (best1, frames1) = retarget(&one_by_one, 2);
-    assert_eq!(frames1, frames);
-    let fps1 = frames as f64 / best1;
+    let fps1 = rate(&clip, &one_by_one, frames);
     println!(
         "{:<44} {:>8.1} frames/s",
         "  + blink and puff/sneer models (ResNet-18)", fps2
@@ -157,9 +159,7 @@ fn main() {
         "--special-model",
         qs.to_str().unwrap(),
     ];
-    let (best8, frames8) = retarget(&quantised, 2);
-    assert_eq!(frames8, frames);
-    let fps8 = frames as f64 / best8;
+    let fps8 = rate(&clip, &quantised, frames);
     let which = |q: &Path, f: &Path| if q == f { "float" } else { "int8" };
     println!(
         "{:<44} {:>8.1} frames/s",
@@ -190,9 +190,7 @@ fn main() {
     // Tracking is the default; detection on every frame beside it, on the same source.
     let mut every = quantised.to_vec();
     every.extend(["--detect", "every-frame"]);
-    let (best_every, frames_every) = retarget_on(&clip30, &every, 2);
-    assert_eq!(frames_every, frames30);
-    let fps_every = frames_every as f64 / best_every;
+    let fps_every = rate(&clip30, &every, frames30);
     println!(
         "{:<44} {:>8.1} frames/s",
         "    the same, every frame detected", fps_every
