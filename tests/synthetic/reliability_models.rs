@@ -134,15 +134,18 @@ fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("nan.onnx"));
     // The model loads while the face stage starts on the video; its failure still
     // leaves neither the weights file nor a part of it.
+    let retarget_to = |model: &Path, out: &Path| {
+        env.run(&[
+            "retarget",
+            video.to_str().unwrap(),
+            "--blink-model",
+            model.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
     let out = env.path("weights.jsonl");
-    let o = env.run(&[
-        "retarget",
-        video.to_str().unwrap(),
-        "--blink-model",
-        nan_path.to_str().unwrap(),
-        "--out",
-        out.to_str().unwrap(),
-    ]);
+    let o = retarget_to(&nan_path, &out);
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
@@ -153,14 +156,7 @@ fn damaged_weights_and_overflowing_weights_are_refused_and_listed_as_broken() {
     // A run that fails while a good model is still loading ends with its own error
     // (and the exit code of an error, not of a crash at exit).
     let nowhere = env.path("no such folder").join("weights.jsonl");
-    let o = env.run(&[
-        "retarget",
-        video.to_str().unwrap(),
-        "--blink-model",
-        good.to_str().unwrap(),
-        "--out",
-        nowhere.to_str().unwrap(),
-    ]);
+    let o = retarget_to(&good, &nowhere);
     assert_eq!(o.status.code(), Some(1));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("no such folder"), "{err}");
