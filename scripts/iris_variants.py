@@ -2,7 +2,9 @@
 
 - iris_landmark_batch.onnx: the same float model taking any number of eye
   crops at once (the batch dimension named N, the two output reshapes keeping
-  it), so that both eyes of a frame go in one inference;
+  it), so that both eyes of a frame go in one inference, with its PRelus and
+  its one channel padding written as convolutions (`blocked_layout_friendly`)
+  so that ONNX Runtime keeps the whole network in its blocked NCHWc layout;
 - iris_landmark_int8.onnx: that model quantised by ONNX Runtime's static
   quantisation tool (QDQ, int8 weights per channel in the reduced 7-bit range,
   uint8 activations, MinMax calibration; the full 8-bit range saturates the
@@ -32,7 +34,7 @@ import dlib
 import numpy as np
 import onnx
 import onnxruntime
-from onnx import numpy_helper, version_converter
+from onnx import helper, numpy_helper, version_converter
 from onnxruntime.quantization import (CalibrationDataReader, QuantFormat,
                                       QuantType, quantize_static)
 from onnxruntime.quantization.shape_inference import quant_pre_process
@@ -60,6 +62,68 @@ def batched(model):
         init.CopyFrom(numpy_helper.from_array(target, init.name))
     # Shapes inside the graph were inferred for one crop.
     del g.value_info[:]
+    onnx.checker.check_model(model)
+    return model
+
+
+def blocked_layout_friendly(model):
+    """The same function in operators that ONNX Runtime runs in its blocked
+    NCHWc layout on x86 CPUs. PRelu and Pad have no blocked kernel there, so
+    each of the model's 53 PRelus and its channel Pad cost two layout
+    reorders, a fifth of an inference. Instead:
+
+    - PRelu(z) = z + (1 - a) max(-z, 0), per channel: a 1x1 depthwise
+      convolution by -1 with the Relu fused into it, a 1x1 depthwise
+      convolution by 1 - a, and an Add that fuses into that convolution;
+    - a zero Pad of the channels only is a 1x1 convolution by [0; I; 0].
+
+    Outputs move by about 1e-5 of a crop pixel (rounding in a z - (1 - a) z)."""
+    g = model.graph
+    inits = {i.name: i for i in g.initializer}
+    shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
+              for v in onnx.shape_inference.infer_shapes(model).graph.value_info}
+    nodes = []
+    for n in g.node:
+        if n.op_type == "PRelu":
+            z, out = n.input[0], n.output[0]
+            a = numpy_helper.to_array(inits[n.input[1]]).astype(np.float32)
+            if a.ndim != 4 or a.shape[0] != 1 or a.shape[2:] != (1, 1):
+                sys.exit(f"unexpected PRelu slope shape {a.shape} in the iris model")
+            c = a.shape[1]
+            neg = numpy_helper.from_array(-np.ones((c, 1, 1, 1), np.float32), f"{n.name}/neg")
+            keep = numpy_helper.from_array((1.0 - a).reshape(c, 1, 1, 1), f"{n.name}/keep")
+            g.initializer.extend([neg, keep])
+            nodes += [
+                helper.make_node("Conv", [z, neg.name], [f"{n.name}/-z"], name=f"{n.name}/neg",
+                                 group=c, kernel_shape=[1, 1]),
+                helper.make_node("Relu", [f"{n.name}/-z"], [f"{n.name}/relu"],
+                                 name=f"{n.name}/relu"),
+                helper.make_node("Conv", [f"{n.name}/relu", keep.name], [f"{n.name}/scaled"],
+                                 name=f"{n.name}/keep", group=c, kernel_shape=[1, 1]),
+                helper.make_node("Add", [z, f"{n.name}/scaled"], [out], name=n.name),
+            ]
+        elif n.op_type == "Pad":
+            pads = numpy_helper.to_array(inits[n.input[1]])
+            mode = [a.s for a in n.attribute if a.name == "mode"]
+            if (len(n.input) > 2 and n.input[2]) or mode not in ([], [b"constant"]) \
+                    or len(pads) != 8 or pads[[0, 2, 3, 4, 6, 7]].any():
+                sys.exit(f"unexpected Pad {n.name} in the iris model: pads {list(pads)}")
+            c = shapes[n.input[0]][1]
+            before, after = int(pads[1]), int(pads[5])
+            w = np.zeros((before + c + after, c, 1, 1), np.float32)
+            w[before + np.arange(c), np.arange(c)] = 1.0
+            init = numpy_helper.from_array(w, f"{n.name}/identity")
+            g.initializer.append(init)
+            nodes.append(helper.make_node("Conv", [n.input[0], init.name], list(n.output),
+                                          name=n.name, kernel_shape=[1, 1]))
+        else:
+            nodes.append(n)
+    del g.node[:]
+    g.node.extend(nodes)
+    used = {i for n in g.node for i in n.input}
+    kept = [i for i in g.initializer if i.name in used]
+    del g.initializer[:]
+    g.initializer.extend(kept)
     onnx.checker.check_model(model)
     return model
 
@@ -143,7 +207,10 @@ def main():
     videos = sys.argv[4:]
     model = batched(onnx.load(float_model))
     batch_path = os.path.join(out_dir, "iris_landmark_batch.onnx")
-    onnx.save(model, batch_path + ".part")
+    # The int8 model is quantised from the model with its PRelus: ONNX Runtime's int8
+    # convolutions do not run in the blocked layout, so the rewrite gains nothing there.
+    fast = blocked_layout_friendly(onnx.ModelProto.FromString(model.SerializeToString()))
+    onnx.save(fast, batch_path + ".part")
     os.replace(batch_path + ".part", batch_path)
 
     crops = calibration_crops(predictor_path, videos)

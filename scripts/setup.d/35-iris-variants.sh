@@ -15,7 +15,7 @@ set -euo pipefail
 source "$ROOT/scripts/lib/common.sh"
 
 MODELS=$CACHE/models
-BATCH_SHA=ced3da25b309b831465e0139e8d410098fdb5bd56a7884a76a077f2ccaf97441
+BATCH_SHA=4d6652ace6d0324b061e07968ca6743dcc3b881db437bd41701691f43286435b
 QUANT_PINS="onnxruntime==1.23.2 onnx==1.24.0 numpy==2.4.6 protobuf==7.37.1 flatbuffers==26.12.11
   coloredlogs==15.0.1 humanfriendly==10.1 sympy==1.14.0 mpmath==1.3.0 packaging==26.4
   ml_dtypes==0.7.0 dlib-bin==20.0.1.post1"
