@@ -10,7 +10,9 @@
 //! are trained), when the crate is built with the `train` feature, with the
 //! classifiers' crops 16 frames per call (the default) and one frame per
 //! call (`--batch 1`); then with the int8 copies `train` made of them, on the
-//! clip and on a copy resampled to 30 fps (no repeated pictures). The clip is
+//! clip and on a copy resampled to 30 fps (no repeated pictures), that copy
+//! also with detection on every frame and with two face-stage workers (the
+//! default with a model is one per core less the classifiers'). The clip is
 //! real footage (py-feat's WolfgangLanger_Pexels.mp4, 23.976 fps) scaled to
 //! 1280x720 with the source's keyframes, made once into .cache/bench (the TUI
 //! benchmark makes the same; the face benchmark the 30 fps copy).
@@ -198,6 +200,19 @@ fn main() {
     println!(
         "30 fps source, int8, tracked (the default) / every frame detected: {:.2}",
         fps30 / fps_every
+    );
+    // With a model the default leaves a core to the classifiers' thread (one face-stage
+    // worker on two cores); a worker per core beside it, on the same source.
+    let mut two = quantised.to_vec();
+    two.extend(["--workers", "2"]);
+    let fps_two = rate(&clip30, &two, frames30);
+    println!(
+        "{:<44} {:>8.1} frames/s",
+        "    the same, two face-stage workers", fps_two
+    );
+    println!(
+        "30 fps source, int8, the default workers / two workers: {:.2}",
+        fps30 / fps_two
     );
 
     // The same video as a catalogued clip: its face records are stored, so

@@ -149,7 +149,7 @@ pub fn run(db: &Path, args: EvalBlinkArgs) -> Result<i32> {
     let mut rt = Retargeter::new(cfg, ReasonableArray::default_array()?);
     let workers = args.workers;
     let mut factory: super::retarget_cmd::AnalyzerFactory =
-        Box::new(move || crate::face::pipeline::FaceStage::per_worker(workers, stage));
+        Box::new(move |busy| crate::face::pipeline::FaceStage::per_worker(workers, busy, stage));
     let total = match &src {
         Source::Clip { frames, .. } | Source::Video { frames, .. } => *frames,
     };

@@ -396,7 +396,7 @@ fn decode_cmd(db: &Path, ids: Vec<i64>, o: DecodeOpts) -> Result<i32> {
         })
         .collect();
     let mut stages = if o.faces && !todo.is_empty() {
-        FaceStage::per_worker(o.workers, o.stage)?
+        FaceStage::per_worker(o.workers, 0, o.stage)?
     } else {
         Vec::new()
     };
@@ -425,7 +425,7 @@ fn faces_cmd(
     let mut stages = if todo.is_empty() {
         Vec::new()
     } else {
-        FaceStage::per_worker(workers, stage)?
+        FaceStage::per_worker(workers, 0, stage)?
     };
     run_clips(&cat, &todo, &mut stages, true, json)
 }

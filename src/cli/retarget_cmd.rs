@@ -69,7 +69,8 @@ pub struct RetargetArgs {
     /// Add the face box, the 68 points and the iris centres per frame, in image pixels.
     #[arg(long)]
     landmarks: bool,
-    /// Face-stage worker threads for video files (default: one per core).
+    /// Face-stage worker threads for video files (default: one per core, less
+    /// the one the classifiers' thread keeps busy when a model is given).
     #[arg(long)]
     workers: Option<usize>,
     #[command(flatten)]
@@ -119,7 +120,7 @@ pub fn run(db: &Path, a: RetargetArgs) -> Result<i32> {
             ema: a.ema,
             landmarks: a.landmarks,
             calibration: a.calibration,
-            analyzers: Box::new(move || FaceStage::per_worker(workers, stage)),
+            analyzers: Box::new(move |busy| FaceStage::per_worker(workers, busy, stage)),
             blink_model: a.blink_model,
             special_model: a.special_model,
             l2w_model: a.l2w_model,
@@ -138,7 +139,8 @@ pub struct Options {
     pub ema: f32,
     pub landmarks: bool,
     pub calibration: CalibrationScope,
-    /// Makes the face stage, for video files (loading it costs a second).
+    /// Makes the face stage, for video files (loading it costs a second),
+    /// given how many cores the run's other threads keep busy.
     pub analyzers: AnalyzerFactory,
     pub blink_model: Option<PathBuf>,
     pub special_model: Option<PathBuf>,
@@ -151,7 +153,7 @@ pub struct Options {
     pub json: bool,
 }
 
-pub type AnalyzerFactory = Box<dyn FnMut() -> Result<Vec<Box<dyn Analyzer>>>>;
+pub type AnalyzerFactory = Box<dyn FnMut(usize) -> Result<Vec<Box<dyn Analyzer>>>>;
 
 /// What one target is: a catalogued clip or a video file.
 pub enum Source {
@@ -256,8 +258,10 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
     let first_video = sources.iter().any(|s| matches!(s, Source::Video { .. }));
     let mut models =
         Classifiers::load_in_background(opts.blink_model.clone(), opts.special_model.clone())?;
-    let mut preloaded = first_video.then(&mut opts.analyzers);
-    let mut analyzers = || preloaded.take().unwrap_or_else(|| (opts.analyzers)());
+    // The cores the classifiers' thread keeps busy, as `each_frame` counts them.
+    let busy = usize::from(opts.blink_model.is_some() || opts.special_model.is_some());
+    let mut preloaded = first_video.then(|| (opts.analyzers)(busy));
+    let mut analyzers = |busy| preloaded.take().unwrap_or_else(|| (opts.analyzers)(busy));
     let net = opts
         .l2w_model
         .as_deref()
@@ -436,7 +440,7 @@ pub fn each_frame(
     src: &Source,
     models: &mut Classifiers,
     batch: usize,
-    analyzers: &mut dyn FnMut() -> Result<Vec<Box<dyn Analyzer>>>,
+    analyzers: &mut dyn FnMut(usize) -> Result<Vec<Box<dyn Analyzer>>>,
     emit: &mut FrameSink<'_>,
 ) -> Result<()> {
     match src {
@@ -456,7 +460,10 @@ pub fn each_frame(
             }
         }
         Source::Video { path, .. } => {
-            let mut analyzers = analyzers()?;
+            // The classifiers' thread keeps a core busy: on two cores one face-stage worker
+            // beside it retargets faster (1.12x measured, docs/benchmarks.md) than two that
+            // share the cores with it and the decoder.
+            let mut analyzers = analyzers(usize::from(!models.is_empty()))?;
             if models.is_empty() {
                 crate::retarget::video::faces_in_order(
                     path,

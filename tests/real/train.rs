@@ -727,27 +727,35 @@ fn real_footage_the_int8_copy_keeps_the_float_models_decisions() {
 /// The classifiers take the crops of several frames per call (`--batch`,
 /// default 16); the weights are those of one frame at a time, on a
 /// catalogued clip and on a video file of 72 frames (neither a multiple of
-/// the batch, so the last call is short).
+/// the batch, so the last call is short). On the video file they are also
+/// those of two face-stage workers: with a model, the default leaves a core
+/// to the classifiers' thread, so on two cores it runs one.
 #[test]
 fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
     let env = catalog();
     let (model, _) = trained();
     let video = real("single_face.mp4");
-    let rows = |target: &str, batch: &str| -> Vec<Value> {
+    let rows = |target: &str, batch: &str, extra: &[&str]| -> Vec<Value> {
         let mut args = vec!["retarget", target, "--ema", "1", "--no-iris"];
         args.extend(["--blink-model", model.to_str().unwrap(), "--batch", batch]);
+        args.extend_from_slice(extra);
         rows_of(&env.ok(&args))
     };
     // Clip 1 is a1's closed stretch: 24 frames, so --batch 16 cuts it 16 + 8.
-    for target in ["1", video.to_str().unwrap()] {
-        let one = rows(target, "1");
+    let video = video.to_str().unwrap();
+    for target in ["1", video] {
+        let one = rows(target, "1", &[]);
         assert!(
             one.iter().filter(|r| r["face"] == true).count() >= 20,
             "{target}"
         );
-        for batch in ["5", "16"] {
-            let many = rows(target, batch);
-            assert_eq!(many.len(), one.len(), "{target} --batch {batch}");
+        let mut runs = vec![("--batch 5", rows(target, "5", &[]))];
+        runs.push(("--batch 16", rows(target, "16", &[])));
+        if target == video {
+            runs.push(("--workers 2", rows(target, "16", &["--workers", "2"])));
+        }
+        for (what, many) in runs {
+            assert_eq!(many.len(), one.len(), "{target} {what}");
             for (a, b) in one.iter().zip(&many) {
                 assert_eq!(a["frame"], b["frame"]);
                 assert_eq!(a["blink_source"], b["blink_source"]);
@@ -758,11 +766,7 @@ fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
                 assert_eq!(wa.len(), wb.len());
                 for (k, v) in wa {
                     let d = (v.as_f64().unwrap() - wb[k].as_f64().unwrap()).abs();
-                    assert!(
-                        d < 1e-5,
-                        "{target} --batch {batch} frame {} {k}: {d}",
-                        a["frame"]
-                    );
+                    assert!(d < 1e-5, "{target} {what} frame {} {k}: {d}", a["frame"]);
                 }
             }
         }

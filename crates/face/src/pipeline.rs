@@ -503,17 +503,20 @@ impl StageModels {
 }
 
 impl FaceStage {
-    /// One face stage per worker thread (`workers`, else one per core),
-    /// sharing one copy of the landmark model.
+    /// One face stage per worker thread (`workers`, else one per core that
+    /// the caller's other threads leave: `busy` cores), sharing one copy of
+    /// the landmark model.
     pub fn per_worker(
         workers: Option<usize>,
+        busy: usize,
         opts: StageOptions,
     ) -> Result<Vec<Box<dyn super::Analyzer>>> {
         let n = workers
             .unwrap_or_else(|| {
-                std::thread::available_parallelism()
+                let cores = std::thread::available_parallelism()
                     .map(|n| n.get())
-                    .unwrap_or(1)
+                    .unwrap_or(1);
+                cores.saturating_sub(busy)
             })
             .max(1);
         // The landmark model takes most of the loading time (parsing 100 MB), so the
