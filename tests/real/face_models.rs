@@ -462,6 +462,8 @@ fn real_footage_iris_batch_and_int8_models_against_the_float_model() {
         d8.push(dist(r.iris[0], qr.iris[0]));
         d8.push(dist(l.iris[0], ql.iris[0]));
     }
+    // Its PRelus are written as convolutions (scripts/iris_variants.py): measured 6e-5 px.
+    eprintln!("batch model: points at most {worst_batch:.2e} px from the float model's");
     assert!(
         worst_batch < 0.01,
         "batch model differs by {worst_batch} px"
