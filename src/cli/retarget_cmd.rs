@@ -461,7 +461,7 @@ pub fn each_frame(
         }
         Source::Video { path, .. } => {
             // The classifiers' thread keeps a core busy: on two cores one face-stage worker
-            // beside it retargets faster (1.12x measured, docs/benchmarks.md) than two that
+            // beside it retargets faster (1.12-1.25x measured, docs/benchmarks.md) than two that
             // share the cores with it and the decoder.
             let mut analyzers = analyzers(usize::from(!models.is_empty()))?;
             if models.is_empty() {
