@@ -729,7 +729,10 @@ fn real_footage_the_int8_copy_keeps_the_float_models_decisions() {
 /// catalogued clip and on a video file of 72 frames (neither a multiple of
 /// the batch, so the last call is short). On the video file they are also
 /// those of two face-stage workers: with a model, the default leaves a core
-/// to the classifiers' thread, so on two cores it runs one.
+/// to the classifiers' thread, so on two cores it runs one. And they are the
+/// weights of the same file catalogued, whose crops the export's crop pass
+/// cuts from whole pictures, where the video's workers cut them from the part
+/// of the frame their reads need.
 #[test]
 fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
     let env = catalog();
@@ -770,6 +773,29 @@ fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
                 }
             }
         }
+    }
+    let clips: Vec<Value> = serde_json::from_str(&env.ok(&["clips", "--json"])).unwrap();
+    let whole_file = clips
+        .iter()
+        .find(|c| {
+            c["path"]
+                .as_str()
+                .is_some_and(|f| f.ends_with("single_face.mp4"))
+        })
+        .unwrap()["id"]
+        .to_string();
+    let without_source = |mut rows: Vec<Value>| {
+        for r in &mut rows {
+            r.as_object_mut().unwrap().remove("source");
+        }
+        rows
+    };
+    let catalogued = without_source(rows(&whole_file, "16", &[]));
+    let direct = without_source(rows(video, "16", &[]));
+    assert_eq!(catalogued.len(), direct.len());
+    assert!(catalogued.iter().any(|r| r["blink_source"] != "geometric"));
+    for (i, (c, v)) in catalogued.iter().zip(&direct).enumerate() {
+        assert_eq!(c, v, "frame {i}: the catalogued clip and the video file");
     }
     let o = env.run(&[
         "retarget",

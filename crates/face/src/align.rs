@@ -15,6 +15,7 @@ use image::{GrayImage, Luma, Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
 use super::{Point, TemplatePoint};
+use facereel_media::PixelRect;
 
 /// Side of the aligned face crop, pixels (the puff/sneer input).
 pub(crate) const FACE_SIZE: u32 = 128;
@@ -195,6 +196,59 @@ pub fn face_crop(img: &RgbImage, t: &Similarity) -> RgbImage {
 /// definition, the reference the benchmark times it against and the tests compare it to.
 pub fn face_crop_one_sample_at_a_time(img: &RgbImage, t: &Similarity) -> RgbImage {
     RgbImage::from_fn(FACE_SIZE, FACE_SIZE, |x, y| face_pixel(img, t, x, y))
+}
+
+/// The pixels [`face_crop`] reads: the crop's square taken into the picture by `t`, grown
+/// by each sample's bilinear neighbour and a pixel for rounding. Only what lies in the
+/// picture is read (outside it the crop is black); `None` when `t` places no finite square.
+pub fn face_crop_reads(t: &Similarity) -> Option<PixelRect> {
+    let last = (FACE_SIZE - 1) as f32;
+    template_square_reads(t, [0.0, 0.0], [last, last])
+}
+
+/// The pixels [`eye_crop`] of that eye reads (see [`face_crop_reads`]).
+pub fn eye_crop_reads(t: &Similarity, template: &Template, right: bool) -> Option<PixelRect> {
+    let (c, eye_w) = template.eye(right);
+    let step = 2.0 * eye_w / EYE_W as f64;
+    let (hx, hy) = (
+        (EYE_W as f64 / 2.0 - 0.5) * step,
+        (EYE_H as f64 / 2.0 - 0.5) * step,
+    );
+    template_square_reads(
+        t,
+        [(c[0] - hx) as f32, (c[1] - hy) as f32],
+        [(c[0] + hx) as f32, (c[1] + hy) as f32],
+    )
+}
+
+/// The pixels bilinear samples at the template points of `lo..=hi` read, through `t`.
+/// The map is affine, so the samples lie in the hull of the four corners it takes.
+fn template_square_reads(t: &Similarity, lo: [f32; 2], hi: [f32; 2]) -> Option<PixelRect> {
+    let corners = [
+        [lo[0], lo[1]],
+        [hi[0], lo[1]],
+        [lo[0], hi[1]],
+        [hi[0], hi[1]],
+    ]
+    .map(|p| t.invert(TemplatePoint(p)));
+    if !corners.iter().flatten().all(|v| v.is_finite()) {
+        return None;
+    }
+    let min = |i: usize| corners.iter().map(|p| p[i]).fold(f32::INFINITY, f32::min);
+    let max = |i: usize| {
+        corners
+            .iter()
+            .map(|p| p[i])
+            .fold(f32::NEG_INFINITY, f32::max)
+    };
+    // A sample at v reads floor(v) and floor(v) + 1.
+    let at = |v: f32| v.clamp(0.0, u32::MAX as f32) as u32;
+    Some(PixelRect {
+        x0: at((min(0) - 1.0).floor()),
+        y0: at((min(1) - 1.0).floor()),
+        x1: at((max(0) + 1.0).floor() + 2.0),
+        y1: at((max(1) + 1.0).floor() + 2.0),
+    })
 }
 
 /// Pixel (`x`, `y`) of the face crop.
@@ -512,6 +566,102 @@ mod tests {
         assert!(
             inside >= 10,
             "only {inside} of 200 crops inside their picture"
+        );
+    }
+
+    #[test]
+    fn property_the_crops_read_only_inside_their_reads() {
+        // A picture whose pixels outside a crop's reads are replaced by others gives the
+        // same crop: the part of a frame a followed face's crops are cut from can be
+        // converted alone. Random pictures and transforms as above (edges, tiny and huge
+        // scales, not-a-number ones), the face crop and both eye crops; the reads are
+        // also no more than a few pixels wider than the square the samples span.
+        let template = Template::default_template().unwrap();
+        let mut rng = crate::test_rng::Lcg::new(0x5eed_cafe);
+        let mut next = |lo: f64, hi: f64| rng.uniform(lo, hi);
+        let mut partial = 0;
+        for k in 0..300u32 {
+            let (w, h) = match k % 6 {
+                0 => (1, 1),
+                1 => (2, 150),
+                _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
+            };
+            let img = RgbImage::from_fn(w, h, |x, y| {
+                image::Rgb([
+                    ((x * 7 + y * 3 + k) % 256) as u8,
+                    ((x * y + k) % 253) as u8,
+                    ((x + y * 5) % 256) as u8,
+                ])
+            });
+            let side = next(4.0, 1.3 * w.min(h) as f64);
+            let scale = match k % 9 {
+                0 => f64::NAN,
+                1 => next(1e-3, 1e-1),
+                2 => next(50.0, 1e3),
+                _ => 128.0 / side,
+            };
+            let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
+            let (a, b) = (scale * turn.cos(), scale * turn.sin());
+            let (cx, cy) = (next(-50.0, w as f64 + 50.0), next(-50.0, h as f64 + 50.0));
+            let t = Similarity {
+                a,
+                b,
+                tx: 64.0 - (a * cx - b * cy),
+                ty: 64.0 - (b * cx + a * cy),
+            };
+            let elsewhere = |r: &PixelRect| {
+                let mut other = img.clone();
+                for (x, y, p) in other.enumerate_pixels_mut() {
+                    if x < r.x0 || y < r.y0 || x >= r.x1 || y >= r.y1 {
+                        *p = image::Rgb([p[0] ^ 0x5a, p[1].wrapping_add(77), !p[2]]);
+                    }
+                }
+                other
+            };
+            let hull = |lo: [f32; 2], hi: [f32; 2]| {
+                let c = [
+                    [lo[0], lo[1]],
+                    [hi[0], lo[1]],
+                    [lo[0], hi[1]],
+                    [hi[0], hi[1]],
+                ]
+                .map(|p| t.invert(TemplatePoint(p)));
+                let w = |i: usize| {
+                    let v = c.iter().map(|p| p[i]);
+                    v.clone().fold(f32::NEG_INFINITY, f32::max) - v.fold(f32::INFINITY, f32::min)
+                };
+                (w(0), w(1))
+            };
+            let tight = |r: &PixelRect, (hw, hh): (f32, f32)| {
+                let within = |lo: u32, hi: u32, span: f32| (hi - lo) as f32 <= span + 6.0;
+                r.is_empty() || (within(r.x0, r.x1, hw) && within(r.y0, r.y1, hh))
+            };
+            match face_crop_reads(&t) {
+                Some(r) => {
+                    let clipped = r.clipped(w, h);
+                    partial +=
+                        usize::from(!clipped.is_empty() && clipped != PixelRect::whole(w, h));
+                    assert!(
+                        face_crop(&elsewhere(&r), &t) == face_crop(&img, &t),
+                        "face crop, picture {w}x{h}, {t:?}, reads {r:?}"
+                    );
+                    assert!(tight(&r, hull([0.0, 0.0], [127.0, 127.0])), "{r:?}, {t:?}");
+                }
+                None => assert!(!(a.is_finite() && b.is_finite()) || a == 0.0 && b == 0.0),
+            }
+            for right in [true, false] {
+                if let Some(r) = eye_crop_reads(&t, &template, right) {
+                    assert!(
+                        eye_crop(&elsewhere(&r), &t, &template, right)
+                            == eye_crop(&img, &t, &template, right),
+                        "eye crop (right {right}), picture {w}x{h}, {t:?}, reads {r:?}"
+                    );
+                }
+            }
+        }
+        assert!(
+            partial >= 50,
+            "only {partial} crops read part of their picture"
         );
     }
 

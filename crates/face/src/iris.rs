@@ -554,12 +554,7 @@ pub(crate) fn pair_reads(
         let r = crop_reads(&crop, w, h)?;
         out = Some(match out {
             None => r,
-            Some(o) => facereel_media::PixelRect {
-                x0: o.x0.min(r.x0),
-                y0: o.y0.min(r.y0),
-                x1: o.x1.max(r.x1),
-                y1: o.y1.max(r.y1),
-            },
+            Some(o) => o.union(&r),
         });
     }
     out

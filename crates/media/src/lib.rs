@@ -20,6 +20,9 @@ pub use rect::PixelRect;
 pub use rgb::{share_frame, LazyRgb, RgbConverter, RgbFrame};
 pub use seek::PtsReader;
 
+/// A decoded picture as FFmpeg holds it (what [`share_frame`] hands to another thread).
+pub use ffmpeg_next::frame::Video as VideoFrame;
+
 use std::sync::Once;
 
 /// Initialise FFmpeg once per process and keep its own logging quiet:

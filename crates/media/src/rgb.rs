@@ -454,6 +454,16 @@ impl<'a> LazyRgb<'a> {
         }
     }
 
+    /// The upright picture's width and height.
+    pub fn dims(&self) -> (u32, u32) {
+        let (w, h) = (self.frame.width(), self.frame.height());
+        if self.rotation % 180 == 90 {
+            (h, w)
+        } else {
+            (w, h)
+        }
+    }
+
     /// Whether the picture made last is the whole one.
     pub fn is_whole(&self) -> bool {
         matches!(&self.img, Some((i, v)) if *v == PixelRect::whole(i.width(), i.height()))
@@ -547,6 +557,23 @@ mod tests {
             width: 3,
             height: 2,
             data: (0..6u8).flat_map(|i| [i, 0, 0]).collect(),
+        }
+    }
+
+    #[test]
+    fn a_lazy_picture_has_the_upright_size_it_converts_to() {
+        use super::{ff, LazyRgb, RgbConverter};
+        crate::init();
+        let mut frame = ff::frame::Video::new(ff::format::Pixel::YUV420P, 64, 32);
+        for p in 0..3 {
+            frame.data_mut(p).fill(128);
+        }
+        let mut conv = RgbConverter::new();
+        for rotation in [0, 90, 180, 270] {
+            let mut pic = LazyRgb::new(&mut conv, &frame, rotation);
+            let dims = pic.dims();
+            let img = pic.whole().unwrap();
+            assert_eq!(dims, (img.width(), img.height()), "rotation {rotation}");
         }
     }
 

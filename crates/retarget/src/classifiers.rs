@@ -15,8 +15,11 @@ use facereel_core::labels::Side;
 use facereel_dataset::crops::{visit_clip, Crop};
 use facereel_dataset::kind::ModelKind;
 use facereel_dataset::{PlannedClip, PlannedFrame, Sample};
-use facereel_face::align::{eye_crop, face_crop, Template, EYE_H, EYE_W};
+use facereel_face::align::{
+    eye_crop, eye_crop_reads, face_crop, face_crop_reads, Template, EYE_H, EYE_W,
+};
 use facereel_face::record::FaceRecord;
+use facereel_media::PixelRect;
 use facereel_models::infer::Classifier;
 
 /// What the models said about one frame: `[blink_left, blink_right]` and `[puff, sneer]`.
@@ -418,6 +421,26 @@ fn planes(img: &RgbImage) -> Vec<u8> {
         }
     }
     out
+}
+
+/// The pixels [`crops_of`] reads for these crops, in picture coordinates (not clipped to
+/// it); `None` when none is asked for or a transform places no finite crop.
+pub(crate) fn crops_reads(
+    rec: &FaceRecord,
+    template: &Template,
+    eyes: bool,
+    face: bool,
+) -> Option<PixelRect> {
+    let t = &rec.transform;
+    let mut parts = Vec::with_capacity(3);
+    if eyes {
+        parts.push(eye_crop_reads(t, template, false)?);
+        parts.push(eye_crop_reads(t, template, true)?);
+    }
+    if face {
+        parts.push(face_crop_reads(t)?);
+    }
+    parts.into_iter().reduce(|a, b| a.union(&b))
 }
 
 /// The crops of one frame for the models that want them.

@@ -7,14 +7,14 @@ use anyhow::{anyhow, Context, Result};
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use crate::classifiers::{crops_of, FrameCrops};
+use crate::classifiers::{crops_of, crops_reads, FrameCrops};
 use facereel_face::align::Template;
 use facereel_face::record::FaceRecord;
-use facereel_face::Analyzer;
-use facereel_media::{Fps30Decoder, RgbConverter, Window};
+use facereel_face::{Analyzer, FrameSource};
+use facereel_media::{Fps30Decoder, LazyRgb, RgbConverter, Window};
 
-/// RGB frames queued for one analyzer at most: a run of the tracker
-/// (converted pictures are large, so the queue is kept short).
+/// Decoded pictures queued for one analyzer at most: a run of the tracker (each holds
+/// one of the decoder's buffers, so the queue is kept short).
 const QUEUE: usize = 10;
 
 /// A frame as the workers leave it, waiting for its turn. The few waiting at a time are
@@ -48,11 +48,9 @@ pub fn faces_in_order(
         anyhow::bail!("no face stage to run");
     };
     let mut runs = facereel_face::track::Runs::new(first.run_length(), analyzers.len());
-    type Done = (u32, Result<Option<FaceRecord>>, FrameCrops);
+    type Job = (u32, facereel_media::VideoFrame, u32, bool);
+    type Done = (u32, Result<(Option<FaceRecord>, FrameCrops)>);
     let (res_tx, res_rx) = std::sync::mpsc::channel::<Done>();
-    // Pictures' buffers go back to the converter: a fresh 720p buffer a frame costs the
-    // kernel 2.7 MB of new pages to map and zero.
-    let (spare_tx, spare_rx) = std::sync::mpsc::channel::<Vec<u8>>();
     let mut n = 0u32;
     let mut next = 0u32;
     let mut waiting: BTreeMap<u32, Slot> = BTreeMap::new();
@@ -61,24 +59,18 @@ pub fn faces_in_order(
     std::thread::scope(|s| -> Result<()> {
         let mut job_txs = Vec::with_capacity(analyzers.len());
         for a in analyzers.iter_mut() {
-            let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<(u32, image::RgbImage, bool)>(
-                runs.queue().min(QUEUE),
-            );
+            let (job_tx, job_rx) = std::sync::mpsc::sync_channel::<Job>(runs.queue().min(QUEUE));
             job_txs.push(job_tx);
             let res_tx = res_tx.clone();
-            let spare_tx = spare_tx.clone();
             s.spawn(move || {
-                while let Ok((idx, img, follows)) = job_rx.recv() {
-                    let face = a.analyze_next(&img, follows);
-                    let cut = match (&face, crops) {
-                        (Ok(Some(rec)), Some((t, eyes, face))) => {
-                            crops_of(&img, rec, t, eyes, face)
-                        }
-                        _ => FrameCrops::default(),
-                    };
-                    // The converter may be gone after an error; the buffer is then dropped.
-                    let _ = spare_tx.send(img.into_raw());
-                    if res_tx.send((idx, face, cut)).is_err() {
+                // Each worker turns its own pictures to RGB, as the catalog's decode does,
+                // and only as far as asked: a followed face and its crops need only the
+                // part of the frame around them.
+                let mut rgb = RgbConverter::new();
+                while let Ok((idx, frame, rotation, follows)) = job_rx.recv() {
+                    let mut pic = LazyRgb::new(&mut rgb, &frame, rotation);
+                    let done = analyse(&mut **a, &mut pic, follows, crops);
+                    if res_tx.send((idx, done)).is_err() {
                         return;
                     }
                 }
@@ -100,9 +92,8 @@ pub fn faces_in_order(
             }
             Ok(())
         };
-        let analysed = |(idx, face, cut): Done| (idx, face.map(|f| Slot::Analysed(f, cut)));
+        let analysed = |(idx, done): Done| (idx, done.map(|(face, cut)| Slot::Analysed(face, cut)));
         let result = (|| -> Result<()> {
-            let mut rgb = RgbConverter::new();
             let mut last_picture = None;
             while let Some(f) = dec.next_frame().with_context(|| name.clone())? {
                 n += 1;
@@ -110,13 +101,10 @@ pub fn faces_in_order(
                     take(f.slot.0, Ok(Slot::Repeat))?;
                     continue;
                 }
-                while let Ok(buf) = spare_rx.try_recv() {
-                    rgb.recycle(buf);
-                }
-                let img = rgb.convert(f.frame, f.rotation)?.into_image();
+                let frame = facereel_media::share_frame(f.frame)?;
                 let (w, follows) = runs.next_frame();
                 job_txs[w]
-                    .send((f.slot.0, img, follows))
+                    .send((f.slot.0, frame, f.rotation, follows))
                     .map_err(|_| anyhow!("the face stage stopped"))?;
                 while let Ok(got) = res_rx.try_recv() {
                     let (idx, slot) = analysed(got);
@@ -146,4 +134,28 @@ pub fn faces_in_order(
         anyhow::bail!("{name}: no video frames");
     }
     Ok(n)
+}
+
+/// One picture through the face stage, then the classifiers' crops of its face, if any,
+/// cut from a picture that holds the pixels they read.
+fn analyse(
+    a: &mut dyn Analyzer,
+    pic: &mut LazyRgb<'_>,
+    follows: bool,
+    crops: Option<(&Template, bool, bool)>,
+) -> Result<(Option<FaceRecord>, FrameCrops)> {
+    let face = a.analyze_source(pic, follows)?;
+    let cut = match (&face, crops) {
+        (Some(rec), Some((t, eyes, want_face))) => {
+            let (w, h) = pic.dims();
+            let reads = crops_reads(rec, t, eyes, want_face).map(|r| r.clipped(w, h));
+            let img = match reads {
+                Some(r) if !pic.is_whole() && !r.is_empty() => FrameSource::part(pic, r)?.0,
+                _ => FrameSource::whole(pic)?,
+            };
+            crops_of(img, rec, t, eyes, want_face)
+        }
+        _ => FrameCrops::default(),
+    };
+    Ok((face, cut))
 }
