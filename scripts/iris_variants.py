@@ -77,7 +77,7 @@ def blocked_layout_friendly(model):
       convolution by 1 - a, and an Add that fuses into that convolution;
     - a zero Pad of the channels only is a 1x1 convolution by [0; I; 0].
 
-    Outputs move by about 1e-5 of a crop pixel (rounding in a z - (1 - a) z)."""
+    Outputs move by about 1e-5 of a crop pixel (the rounding of z - (1 - a) z)."""
     g = model.graph
     inits = {i.name: i for i in g.initializer}
     shapes = {v.name: [d.dim_value for d in v.type.tensor_type.shape.dim]
