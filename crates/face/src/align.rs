@@ -433,6 +433,29 @@ mod avx2 {
 mod tests {
     use super::*;
 
+    /// A `w` x `h` picture whose pixels all differ from their neighbours (case `k`).
+    fn patterned(w: u32, h: u32, k: u32) -> RgbImage {
+        RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([
+                ((x * 7 + y * 3 + k) % 256) as u8,
+                ((x * y + k) % 253) as u8,
+                ((x + y * 5) % 256) as u8,
+            ])
+        })
+    }
+
+    /// The similarity of `scale` and `turn` (radians) putting the crop's centre (64, 64)
+    /// on the picture's (`cx`, `cy`).
+    fn centred_on(scale: f64, turn: f64, cx: f64, cy: f64) -> Similarity {
+        let (a, b) = (scale * turn.cos(), scale * turn.sin());
+        Similarity {
+            a,
+            b,
+            tx: 64.0 - (a * cx - b * cy),
+            ty: 64.0 - (b * cx + a * cy),
+        }
+    }
+
     #[test]
     fn fit_recovers_a_known_similarity() {
         let truth = Similarity {
@@ -527,13 +550,7 @@ mod tests {
                 1 => (3, 200),
                 _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
             };
-            let img = RgbImage::from_fn(w, h, |x, y| {
-                image::Rgb([
-                    ((x * 7 + y * 3 + k) % 256) as u8,
-                    ((x * y + k) % 253) as u8,
-                    ((x + y * 5) % 256) as u8,
-                ])
-            });
+            let img = patterned(w, h, k);
             // Mostly a crop of 4 pixels to a third more than the picture, anywhere on it.
             let side = next(4.0, 1.3 * w.min(h) as f64);
             let scale = match k % 7 {
@@ -544,15 +561,7 @@ mod tests {
                 _ => 128.0 / side,
             };
             let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
-            let (a, b) = (scale * turn.cos(), scale * turn.sin());
-            let (cx, cy) = (next(0.0, w as f64), next(0.0, h as f64));
-            // The crop's centre (64, 64) on (cx, cy).
-            let t = Similarity {
-                a,
-                b,
-                tx: 64.0 - (a * cx - b * cy),
-                ty: 64.0 - (b * cx + a * cy),
-            };
+            let t = centred_on(scale, turn, next(0.0, w as f64), next(0.0, h as f64));
             let got = face_crop(&img, &t);
             let want = face_crop_one_sample_at_a_time(&img, &t);
             assert!(got == want, "picture {w}x{h}, {t:?}");
@@ -586,13 +595,7 @@ mod tests {
                 1 => (2, 150),
                 _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
             };
-            let img = RgbImage::from_fn(w, h, |x, y| {
-                image::Rgb([
-                    ((x * 7 + y * 3 + k) % 256) as u8,
-                    ((x * y + k) % 253) as u8,
-                    ((x + y * 5) % 256) as u8,
-                ])
-            });
+            let img = patterned(w, h, k);
             let side = next(4.0, 1.3 * w.min(h) as f64);
             let scale = match k % 9 {
                 0 => f64::NAN,
@@ -601,14 +604,9 @@ mod tests {
                 _ => 128.0 / side,
             };
             let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
-            let (a, b) = (scale * turn.cos(), scale * turn.sin());
             let (cx, cy) = (next(-50.0, w as f64 + 50.0), next(-50.0, h as f64 + 50.0));
-            let t = Similarity {
-                a,
-                b,
-                tx: 64.0 - (a * cx - b * cy),
-                ty: 64.0 - (b * cx + a * cy),
-            };
+            let t = centred_on(scale, turn, cx, cy);
+            let (a, b) = (t.a, t.b);
             let elsewhere = |r: &PixelRect| {
                 let mut other = img.clone();
                 for (x, y, p) in other.enumerate_pixels_mut() {
