@@ -189,30 +189,27 @@ fn main() {
         fps30 / 90.0,
         fps30 / fps8
     );
-    // Tracking is the default; detection on every frame beside it, on the same source.
-    let mut every = quantised.to_vec();
-    every.extend(["--detect", "every-frame"]);
-    let fps_every = rate(&clip30, &every, frames30);
-    println!(
-        "{:<44} {:>8.1} frames/s",
-        "    the same, every frame detected", fps_every
-    );
-    println!(
-        "30 fps source, int8, tracked (the default) / every frame detected: {:.2}",
-        fps30 / fps_every
+    // The 30 fps copy with other settings than the default, each beside it: a row and the
+    // default's rate over its own.
+    let beside_default = |flags: &[&str], row: &str, ratio: &str| {
+        let mut args = quantised.to_vec();
+        args.extend_from_slice(flags);
+        let fps = rate(&clip30, &args, frames30);
+        println!("{row:<44} {fps:>8.1} frames/s");
+        println!("30 fps source, int8, {ratio}: {:.2}", fps30 / fps);
+    };
+    // Tracking is the default.
+    beside_default(
+        &["--detect", "every-frame"],
+        "    the same, every frame detected",
+        "tracked (the default) / every frame detected",
     );
     // With a model the default leaves a core to the classifiers' thread (one face-stage
-    // worker on two cores); a worker per core beside it, on the same source.
-    let mut two = quantised.to_vec();
-    two.extend(["--workers", "2"]);
-    let fps_two = rate(&clip30, &two, frames30);
-    println!(
-        "{:<44} {:>8.1} frames/s",
-        "    the same, two face-stage workers", fps_two
-    );
-    println!(
-        "30 fps source, int8, the default workers / two workers: {:.2}",
-        fps30 / fps_two
+    // worker on two cores).
+    beside_default(
+        &["--workers", "2"],
+        "    the same, two face-stage workers",
+        "the default workers / two workers",
     );
 
     // The same video as a catalogued clip: its face records are stored, so
