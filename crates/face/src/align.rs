@@ -433,27 +433,50 @@ mod avx2 {
 mod tests {
     use super::*;
 
-    /// A `w` x `h` picture whose pixels all differ from their neighbours (case `k`).
-    fn patterned(w: u32, h: u32, k: u32) -> RgbImage {
-        RgbImage::from_fn(w, h, |x, y| {
-            image::Rgb([
-                ((x * 7 + y * 3 + k) % 256) as u8,
-                ((x * y + k) % 253) as u8,
-                ((x + y * 5) % 256) as u8,
-            ])
-        })
-    }
-
-    /// The similarity of `scale` and `turn` (radians) putting the crop's centre (64, 64)
-    /// on the picture's (`cx`, `cy`).
-    fn centred_on(scale: f64, turn: f64, cx: f64, cy: f64) -> Similarity {
-        let (a, b) = (scale * turn.cos(), scale * turn.sin());
-        Similarity {
-            a,
-            b,
-            tx: 64.0 - (a * cx - b * cy),
-            ty: 64.0 - (b * cx + a * cy),
-        }
+    /// `n` random crops of random pictures, the same from run to run for one `seed`:
+    /// (picture, transform). Pictures from 1x1 to 420x300; transforms at any turn
+    /// putting the crop's centre up to `beyond` px outside the picture, mostly a crop of
+    /// 4 pixels to a third more than the picture, else tiny and huge scales, zero and
+    /// not-a-number ones.
+    fn random_crops(seed: u64, n: u32, beyond: f64) -> Vec<(RgbImage, Similarity)> {
+        let mut rng = crate::test_rng::Lcg::new(seed);
+        let mut next = |lo: f64, hi: f64| rng.uniform(lo, hi);
+        (0..n)
+            .map(|k| {
+                let (w, h) = match k % 5 {
+                    0 => (1, 1),
+                    1 => (3, 200),
+                    _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
+                };
+                let img = RgbImage::from_fn(w, h, |x, y| {
+                    image::Rgb([
+                        ((x * 7 + y * 3 + k) % 256) as u8,
+                        ((x * y + k) % 253) as u8,
+                        ((x + y * 5) % 256) as u8,
+                    ])
+                });
+                let side = next(4.0, 1.3 * w.min(h) as f64);
+                let scale = match k % 7 {
+                    0 => 0.0,
+                    1 => f64::NAN,
+                    2 => next(1e-4, 1e-2),
+                    3 => next(50.0, 1e4),
+                    _ => 128.0 / side,
+                };
+                let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
+                let (a, b) = (scale * turn.cos(), scale * turn.sin());
+                let cx = next(-beyond, w as f64 + beyond);
+                let cy = next(-beyond, h as f64 + beyond);
+                // The crop's centre (64, 64) on (cx, cy).
+                let t = Similarity {
+                    a,
+                    b,
+                    tx: 64.0 - (a * cx - b * cy),
+                    ty: 64.0 - (b * cx + a * cy),
+                };
+                (img, t)
+            })
+            .collect()
     }
 
     #[test]
@@ -539,29 +562,10 @@ mod tests {
         // back to one sample at a time for the pixels whose neighbours leave it; both
         // must give the definition's bytes. Pictures of several sizes, down to one pixel;
         // transforms at any turn, tiny and huge scales, and degenerate ones whose
-        // samples are not numbers. A small linear congruential generator keeps
-        // the cases the same from run to run.
-        let mut rng = crate::test_rng::Lcg::new(0x9e37_79b9);
-        let mut next = |lo: f64, hi: f64| rng.uniform(lo, hi);
+        // samples are not numbers.
         let mut inside = 0;
-        for k in 0..200 {
-            let (w, h) = match k % 5 {
-                0 => (1, 1),
-                1 => (3, 200),
-                _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
-            };
-            let img = patterned(w, h, k);
-            // Mostly a crop of 4 pixels to a third more than the picture, anywhere on it.
-            let side = next(4.0, 1.3 * w.min(h) as f64);
-            let scale = match k % 7 {
-                0 => 0.0,
-                1 => f64::NAN,
-                2 => next(1e-4, 1e-2),
-                3 => next(50.0, 1e4),
-                _ => 128.0 / side,
-            };
-            let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
-            let t = centred_on(scale, turn, next(0.0, w as f64), next(0.0, h as f64));
+        for (img, t) in random_crops(0x9e37_79b9, 200, 0.0) {
+            let (w, h) = img.dimensions();
             let got = face_crop(&img, &t);
             let want = face_crop_one_sample_at_a_time(&img, &t);
             assert!(got == want, "picture {w}x{h}, {t:?}");
@@ -586,26 +590,9 @@ mod tests {
         // scales, not-a-number ones), the face crop and both eye crops; the reads are
         // also no more than a few pixels wider than the square the samples span.
         let template = Template::default_template().unwrap();
-        let mut rng = crate::test_rng::Lcg::new(0x5eed_cafe);
-        let mut next = |lo: f64, hi: f64| rng.uniform(lo, hi);
         let mut partial = 0;
-        for k in 0..300u32 {
-            let (w, h) = match k % 6 {
-                0 => (1, 1),
-                1 => (2, 150),
-                _ => (next(8.0, 420.0) as u32, next(8.0, 300.0) as u32),
-            };
-            let img = patterned(w, h, k);
-            let side = next(4.0, 1.3 * w.min(h) as f64);
-            let scale = match k % 9 {
-                0 => f64::NAN,
-                1 => next(1e-3, 1e-1),
-                2 => next(50.0, 1e3),
-                _ => 128.0 / side,
-            };
-            let turn = next(-std::f64::consts::PI, std::f64::consts::PI);
-            let (cx, cy) = (next(-50.0, w as f64 + 50.0), next(-50.0, h as f64 + 50.0));
-            let t = centred_on(scale, turn, cx, cy);
+        for (img, t) in random_crops(0x5eed_cafe, 300, 50.0) {
+            let (w, h) = img.dimensions();
             let (a, b) = (t.a, t.b);
             let elsewhere = |r: &PixelRect| {
                 let mut other = img.clone();
