@@ -150,14 +150,15 @@ pub fn run(db: &Path, args: EvalBlinkArgs) -> Result<i32> {
     let workers = args.workers;
     let mut factory: super::retarget_cmd::AnalyzerFactory =
         Box::new(move |busy| crate::face::pipeline::FaceStage::per_worker(workers, busy, stage));
-    let total = match &src {
-        Source::Clip { frames, .. } | Source::Video { frames, .. } => *frames,
-    };
+    let total = src.frames();
     let progress = (!args.json).then(|| Progress::new(total, "frames"));
     let mut rows: Vec<Row> = Vec::new();
     let (mut frames, mut corner_sum, mut corner_n) = (0u32, 0f64, 0u32);
+    // One past the last frame given (a trimmed clip's frames do not start at 0).
+    let mut end = 0u32;
     let mut emit = |idx: u32, face: Option<&FaceRecord>, m: ModelOutputs| -> Result<()> {
         frames += 1;
+        end = end.max(idx + 1);
         rt.frame_with(face, m, None);
         if let (Some(e), Some(rec)) = (rt.last_eyes(), face) {
             let pair = |r: f32, l: f32| [r, l];
@@ -185,11 +186,12 @@ pub fn run(db: &Path, args: EvalBlinkArgs) -> Result<i32> {
     }
     let eyes = rt.eye_summary();
     if let Some(last) = truth.last_frame() {
-        if last >= frames {
+        if last >= end {
             eprintln!(
-                "warning: {} annotates frame {last} (30 fps) but {} has {frames}: check --truth-fps",
+                "warning: {} annotates frame {last} (30 fps) but {} ends at frame {}: check --truth-fps (or the clip's trim)",
                 args.truth.display(),
-                src.name()
+                src.name(),
+                end.saturating_sub(1)
             );
         }
     }

@@ -157,11 +157,29 @@ pub type AnalyzerFactory = Box<dyn FnMut(usize) -> Result<Vec<Box<dyn Analyzer>>
 
 /// What one target is: a catalogued clip or a video file.
 pub enum Source {
-    Clip { id: i64, actor: String, frames: u64 },
-    Video { path: PathBuf, frames: u64 },
+    /// A catalogued clip: the frames of its trim (`first..=last`), excluded ranges
+    /// included, for they are left out of data sets, not out of the performance.
+    Clip {
+        id: i64,
+        actor: String,
+        first: u32,
+        last: u32,
+    },
+    Video {
+        path: PathBuf,
+        frames: u64,
+    },
 }
 
 impl Source {
+    /// The frames it gives: a clip's trim, or a video's duration at 30 fps.
+    pub fn frames(&self) -> u64 {
+        match self {
+            Source::Clip { first, last, .. } => u64::from(last.saturating_sub(*first)) + 1,
+            Source::Video { frames, .. } => *frames,
+        }
+    }
+
     pub fn name(&self) -> String {
         match self {
             Source::Clip { id, .. } => id.to_string(),
@@ -189,11 +207,31 @@ pub fn resolve(db: &Path, target: &str) -> Result<Source> {
             "clip {id} has no face records: decode it (`facereel decode {id}`) or run `facereel faces {id}`"
         );
     }
+    let (first, last) = trimmed(&c);
+    if first > last {
+        bail!(
+            "clip {id}'s trim ({}..={}) holds none of its {} frames: `facereel trim {id}` sets it again",
+            first,
+            c.trim_out.map_or("end".to_string(), |t| t.to_string()),
+            c.frame_count
+        );
+    }
     Ok(Source::Clip {
         id,
         actor: c.actor,
-        frames: c.frame_count as u64,
+        first,
+        last,
     })
+}
+
+/// The first and last frame of a clip's trim, within its decoded frames (`first > last`
+/// when none is left).
+fn trimmed(c: &crate::catalog::Clip) -> (u32, u32) {
+    let Some(end) = c.frame_count.checked_sub(1) else {
+        return (1, 0);
+    };
+    let last = c.trim_out.map_or(end, |t| t.min(end));
+    (c.trim_in.unwrap_or(0), last)
 }
 
 pub fn retarget_cmd(db: &Path, targets: &[String], mut opts: Options) -> Result<i32> {
@@ -307,12 +345,7 @@ fn write_all(db: &Path, sources: &[Source], opts: &mut Options) -> Result<()> {
         multi,
     };
     out.header()?;
-    let total: u64 = sources
-        .iter()
-        .map(|s| match s {
-            Source::Clip { frames, .. } | Source::Video { frames, .. } => *frames,
-        })
-        .sum();
+    let total: u64 = sources.iter().map(Source::frames).sum();
     // The bar only when the weights go to a file: on stdout they are the output.
     let progress = opts.out.as_ref().map(|_| Progress::new(total, "frames"));
     let mut last_actor: Option<String> = None;
@@ -444,16 +477,21 @@ pub fn each_frame(
     emit: &mut FrameSink<'_>,
 ) -> Result<()> {
     match src {
-        Source::Clip { id, .. } => {
+        Source::Clip {
+            id, first, last, ..
+        } => {
             let cat = Catalog::open_read(db)?;
-            // The models need the pixels: one decode of the clip first.
-            let outputs = models.clip_outputs(&cat, *id, batch)?;
-            let mut from = 0;
-            loop {
+            // The models need the pixels: one decode of the trim first.
+            let outputs = models.clip_outputs(&cat, *id, *first..=*last, batch)?;
+            let mut from = *first;
+            'pages: loop {
                 let page = cat.faces(*id, from, PAGE)?;
-                let Some(last) = page.last() else { break };
-                from = last.idx + 1;
+                let Some(end) = page.last() else { break };
+                from = end.idx + 1;
                 for f in &page {
+                    if f.idx > *last {
+                        break 'pages;
+                    }
                     let m = outputs.get(&f.idx).copied().unwrap_or_default();
                     emit(f.idx, f.record.as_ref().filter(|_| f.found), m)?;
                 }

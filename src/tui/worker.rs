@@ -135,7 +135,7 @@ pub fn track(
 ) -> Result<Track> {
     let mut rt = Retargeter::new(RetargetConfig::default(), ReasonableArray::default_array()?);
     let outputs = match models.classifiers.as_mut() {
-        Some(c) => c.clip_outputs(cat, clip, crate::retarget::classifiers::BATCH)?,
+        Some(c) => c.clip_outputs(cat, clip, 0..=u32::MAX, crate::retarget::classifiers::BATCH)?,
         None => Default::default(),
     };
     let mut neutral = None;

@@ -809,6 +809,45 @@ fn real_footage_classifier_batches_give_the_frame_by_frame_weights() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("--batch"));
 }
 
+/// A trimmed clip retargets as its trim: the rows are the trim's frames, excluded ranges
+/// inside it kept (they leave data sets, not the performance), and the classifiers'
+/// outputs land on those frames, not on the clip's first ones.
+#[test]
+fn real_footage_a_trimmed_clip_retargets_the_frames_of_its_trim() {
+    let env = Env::new();
+    let (model, _) = trained();
+    let w = real("WolfgangLanger_Pexels.mp4");
+    env.import_segment(w.to_str().unwrap(), "ana", "closed", "1.0", "3.0");
+    env.ok(&["decode", "--workers", "2", "--no-iris"]);
+    env.ok(&["trim", "1", "--in", "12", "--out", "47"]);
+    env.ok(&["exclude", "1", "20", "25", "--reason", "blink"]);
+    let m = model.to_str().unwrap();
+    let rows = rows_of(&env.ok(&["retarget", "1", "--blink-model", m, "--batch", "5"]));
+    let frames: Vec<u64> = rows.iter().map(|r| r["frame"].as_u64().unwrap()).collect();
+    assert_eq!(frames, (12..=47).collect::<Vec<u64>>());
+    let time = rows[0]["time"].as_f64().unwrap();
+    assert!((time - 12.0 / 30.0).abs() < 1e-6, "{time}");
+    // Every frame with a face has the model's reading: the outputs follow the frames.
+    let faces: Vec<&Value> = rows.iter().filter(|r| r["face"] == true).collect();
+    assert!(faces.len() >= 30, "{} faces", faces.len());
+    for r in &faces {
+        assert_ne!(r["blink_source"], "geometric", "frame {}", r["frame"]);
+    }
+    // Written to a file (with the progress bar): the same 36 rows.
+    let out = env.path("trimmed.jsonl");
+    env.ok(&["retarget", "1", "--out", out.to_str().unwrap()]);
+    assert_eq!(std::fs::read_to_string(&out).unwrap().lines().count(), 36);
+    // A trim past the clip's last frame leaves nothing to retarget.
+    env.ok(&["trim", "1", "--in", "500", "--out", "600"]);
+    let o = env.run(&["retarget", "1"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("trim") && err.contains("facereel trim 1"),
+        "{err}"
+    );
+}
+
 #[test]
 fn real_footage_training_killed_with_sigkill_resumes() {
     let env = catalog();
