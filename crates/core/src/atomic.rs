@@ -98,10 +98,10 @@ pub fn write_dir<T>(out: &Path, fill: impl FnOnce(&Path) -> Result<T>) -> Result
     done
 }
 
-/// Remove the `.NAME.tmp-PID` folders beside `path` whose process is gone
-/// (a run killed with `kill -9`). Best effort: one that cannot be removed
+/// Remove the `.NAME.tmp-PID` files and folders beside `path` whose process is
+/// gone (a run killed with `kill -9`). Best effort: one that cannot be removed
 /// only costs space.
-fn remove_dead_temps(path: &Path) {
+pub fn remove_dead_temps(path: &Path) {
     if !Path::new("/proc/self").exists() {
         return;
     }
@@ -127,7 +127,10 @@ fn remove_dead_temps(path: &Path) {
             continue;
         };
         if pid != std::process::id() && !Path::new("/proc").join(pid.to_string()).exists() {
-            let _ = std::fs::remove_dir_all(e.path());
+            let _ = match e.file_type() {
+                Ok(t) if t.is_dir() => std::fs::remove_dir_all(e.path()),
+                _ => std::fs::remove_file(e.path()),
+            };
         }
     }
 }

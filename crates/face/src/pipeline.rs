@@ -156,11 +156,13 @@ impl FaceStage {
         Ok(StageModels::load(opts)?.with(predictor, opts))
     }
 
-    /// Load the landmark model (100 MB; share it between stages with the Arc).
+    /// Load the landmark model (100 MB; share it between stages with the Arc), through
+    /// its flat copy in the models folder (`ShapePredictor::load_cached`).
     pub fn load_predictor() -> Result<Arc<ShapePredictor>> {
         let p = ShapePredictor::default_path();
         Ok(Arc::new(
-            ShapePredictor::load(&p).with_context(|| format!("loading {}", p.display()))?,
+            ShapePredictor::load_cached(&p, &super::models::dir())
+                .with_context(|| format!("loading {}", p.display()))?,
         ))
     }
 

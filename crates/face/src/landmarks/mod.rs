@@ -19,6 +19,7 @@
 //! returns those, and [`ShapePredictor::predict_unrounded`] the positions before rounding.
 
 mod dlib_format;
+mod flat;
 
 use anyhow::{bail, Context, Result};
 use dlib_format::Reader;
@@ -61,6 +62,7 @@ impl DlibRect {
 
 /// A trained dlib shape predictor (e.g. the 68-point iBUG face model), ready to run.
 #[derive(Debug)]
+#[cfg_attr(test, derive(PartialEq))]
 pub struct ShapePredictor {
     /// The mean shape in the box-normalised frame ([0,1]^2 is the box), x and y interleaved.
     initial_shape: Vec<f32>,
@@ -75,6 +77,7 @@ pub struct ShapePredictor {
 
 /// One level of the cascade, flattened so a prediction walks contiguous arrays.
 #[derive(Debug)]
+#[cfg_attr(test, derive(PartialEq))]
 struct Cascade {
     /// Per feature pixel: the landmark it hangs from and its offset in the mean shape's frame.
     anchors: Vec<u32>,
@@ -85,6 +88,7 @@ struct Cascade {
 }
 
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(test, derive(PartialEq))]
 struct Split {
     idx1: u32,
     idx2: u32,
@@ -92,6 +96,7 @@ struct Split {
 }
 
 #[derive(Clone, Copy, Debug)]
+#[cfg_attr(test, derive(PartialEq))]
 struct Tree {
     /// Where its splits start in `Cascade::splits`, and how many.
     first_split: u32,
@@ -138,6 +143,78 @@ impl ShapePredictor {
                 path.display()
             )
         })
+    }
+
+    /// As [`load`](Self::load), through a flat copy of the parsed model in `dir` (see
+    /// `landmarks::flat`): read when it was made from this very file, else made from it.
+    /// The copy only saves time: when it cannot be written (a read-only folder, a full
+    /// disk) the model is parsed from `path` each time, and nothing else changes.
+    pub fn load_cached(path: &Path, dir: &Path) -> Result<ShapePredictor> {
+        if !path.is_file() {
+            return Self::load(path);
+        }
+        let Ok(key) = flat::SourceKey::of(path) else {
+            return Self::load(path);
+        };
+        let copy = flat::copy_path(dir, path);
+        if let Some(p) = read_flat(&copy, key) {
+            return Ok(p);
+        }
+        let p = Self::load(path)?;
+        write_flat(&copy, &flat::to_bytes(&p, key));
+        Ok(p)
+    }
+
+    /// Checks everything [`run`](Self::run) indexes by, as the parser does on the way:
+    /// counts, indices and finite values.
+    fn check(&self) -> Result<()> {
+        let dim = self.initial_shape.len();
+        if dim == 0 || !dim.is_multiple_of(2) {
+            bail!("the mean shape has {dim} values, expected a positive even count");
+        }
+        check_finite(&self.initial_shape, "the mean shape")?;
+        if !self.leaves.len().is_multiple_of(dim) {
+            bail!(
+                "{} leaf values, not whole shapes of {dim}",
+                self.leaves.len()
+            );
+        }
+        check_finite(&self.leaves, "a leaf")?;
+        let leaves = (self.leaves.len() / dim) as u64;
+        for (c, cascade) in self.cascades.iter().enumerate() {
+            let features = cascade.anchors.len();
+            if cascade.deltas.len() != features {
+                bail!(
+                    "cascade {c}: {} offsets for {features} anchors",
+                    cascade.deltas.len()
+                );
+            }
+            if features > self.max_features || cascade.trees.len() > self.max_trees {
+                bail!("cascade {c}: more features or trees than the buffers hold");
+            }
+            if cascade.anchors.iter().any(|&a| a as usize >= dim / 2) {
+                bail!("cascade {c}: an anchor past the shape's {} points", dim / 2);
+            }
+            for d in &cascade.deltas {
+                check_finite(d, "a feature offset")?;
+            }
+            for s in &cascade.splits {
+                if s.idx1 as usize >= features || s.idx2 as usize >= features {
+                    bail!("cascade {c}: a split reads a feature past its {features}");
+                }
+                if !s.thresh.is_finite() {
+                    bail!("cascade {c}: split threshold {}", s.thresh);
+                }
+            }
+            for (t, tree) in cascade.trees.iter().enumerate() {
+                let end = u64::from(tree.first_split) + u64::from(tree.num_splits);
+                let last_leaf = u64::from(tree.first_leaf) + u64::from(tree.num_splits);
+                if end > cascade.splits.len() as u64 || last_leaf >= leaves {
+                    bail!("cascade {c}, tree {t}: its splits or leaves run past the model's");
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Parses a serialized dlib `shape_predictor`, checking every count and index against
@@ -283,13 +360,17 @@ impl ShapePredictor {
         }
 
         let max_trees = cascades.iter().map(|c| c.trees.len()).max().unwrap_or(0);
-        Ok(ShapePredictor {
+        let p = ShapePredictor {
             initial_shape,
             cascades,
             leaves,
             max_features,
             max_trees,
-        })
+        };
+        // What the reads above checked, once more as a whole: the rules the flat copy is
+        // held to are the parser's.
+        p.check()?;
+        Ok(p)
     }
 
     /// How many landmarks a prediction gives (68 for the iBUG face model).
@@ -660,6 +741,29 @@ fn first_reserve(len: usize) -> usize {
 
 fn to_u32(v: usize) -> Result<u32> {
     u32::try_from(v).context("the model is too large")
+}
+
+/// The flat copy at `copy`, if there is a sound one made from the source with `key`.
+fn read_flat(copy: &Path, key: flat::SourceKey) -> Option<ShapePredictor> {
+    let file = std::fs::File::open(copy).ok()?;
+    // SAFETY: as in `load`: the map is read-only and dropped before this returns, and the
+    // copy is only ever replaced by renaming a new file over it, which leaves this map on
+    // the old one.
+    let map = unsafe { memmap2::MmapOptions::new().populate().map(&file) }.ok()?;
+    flat::from_bytes(&map, key).ok()
+}
+
+/// Write a flat copy whole beside `copy` and rename it into place, so that a reader never
+/// sees part of one; the part of a writer that was killed is removed first (it is 67 MB).
+/// Failing only means that the next load parses the model again.
+fn write_flat(copy: &Path, bytes: &[u8]) {
+    // The part's name is per process, so threads of one take turns.
+    static WRITING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let Ok(_turn) = WRITING.lock() else {
+        return;
+    };
+    facereel_core::atomic::remove_dead_temps(copy);
+    let _ = facereel_core::atomic::write(copy, bytes);
 }
 
 fn check_finite(values: &[f32], what: &str) -> Result<()> {

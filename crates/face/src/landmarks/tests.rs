@@ -512,3 +512,198 @@ fn predictor_can_be_shared_across_threads() {
     fn shareable<T: Send + Sync>() {}
     shareable::<ShapePredictor>();
 }
+
+/// The fuzz model as a `.dat` file in `dir`, and its parsed form.
+fn model_file(dir: &Path, model: &Model) -> (PathBuf, ShapePredictor) {
+    let path = dir.join("shape_predictor_test.dat");
+    std::fs::write(&path, model.bytes()).unwrap();
+    (path, ShapePredictor::from_bytes(&model.bytes()).unwrap())
+}
+
+#[test]
+fn a_flat_copy_is_made_once_and_loads_as_the_parsed_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, parsed) = model_file(dir.path(), &fuzz_model());
+    let copy = flat::copy_path(dir.path(), &path);
+    assert!(!copy.exists());
+    assert_eq!(
+        ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+        parsed
+    );
+    let made = std::fs::read(&copy).unwrap();
+    let key = flat::SourceKey::of(&path).unwrap();
+    assert_eq!(made, flat::to_bytes(&parsed, key));
+    // The second load reads the copy: what it holds is what the parser gave.
+    assert_eq!(read_flat(&copy, key), Some(parsed));
+    assert_eq!(
+        ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+        read_flat(&copy, key).unwrap()
+    );
+    // No temporary file is left beside it.
+    let names: Vec<String> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(names.len(), 2, "{names:?}");
+}
+
+#[test]
+fn a_flat_copy_of_another_file_or_a_damaged_one_is_made_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = model_file(dir.path(), &fuzz_model());
+    ShapePredictor::load_cached(&path, dir.path()).unwrap();
+    let copy = flat::copy_path(dir.path(), &path);
+    // The model file replaced by another: the copy of the old one is not used.
+    let mut other = fuzz_model();
+    other.cascades[1].trees[2].1[3] = shift_leaf(0.5, 0.25);
+    std::thread::sleep(std::time::Duration::from_millis(20));
+    let (_, parsed_other) = model_file(dir.path(), &other);
+    let key = flat::SourceKey::of(&path).unwrap();
+    assert!(read_flat(&copy, key).is_none(), "a stale copy was taken");
+    assert_eq!(
+        ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+        parsed_other
+    );
+    assert_eq!(
+        std::fs::read(&copy).unwrap(),
+        flat::to_bytes(&parsed_other, key)
+    );
+    // A damaged copy (one bit, or cut short) is refused, and replaced by a sound one.
+    let sound = std::fs::read(&copy).unwrap();
+    for damage in [0usize, 1, 2] {
+        let mut bad = sound.clone();
+        match damage {
+            0 => bad[sound.len() / 2] ^= 0x10,
+            1 => bad.truncate(sound.len() - 3),
+            _ => bad[9] ^= 0x01,
+        }
+        std::fs::write(&copy, &bad).unwrap();
+        assert!(read_flat(&copy, key).is_none(), "damage {damage} was read");
+        assert_eq!(
+            ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+            parsed_other
+        );
+        assert_eq!(std::fs::read(&copy).unwrap(), sound, "damage {damage}");
+    }
+    // A folder the copy cannot be written to changes nothing but the time taken.
+    let not_a_dir = dir.path().join("file");
+    std::fs::write(&not_a_dir, b"x").unwrap();
+    assert_eq!(
+        ShapePredictor::load_cached(&path, &not_a_dir).unwrap(),
+        parsed_other
+    );
+    // A missing model file is the parser's error, naming it.
+    let missing = dir.path().join("missing.dat");
+    let err = format!(
+        "{:#}",
+        ShapePredictor::load_cached(&missing, dir.path()).unwrap_err()
+    );
+    assert!(
+        err.contains("missing.dat") && err.contains("setup.sh"),
+        "{err}"
+    );
+}
+
+/// Damage behind a checksum that matches it (as a writer with a bug would leave): every
+/// count, index and value is checked again, so a copy either loads as a model that predicts
+/// without fault or is refused. Fails if `check` leaves out an index `run` relies on.
+#[test]
+fn property_damaged_flat_copies_with_matching_checksums_never_fault() {
+    let parsed = ShapePredictor::from_bytes(&fuzz_model().bytes()).unwrap();
+    let key = flat::SourceKey {
+        len: 1,
+        secs: 2,
+        nanos: 3,
+    };
+    let sound = flat::to_bytes(&parsed, key);
+    let img = test_image();
+    let rect = DlibRect {
+        left: -5,
+        top: 3,
+        right: 40,
+        bottom: 50,
+    };
+    let mut state = 0x2545_F491_4F6C_DD1D_u64;
+    let mut next = move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    };
+    let (mut loaded, mut refused) = (0, 0);
+    for case in 0..4000 {
+        let mut b = sound.clone();
+        match case % 4 {
+            // A few bytes set to random values.
+            0 | 1 => {
+                for _ in 0..1 + next() % 4 {
+                    let i = flat::HEADER + (next() as usize) % (b.len() - flat::HEADER);
+                    b[i] = next() as u8;
+                }
+            }
+            // A 4-byte word set to a small or huge count or index.
+            2 => {
+                let i = flat::HEADER + (next() as usize) % (b.len() - flat::HEADER - 4);
+                let v =
+                    [0u32, 1, 2, 3, 4, 5, 7, 8, 255, u32::MAX, 0x7FC0_0000][next() as usize % 11];
+                b[i..i + 4].copy_from_slice(&v.to_le_bytes());
+            }
+            // Cut short.
+            _ => b.truncate(flat::HEADER + (next() as usize) % (b.len() - flat::HEADER)),
+        }
+        flat::reseal(&mut b);
+        match flat::from_bytes(&b, key) {
+            Ok(p) => {
+                loaded += 1;
+                assert_eq!(p.predict(&img, rect).len(), p.num_parts());
+            }
+            Err(_) => refused += 1,
+        }
+    }
+    // Both outcomes are reached: the damage is not all caught by one check.
+    assert!(
+        loaded > 100 && refused > 100,
+        "{loaded} loaded, {refused} refused"
+    );
+    // Unsealed damage is the checksum's to catch; the wrong source key is refused too.
+    let mut b = sound.clone();
+    b[flat::HEADER + 5] ^= 0x40;
+    assert!(flat::from_bytes(&b, key).is_err());
+    let other = flat::SourceKey { len: 9, ..key };
+    assert!(flat::from_bytes(&sound, other).is_err());
+    assert_eq!(flat::from_bytes(&sound, key).unwrap(), parsed);
+}
+
+#[test]
+fn threads_making_the_flat_copy_at_once_leave_one_sound_copy() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, parsed) = model_file(dir.path(), &fuzz_model());
+    std::thread::scope(|s| {
+        for _ in 0..8 {
+            s.spawn(|| {
+                assert_eq!(
+                    ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+                    parsed
+                );
+            });
+        }
+    });
+    let key = flat::SourceKey::of(&path).unwrap();
+    let copy = flat::copy_path(dir.path(), &path);
+    assert_eq!(std::fs::read(&copy).unwrap(), flat::to_bytes(&parsed, key));
+    // The model file, the copy, and no part left behind.
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+    // The part a killed writer left is removed when the copy is next made.
+    let dead = dir.path().join(format!(
+        ".shape_predictor_test.dat.flat.tmp-{}",
+        u32::MAX - 1
+    ));
+    std::fs::write(&dead, b"half a copy").unwrap();
+    std::fs::write(&copy, b"damaged").unwrap();
+    assert_eq!(
+        ShapePredictor::load_cached(&path, dir.path()).unwrap(),
+        parsed
+    );
+    assert!(!dead.exists());
+    assert_eq!(std::fs::read(&copy).unwrap(), flat::to_bytes(&parsed, key));
+}
