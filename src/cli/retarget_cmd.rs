@@ -481,7 +481,7 @@ pub fn each_frame(
             id, first, last, ..
         } => {
             let cat = Catalog::open_read(db)?;
-            // The models need the pixels: one decode of the trim first.
+            // The models need the pixels: one decode of the clip first, for the trim's frames.
             let outputs = models.clip_outputs(&cat, *id, *first..=*last, batch)?;
             let mut from = *first;
             'pages: loop {
