@@ -191,17 +191,7 @@ pub(crate) fn from_bytes(bytes: &[u8], key: SourceKey) -> Result<ShapePredictor>
     if r.pos != body.len() {
         bail!("{} bytes after the leaves", body.len() - r.pos);
     }
-    let max_features = cascades.iter().map(|c| c.anchors.len()).max().unwrap_or(0);
-    let max_trees = cascades.iter().map(|c| c.trees.len()).max().unwrap_or(0);
-    let p = ShapePredictor {
-        initial_shape,
-        cascades,
-        leaves,
-        max_features,
-        max_trees,
-    };
-    p.check()?;
-    Ok(p)
+    ShapePredictor::assemble(initial_shape, cascades, leaves)
 }
 
 struct Cursor<'a> {

@@ -327,7 +327,6 @@ impl ShapePredictor {
         if n != num_cascades {
             bail!("{n} offset lists for {num_cascades} cascades");
         }
-        let mut max_features = 0;
         for (c, cascade) in cascades.iter_mut().enumerate() {
             let count = r
                 .len(8)
@@ -356,9 +355,21 @@ impl ShapePredictor {
                 );
             }
             cascade.deltas = deltas;
-            max_features = max_features.max(count);
         }
 
+        // What the reads above checked, once more as a whole: the rules the flat copy is
+        // held to are the parser's.
+        Self::assemble(initial_shape, cascades, leaves)
+    }
+
+    /// The predictor of these parts, its buffer sizes taken from them, once [`check`]
+    /// (Self::check) finds them sound.
+    fn assemble(
+        initial_shape: Vec<f32>,
+        cascades: Vec<Cascade>,
+        leaves: Vec<f32>,
+    ) -> Result<ShapePredictor> {
+        let max_features = cascades.iter().map(|c| c.anchors.len()).max().unwrap_or(0);
         let max_trees = cascades.iter().map(|c| c.trees.len()).max().unwrap_or(0);
         let p = ShapePredictor {
             initial_shape,
@@ -367,8 +378,6 @@ impl ShapePredictor {
             max_features,
             max_trees,
         };
-        // What the reads above checked, once more as a whole: the rules the flat copy is
-        // held to are the parser's.
         p.check()?;
         Ok(p)
     }

@@ -348,16 +348,29 @@ fn every_truncation_is_an_error() {
     }
 }
 
+/// A box that reaches past the test image's left and bottom edges.
+const PAST_THE_EDGE: DlibRect = DlibRect {
+    left: -5,
+    top: 3,
+    right: 40,
+    bottom: 50,
+};
+
+/// A small fixed-seed generator for the damage tests (xorshift64).
+fn xorshift(mut state: u64) -> impl FnMut() -> u64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        state
+    }
+}
+
 #[test]
 fn damaged_bytes_never_panic() {
     let bytes = fuzz_model().bytes();
     let img = test_image();
-    let rect = DlibRect {
-        left: -5,
-        top: 3,
-        right: 40,
-        bottom: 50,
-    };
+    let rect = PAST_THE_EDGE;
     let try_bytes = |b: &[u8]| {
         if let Ok(p) = ShapePredictor::from_bytes(b) {
             let pts = p.predict(&img, rect);
@@ -372,13 +385,7 @@ fn damaged_bytes_never_panic() {
         }
     }
     // Several damaged bytes at once, at pseudo-random places.
-    let mut state = 0x9E37_79B9_7F4A_7C15_u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    };
+    let mut next = xorshift(0x9E37_79B9_7F4A_7C15);
     for _ in 0..2000 {
         let mut b = bytes.clone();
         for _ in 0..1 + next() % 4 {
@@ -617,19 +624,8 @@ fn property_damaged_flat_copies_with_matching_checksums_never_fault() {
     };
     let sound = flat::to_bytes(&parsed, key);
     let img = test_image();
-    let rect = DlibRect {
-        left: -5,
-        top: 3,
-        right: 40,
-        bottom: 50,
-    };
-    let mut state = 0x2545_F491_4F6C_DD1D_u64;
-    let mut next = move || {
-        state ^= state << 13;
-        state ^= state >> 7;
-        state ^= state << 17;
-        state
-    };
+    let rect = PAST_THE_EDGE;
+    let mut next = xorshift(0x2545_F491_4F6C_DD1D);
     let (mut loaded, mut refused) = (0, 0);
     for case in 0..4000 {
         let mut b = sound.clone();
