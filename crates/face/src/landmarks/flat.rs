@@ -1,7 +1,7 @@
 //! A flat copy of a parsed shape predictor, kept in the models folder so that the next
 //! process reads its 65 MB of leaves as one block instead of parsing dlib's variable-length
 //! numbers again: on the 2-core development machine a fresh process loads the 68-point model
-//! in about 200 ms from the `.dat` file, and in about 40 ms from its flat copy.
+//! in about 125 ms from the `.dat` file, and in about 25 ms from its flat copy.
 //!
 //! The copy is derived data: it names the source file's size and modification time, and a
 //! copy that names another, or is damaged (its CRC-32 does not match), or breaks any of the
@@ -151,7 +151,8 @@ pub(crate) fn from_bytes(bytes: &[u8], key: SourceKey) -> Result<ShapePredictor>
         pos: 0,
     };
     let initial_shape = r.floats(None)?;
-    let n = r.len(1)?;
+    // A cascade takes at least its four counts.
+    let n = r.len(32)?;
     let mut cascades = Vec::with_capacity(n);
     for _ in 0..n {
         let na = r.len(4)?;
