@@ -521,8 +521,8 @@ impl FaceStage {
                 cores.saturating_sub(busy)
             })
             .max(1);
-        // The landmark model takes most of the loading time (parsing 100 MB), so the
-        // other models load beside it.
+        // The landmark model can take most of the loading time (parsing 100 MB when its
+        // flat copy is missing or stale), so the other models load beside it.
         let (predictor, models) = std::thread::scope(|s| {
             let predictor = s.spawn(FaceStage::load_predictor);
             let models: Result<Vec<StageModels>> =

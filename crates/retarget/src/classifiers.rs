@@ -243,14 +243,14 @@ impl Classifiers {
         })
     }
 
-    /// The models' outputs for every frame of a catalogued clip in `frames` that has a
+    /// The models' outputs for every frame of a catalogued clip in `range` that has a
     /// face, from one decode of the clip, `batch` frames per model call on
     /// a thread of their own while the clip decodes.
     pub fn clip_outputs(
         &mut self,
         cat: &Catalog,
         clip: i64,
-        frames: std::ops::RangeInclusive<u32>,
+        range: std::ops::RangeInclusive<u32>,
         batch: usize,
     ) -> Result<BTreeMap<u32, ModelOutputs>> {
         let (eyes, face) = self.wants();
@@ -266,12 +266,11 @@ impl Classifiers {
             .into_iter()
             .next()
             .with_context(|| format!("no clip {clip}"))?;
-        let wanted = frames;
         let frames = cat.frames(clip, 0, u32::MAX)?;
         let mut records: BTreeMap<u32, FaceRecord> = cat
             .faces(clip, 0, u32::MAX)?
             .into_iter()
-            .filter(|f| wanted.contains(&f.idx))
+            .filter(|f| range.contains(&f.idx))
             .filter(|f| f.found)
             .filter_map(|f| f.record.map(|r| (f.idx, r)))
             .collect();
