@@ -10,7 +10,8 @@
 //! the last stage), and col2im adds the columns back into the input's shape.
 //!
 //! The 3x3 stride-1 layers of 4 pixels and more take their forward and input
-//! gradient through `super::winograd` instead of im2col.
+//! gradient through `super::winograd` instead of im2col, and those of 8
+//! pixels and more their weight gradient too.
 //!
 //! The operation is a burn backend extension with its own backward step, so
 //! the rest of the network keeps burn's autodiff. It runs only while
@@ -588,6 +589,12 @@ pub fn conv2d_weight_grad(
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
     if plan.empty() {
         return vec![0f32; cout * k];
+    }
+    // Winograd F(4x4) for the 3x3 stride-1 layers of 8 pixels and more: on
+    // the face-crop network's (batch 16, 2 cores) 1.4-1.6x as fast as
+    // im2col's GEMM. F(2x2) on the 4x4 ones was 0.9x, so they stay here.
+    if let Some(alg @ winograd::Algorithm::F4) = plan.winograd() {
+        return winograd::weight_grad(alg, x, x_dims, dy, cout);
     }
     let groups = plan.groups();
     // Parts that each get at least one group, so every part's first GEMM

@@ -1,6 +1,6 @@
 //! The 3x3, stride-1, padding-1 convolutions of the training network by
 //! Winograd's minimal filtering (Lavin and Gray, 2016): the forward and the
-//! input gradient, as F(2x2, 3x3) or F(4x4, 3x3).
+//! input gradient, as F(2x2, 3x3) or F(4x4, 3x3), and the weight gradient.
 //!
 //! Each `m x m` block of output pixels (a tile) is computed from the
 //! `a x a` input block around it (`a = m + 2`) as
@@ -26,9 +26,12 @@
 //! The transforms run on [`L`] tiles at once, one per SIMD lane, with `Bᵀ`
 //! and `Aᵀ` written out for each [`Variant`].
 //!
-//! The weight gradient the same way (the sum over tiles of
-//! `(A dY Aᵀ) ⊙ (Bᵀ d B)`) was slower than im2col's single GEMM, so it stays
-//! in [`super::conv`].
+//! The weight gradient is the sum over tiles of `(A dY Aᵀ) ⊙ (Bᵀ d B)`,
+//! one GEMM per position with the tiles as its inner dimension, brought
+//! back to 3x3 by `Gᵀ · G`. [`super::conv`] takes it for F(4x4)'s layers
+//! (1.4-1.6x as fast as im2col's single GEMM on the face-crop network's);
+//! on the 4x4 ones F(2x2) was 0.9x im2col's, whose 16 positions write a
+//! `[cout, cin]` product each from a reduction over only 64 tiles.
 
 use rayon::prelude::*;
 
@@ -71,6 +74,9 @@ trait Variant {
     fn bt(d: [&Lanes; 6], o: [&mut Lanes; 6]);
     /// `o = Aᵀ m` over the first `A` entries of `m` and `M` of `o`.
     fn at(m: [&Lanes; 6], o: [&mut Lanes; 4]);
+    /// `o = A y` over the first `M` entries of `y` and `A` of `o`: the
+    /// adjoint of [`at`](Self::at), for the weight gradient.
+    fn a(y: [&Lanes; 4], o: [&mut Lanes; 6]);
 }
 
 fn add(a: &Lanes, b: &Lanes) -> Lanes {
@@ -117,6 +123,15 @@ impl Variant for F2 {
         *o0 = add(&add(m[0], m[1]), m[2]);
         *o1 = sub(&sub(m[1], m[2]), m[3]);
     }
+    /// `A` rows: `[1 0]`, `[1 1]`, `[1 -1]`, `[0 -1]`.
+    #[inline(always)]
+    fn a(y: [&Lanes; 4], o: [&mut Lanes; 6]) {
+        let [o0, o1, o2, o3, ..] = o;
+        *o0 = *y[0];
+        *o1 = add(y[0], y[1]);
+        *o2 = sub(y[0], y[1]);
+        *o3 = std::array::from_fn(|l| -y[1][l]);
+    }
 }
 
 /// The interpolation points 0, ±1, ±2 and infinity (Lavin and Gray's).
@@ -159,6 +174,21 @@ impl Variant for F4 {
         *o1 = add_k(&d12, 2.0, &d34);
         *o2 = add_k(&s12, 4.0, &s34);
         *o3 = add(&add_k(&d12, 8.0, &d34), m[5]);
+    }
+    /// `A` rows: `[1 0 0 0]`, `[1 1 1 1]`, `[1 -1 1 -1]`, `[1 2 4 8]`,
+    /// `[1 -2 4 -8]`, `[0 0 0 1]`.
+    #[inline(always)]
+    fn a(y: [&Lanes; 4], o: [&mut Lanes; 6]) {
+        let (s02, s13) = (add(y[0], y[2]), add(y[1], y[3]));
+        let even = add_k(y[0], 4.0, y[2]);
+        let odd = add_k(&add(y[1], y[1]), 8.0, y[3]);
+        let [o0, o1, o2, o3, o4, o5] = o;
+        *o0 = *y[0];
+        *o1 = add(&s02, &s13);
+        *o2 = sub(&s02, &s13);
+        *o3 = add(&even, &odd);
+        *o4 = sub(&even, &odd);
+        *o5 = *y[3];
     }
 }
 
@@ -544,6 +574,165 @@ pub(crate) fn input_grad(
     }
 }
 
+/// `A dY Aᵀ` of every `M x M` tile of the output-gradient planes `planes`
+/// (`[n, c, h, w]`) into `out` `[A²][c][ld]`, the channels on all threads:
+/// the weight gradient's counterpart of [`transform_input`]. Pixels past
+/// `h x w` in the last tile row and column count as zero (the forward
+/// dropped them).
+fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32]) {
+    let (m, a) = (V::M, V::A);
+    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
+    // Each image's plane padded with zeros to whole tiles.
+    let wide = m * t.tw;
+    let plane = m * t.th * wide;
+    let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
+        with_scratch(t.n * plane, |padded| {
+            for (b, image) in padded.chunks_exact_mut(plane).enumerate() {
+                image.fill(0.0);
+                let src = &planes[(b * c + ci) * hw..][..hw];
+                for (dst, line) in image.chunks_exact_mut(wide).zip(src.chunks_exact(t.w)) {
+                    dst[..t.w].copy_from_slice(line);
+                }
+            }
+            let start = |tile: usize| {
+                let (b, r) = (tile / per, tile % per);
+                b * plane + m * ((r / t.tw) * wide + r % t.tw)
+            };
+            let zero = [0f32; L];
+            let mut y = [[[0f32; L]; 4]; 4];
+            for first in (0..count).step_by(L) {
+                let len = L.min(count - first);
+                let mut starts = [start(first); L];
+                for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
+                    *s = start(first + l);
+                }
+                for (i, yi) in y.iter_mut().enumerate().take(m) {
+                    for (j, yij) in yi.iter_mut().enumerate().take(m) {
+                        let o = i * wide + j;
+                        for (v, s) in yij.iter_mut().zip(starts) {
+                            *v = padded[s + o];
+                        }
+                    }
+                }
+                // y Aᵀ along the rows, then A down the columns.
+                let mut ya = [[[0f32; L]; 6]; 4];
+                let row = |i: usize| -> [&Lanes; 4] {
+                    std::array::from_fn(|j| if j < m { &y[i][j] } else { &zero })
+                };
+                for (i, yai) in ya.iter_mut().enumerate().take(m) {
+                    V::a(row(i), yai.each_mut());
+                }
+                let mut column = [[0f32; L]; 6];
+                for j in 0..a {
+                    let down: [&Lanes; 4] =
+                        std::array::from_fn(|i| if i < m { &ya[i][j] } else { &zero });
+                    V::a(down, column.each_mut());
+                    for (i, v) in column.iter().enumerate().take(a) {
+                        out[i * a + j][first..first + L].copy_from_slice(v);
+                    }
+                }
+            }
+        })
+    };
+    let rows = rows_by_channel(out, a * a, c, t.ld());
+    rows.into_par_iter().enumerate().for_each(channel);
+}
+
+/// Tiles per block of images in the weight gradient: the transformed input
+/// and output gradient of a block (`A²` values per tile and channel each)
+/// and the GEMMs' reduction over its tiles.
+const WEIGHT_GRAD_TILES: usize = 256;
+
+/// The weight gradient `[cout, cin, 3, 3]` from the input `x` `[n, cin, h,
+/// w]` and the output gradient `dy` `[n, cout, h, w]`: per block of images,
+/// `dU[p] += (A dY Aᵀ)[p] (Bᵀ d B)[p]ᵀ` over its tiles for each of the `A²`
+/// positions `p` (a GEMM `[cout, tiles]` times `[tiles, cin]`), then `Gᵀ dU
+/// G` per kernel. The blocks add up in a fixed order and each GEMM runs on
+/// one thread, so the result does not depend on the thread count.
+fn weight_grad_of<V: Variant>(
+    x: &[f32],
+    [n, cin, h, wd]: [usize; 4],
+    dy: &[f32],
+    cout: usize,
+) -> Vec<f32> {
+    let (a, pos, hw) = (V::A, V::A * V::A, h * wd);
+    let per_image = Tiles::new(1, h, wd, V::M).per_image();
+    let per = WEIGHT_GRAD_TILES
+        .div_ceil(per_image.max(1))
+        .clamp(1, n.max(1));
+    let mut du = vec![0f32; pos * cout * cin];
+    for (bi, b0) in (0..n).step_by(per).enumerate() {
+        let t = Tiles::new(per.min(n - b0), h, wd, V::M);
+        let ld = t.ld();
+        let tiles = t.count();
+        with_scratch(pos * cin * ld, |v| {
+            transform_input::<V>(&t, &x[b0 * cin * hw..], cin, v, true);
+            with_scratch(pos * cout * ld, |g| {
+                transform_grad::<V>(&t, &dy[b0 * cout * hw..], cout, g);
+                let (v, g) = (&*v, &*g);
+                du.par_chunks_mut(cout * cin)
+                    .enumerate()
+                    .for_each(|(p, du)| {
+                        let none = gemm::Parallelism::None;
+                        let gp = &g[p * cout * ld..][..cout * ld];
+                        let vp = &v[p * cin * ld..][..cin * ld];
+                        let shape = [cout, cin, tiles];
+                        matmul_rows((du, cin), bi > 0, shape, gp, (1, ld), vp, (ld, 1), none);
+                    });
+            })
+        });
+    }
+    // Gᵀ dU G per kernel: dg[ky][kx] = Σ G[i][ky] dU[i][j] G[j][kx], [L]
+    // input channels at a time, reading the `A²` rows of an output channel
+    // front to back (one kernel at a time read them `cout cin` apart).
+    let mut dw = vec![0f32; cout * cin * 9];
+    dw.par_chunks_mut(cin * 9).enumerate().for_each(|(co, dw)| {
+        let row = |p: usize| &du[(p * cout + co) * cin..][..cin];
+        for first in (0..cin).step_by(L) {
+            let len = L.min(cin - first);
+            let mut u = [[0f32; L]; 36];
+            for (p, up) in u.iter_mut().enumerate().take(pos) {
+                up[..len].copy_from_slice(&row(p)[first..first + len]);
+            }
+            let mut gu = [[[0f32; L]; 6]; 3];
+            for (ky, gk) in gu.iter_mut().enumerate() {
+                for (j, v) in gk.iter_mut().enumerate().take(a) {
+                    for (i, g) in V::G.iter().enumerate().take(a) {
+                        *v = add_k(v, g[ky], &u[i * a + j]);
+                    }
+                }
+            }
+            for (ky, gk) in gu.iter().enumerate() {
+                for kx in 0..3 {
+                    let mut acc = [0f32; L];
+                    for (j, g) in V::G.iter().enumerate().take(a) {
+                        acc = add_k(&acc, g[kx], &gk[j]);
+                    }
+                    for (l, v) in acc.iter().enumerate().take(len) {
+                        dw[(first + l) * 9 + ky * 3 + kx] = *v;
+                    }
+                }
+            }
+        }
+    });
+    dw
+}
+
+/// The weight gradient `[cout, cin, 3, 3]` from the input `x` `[n, cin, h,
+/// w]` and the output gradient `dy` `[n, cout, h, w]`.
+pub(crate) fn weight_grad(
+    alg: Algorithm,
+    x: &[f32],
+    x_dims: [usize; 4],
+    dy: &[f32],
+    cout: usize,
+) -> Vec<f32> {
+    match alg {
+        Algorithm::F2 => weight_grad_of::<F2>(x, x_dims, dy, cout),
+        Algorithm::F4 => weight_grad_of::<F4>(x, x_dims, dy, cout),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -607,9 +796,11 @@ mod tests {
             let dy = values(n * cout * h * w, 3);
             let dims = [n, cin, h, w];
             let (mut want_y, mut want_dx) = (vec![0f64; dy.len()], vec![0f64; x.len()]);
+            let mut want_dw = vec![0f64; k.len()];
             each_product(dims, cout, |xi, ki, yi| {
                 want_y[yi] += x[xi] as f64 * k[ki] as f64;
                 want_dx[xi] += dy[yi] as f64 * k[ki] as f64;
+                want_dw[ki] += x[xi] as f64 * dy[yi] as f64;
             });
             let f32s = |v: &[f64]| -> Vec<f32> { v.iter().map(|&v| v as f32).collect() };
             // F(4x4)'s larger coefficients cost a few more units in the
@@ -621,6 +812,14 @@ mod tests {
                 let dx = input_grad(alg, &k, &dy, dims, cout);
                 let e = largest_difference(&dx, &f32s(&want_dx));
                 assert!(e < tolerance, "input gradient off by {e}, {case}");
+                // A kernel's gradient sums over every pixel of the batch.
+                let dw = weight_grad(alg, &x, dims, &dy, cout);
+                let scale = want_dw.iter().fold(1.0f64, |m, v| m.max(v.abs())) as f32;
+                let e = largest_difference(&dw, &f32s(&want_dw)) / scale;
+                assert!(
+                    e < tolerance,
+                    "weight gradient off by {e} of its largest, {case}"
+                );
             }
         }
     }
