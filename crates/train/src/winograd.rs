@@ -640,7 +640,9 @@ fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f3
 
 /// Tiles per block of images in the weight gradient: the transformed input
 /// and output gradient of a block (`A²` values per tile and channel each)
-/// and the GEMMs' reduction over its tiles.
+/// and the GEMMs' reduction over its tiles. On the face-crop network's 32x32
+/// stage (four blocks of a batch of 16), 128 took about 1.5x as long and 512 or
+/// 1,024 no faster; the smaller stages fit one block.
 const WEIGHT_GRAD_TILES: usize = 256;
 
 /// The weight gradient `[cout, cin, 3, 3]` from the input `x` `[n, cin, h,
@@ -660,6 +662,9 @@ fn weight_grad_of<V: Variant>(
     let per = WEIGHT_GRAD_TILES
         .div_ceil(per_image.max(1))
         .clamp(1, n.max(1));
+    if cin == 0 || cout == 0 {
+        return Vec::new();
+    }
     let mut du = vec![0f32; pos * cout * cin];
     for (bi, b0) in (0..n).step_by(per).enumerate() {
         let t = Tiles::new(per.min(n - b0), h, wd, V::M);
