@@ -155,32 +155,22 @@ pub(crate) fn from_bytes(bytes: &[u8], key: SourceKey) -> Result<ShapePredictor>
     let n = r.len(32)?;
     let mut cascades = Vec::with_capacity(n);
     for _ in 0..n {
-        let na = r.len(4)?;
-        let anchors = (0..na).map(|_| r.u32()).collect::<Result<Vec<_>>>()?;
-        let nd = r.len(8)?;
-        let deltas = (0..nd)
-            .map(|_| Ok([r.f32()?, r.f32()?]))
-            .collect::<Result<Vec<_>>>()?;
-        let ns = r.len(12)?;
-        let splits = (0..ns)
-            .map(|_| {
-                Ok(Split {
-                    idx1: r.u32()?,
-                    idx2: r.u32()?,
-                    thresh: r.f32()?,
-                })
+        let anchors = r.list(4, Cursor::u32)?;
+        let deltas = r.list(8, |r| Ok([r.f32()?, r.f32()?]))?;
+        let splits = r.list(12, |r| {
+            Ok(Split {
+                idx1: r.u32()?,
+                idx2: r.u32()?,
+                thresh: r.f32()?,
             })
-            .collect::<Result<Vec<_>>>()?;
-        let nt = r.len(12)?;
-        let trees = (0..nt)
-            .map(|_| {
-                Ok(Tree {
-                    first_split: r.u32()?,
-                    num_splits: r.u32()?,
-                    first_leaf: r.u32()?,
-                })
+        })?;
+        let trees = r.list(12, |r| {
+            Ok(Tree {
+                first_split: r.u32()?,
+                num_splits: r.u32()?,
+                first_leaf: r.u32()?,
             })
-            .collect::<Result<Vec<_>>>()?;
+        })?;
         cascades.push(Cascade {
             anchors,
             deltas,
@@ -233,6 +223,16 @@ impl Cursor<'_> {
             Ok(n) if n.saturating_mul(size) <= self.bytes.len() - self.pos => Ok(n),
             _ => bail!("a count of {n} at byte {at}, more than the rest holds"),
         }
+    }
+
+    /// A counted run of items of `size` bytes each, read by `item`.
+    fn list<T>(
+        &mut self,
+        size: usize,
+        mut item: impl FnMut(&mut Self) -> Result<T>,
+    ) -> Result<Vec<T>> {
+        let n = self.len(size)?;
+        (0..n).map(|_| item(self)).collect()
     }
 
     /// A counted run of floats, into a buffer `alloc` makes for a byte length, if given.
