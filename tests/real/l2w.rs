@@ -435,7 +435,11 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
     let avg = stored.iter().map(|p| p.prediction).sum::<f64>() / stored.len() as f64;
     assert!((avg - mean).abs() < 1e-9, "{avg} vs {mean}");
     // The network's weights pose the character nearer the actor than the
-    // neutral character does: the metric sees the expression.
+    // neutral character does. The raw similarity is mostly the actor's face
+    // shape against the character's (about 25 px² here on the neutral pose),
+    // and the network's smile moves it by under 1%, to either side with the
+    // rounding of the machine's GEMM kernels; the expression alone (each
+    // one's deltas from their neutral) is what the weights change.
     let character = facereel::character::Character::default_character().unwrap();
     let tpl = facereel::face::align::Template::default_template().unwrap();
     let neutral_pts =
@@ -461,8 +465,25 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
         .unwrap()["mean"]
         .as_f64()
         .unwrap();
-    eprintln!("smile frames: network {smile_label:.3}, neutral character {base:.3}");
-    assert!(smile_label < base, "{smile_label} vs {base}");
+    let compared = r["comparison"]["per_clip"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["key"] == "2")
+        .unwrap();
+    let score = |k: &str| compared[k].as_f64().unwrap();
+    eprintln!(
+        "smile frames: network {smile_label:.3}, neutral character {base:.3}; \
+         expression alone: network {:.3}, neutral character {:.3}",
+        score("expression_net"),
+        score("expression_zero")
+    );
+    assert!((score("similarity_net") - smile_label).abs() < 1e-9);
+    assert!((score("similarity_zero") - base).abs() < 1e-9);
+    assert!(
+        score("expression_net") < score("expression_zero"),
+        "{compared}"
+    );
 
     // `models list` and the TUI's Models view show the run by its metric
     // (the model copied to a folder of its own: other tests write refused
