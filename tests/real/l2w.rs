@@ -457,20 +457,17 @@ fn real_footage_smiles_get_more_smile_weight_than_a_neutral_stretch_and_are_scor
         })
         .sum::<f64>()
         / smile_faces.len() as f64;
-    let smile_label = r["summary"]["per_clip"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|g| g["key"] == "2")
-        .unwrap()["mean"]
-        .as_f64()
-        .unwrap();
-    let compared = r["comparison"]["per_clip"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|g| g["key"] == "2")
-        .unwrap();
+    // The smile clip's entry in one of eval-retarget's per-clip lists.
+    let smile_clip = |section: &str| -> &Value {
+        r[section]["per_clip"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|g| g["key"] == "2")
+            .unwrap()
+    };
+    let smile_label = smile_clip("summary")["mean"].as_f64().unwrap();
+    let compared = smile_clip("comparison");
     let score = |k: &str| compared[k].as_f64().unwrap();
     eprintln!(
         "smile frames: network {smile_label:.3}, neutral character {base:.3}; \
