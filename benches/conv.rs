@@ -7,7 +7,9 @@
 //! with `FACEREEL_BENCH_NO_TORCH=1`). It says which layers keep face-crop
 //! training behind PyTorch; `cargo bench --bench train` gives the whole step.
 
-use facereel::train::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, ConvGeometry};
+use facereel::train::conv::{
+    conv2d_forward, conv2d_forward_keeping, conv2d_input_grad, conv2d_weight_grad, ConvGeometry,
+};
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -91,8 +93,10 @@ fn main() {
         let fwd = best_of_5(|| {
             std::hint::black_box(conv2d_forward(&x, xd, &wt, wd, g));
         });
+        // As in training: with what the forward on the same weights kept.
+        let (_, kept) = conv2d_forward_keeping(&x, xd, &wt, wd, g);
         let dx = best_of_5(|| {
-            std::hint::black_box(conv2d_input_grad(&wt, wd, &dy, xd, g));
+            std::hint::black_box(conv2d_input_grad(&wt, wd, kept.as_ref(), &dy, xd, g));
         });
         let dw = best_of_5(|| {
             std::hint::black_box(conv2d_weight_grad(&x, xd, &dy, wd, g));
@@ -136,15 +140,15 @@ fn main() {
     println!();
     match &torch {
         Ok(_) => println!(
-            "per training step (every layer as often as the network has it; no input gradient for the image): burn {:.0} ms, PyTorch {:.0} ms, ratio {:.2}x",
+            "per training step (every layer as often as the network has it; no input gradient for the image): facereel {:.0} ms, PyTorch {:.0} ms, ratio {:.2}x",
             sum(totals[0]) * 1e3,
             sum(totals[1]) * 1e3,
             sum(totals[1]) / sum(totals[0])
         ),
         Err(why) => println!(
-            "per training step: burn {:.0} ms (PyTorch: {why})",
+            "per training step: facereel {:.0} ms (PyTorch: {why})",
             sum(totals[0]) * 1e3
         ),
     }
-    println!("(each cell: burn ms, PyTorch ms, PyTorch time / burn time; above 1x burn is faster)");
+    println!("(each cell: facereel ms, PyTorch ms, PyTorch time / facereel time; above 1x facereel is faster)");
 }

@@ -28,11 +28,12 @@ use burn::backend::{backend_extension, Autodiff, Backend, Dispatch, Flex};
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 use std::borrow::Cow;
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32};
 use super::matmul::{matmul, with_scratch};
 use super::winograd;
+pub use super::winograd::Kept;
 
 /// A square-kernel convolution without bias, as the ResNet uses them.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -74,7 +75,7 @@ impl TrainConv for Flex {
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self> {
-        forward(&x, &weight, ConvGeometry { stride, padding })
+        forward(&x, &weight, ConvGeometry { stride, padding }).0
     }
 }
 
@@ -82,7 +83,7 @@ impl TrainConv for Flex {
 struct TrainConvBackward;
 
 impl Backward<Flex, 2> for TrainConvBackward {
-    type State = (NodeId, NodeId, ConvGeometry);
+    type State = (NodeId, NodeId, ConvGeometry, Option<Arc<Kept>>);
 
     fn backward(
         self,
@@ -92,12 +93,13 @@ impl Backward<Flex, 2> for TrainConvBackward {
     ) {
         let [node_x, node_weight] = ops.parents;
         let grad = grads.consume::<Flex>(&ops.node);
-        let (x_state, weight_state, geometry) = ops.state;
+        let (x_state, weight_state, geometry, kept) = ops.state;
         let x = checkpointer.retrieve_node_output::<FlexTensor>(x_state);
         let weight = checkpointer.retrieve_node_output::<FlexTensor>(weight_state);
         let (dx, dw) = gradients(
             &x,
             &weight,
+            kept.as_deref(),
             &grad,
             geometry,
             [node_x.is_some(), node_weight.is_some()],
@@ -127,11 +129,12 @@ impl<C: CheckpointStrategy> TrainConv for Autodiff<Flex, C> {
             OpsKind::Tracked(mut prep) => {
                 let x_state = prep.checkpoint(&x);
                 let weight_state = prep.checkpoint(&weight);
-                let out = forward(x.primitive(), weight.primitive(), geometry);
-                prep.finish((x_state, weight_state, geometry), out)
+                let (out, kept) = forward(x.primitive(), weight.primitive(), geometry);
+                let state = (x_state, weight_state, geometry, kept.map(Arc::new));
+                prep.finish(state, out)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(forward(x.primitive(), weight.primitive(), geometry))
+                prep.finish(forward(x.primitive(), weight.primitive(), geometry).0)
             }
         }
     }
@@ -153,14 +156,15 @@ fn out_hw([h, w]: [usize; 2], k: [usize; 2], g: ConvGeometry) -> [usize; 2] {
     [o(h, k[0]), o(w, k[1])]
 }
 
-fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
+/// The output, and what the input gradient can reuse of the forward.
+fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> (FlexTensor, Option<Kept>) {
     let x_dims = dims4(x);
     let w_dims = dims4(weight);
     let [oh, ow] = out_hw([x_dims[2], x_dims[3]], [w_dims[2], w_dims[3]], g);
-    let y = with_f32(x, |x| {
-        with_f32(weight, |w| conv2d_forward(x, x_dims, w, w_dims, g))
+    let (y, kept) = with_f32(x, |x| {
+        with_f32(weight, |w| conv2d_forward_keeping(x, x_dims, w, w_dims, g))
     });
-    tensor(y, [x_dims[0], w_dims[0], oh, ow])
+    (tensor(y, [x_dims[0], w_dims[0], oh, ow]), kept)
 }
 
 /// The gradients of the input and of the weights from the gradient of the
@@ -168,6 +172,7 @@ fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> FlexTensor {
 fn gradients(
     x: &FlexTensor,
     weight: &FlexTensor,
+    kept: Option<&Kept>,
     grad: &FlexTensor,
     g: ConvGeometry,
     [want_dx, want_dw]: [bool; 2],
@@ -176,8 +181,10 @@ fn gradients(
     with_f32(x, |xs| {
         with_f32(weight, |ws| {
             with_f32(grad, |dy| {
-                let dx =
-                    want_dx.then(|| tensor(conv2d_input_grad(ws, w_dims, dy, x_dims, g), x_dims));
+                let dx = want_dx.then(|| {
+                    let dx = conv2d_input_grad(ws, w_dims, kept, dy, x_dims, g);
+                    tensor(dx, x_dims)
+                });
                 let dw =
                     want_dw.then(|| tensor(conv2d_weight_grad(xs, x_dims, dy, w_dims, g), w_dims));
                 (dx, dw)
@@ -499,10 +506,22 @@ pub fn conv2d_forward(
     w_dims: [usize; 4],
     g: ConvGeometry,
 ) -> Vec<f32> {
+    conv2d_forward_keeping(x, x_dims, w, w_dims, g).0
+}
+
+/// [`conv2d_forward`], with what [`conv2d_input_grad`] can reuse of it for
+/// the same weights (see [`Kept`]).
+pub fn conv2d_forward_keeping(
+    x: &[f32],
+    x_dims: [usize; 4],
+    w: &[f32],
+    w_dims: [usize; 4],
+    g: ConvGeometry,
+) -> (Vec<f32>, Option<Kept>) {
     let plan = Plan::new(x_dims, w_dims, g);
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
     if plan.empty() {
-        return vec![0f32; plan.n * cout * p];
+        return (vec![0f32; plan.n * cout * p], None);
     }
     if let Some(alg) = plan.winograd() {
         return winograd::forward(alg, x, x_dims, w, cout);
@@ -530,15 +549,16 @@ pub fn conv2d_forward(
                 });
             }
         });
-    y
+    (y, None)
 }
 
 /// The gradient of a convolution's input `[n, cin, h, w]` from the
 /// gradient of its output `dy` `[n, cout, oh, ow]` and its weights
-/// `[cout, cin, kh, kw]`.
+/// `[cout, cin, kh, kw]`, with what the forward on those weights kept.
 pub fn conv2d_input_grad(
     w: &[f32],
     w_dims: [usize; 4],
+    kept: Option<&Kept>,
     dy: &[f32],
     x_dims: [usize; 4],
     g: ConvGeometry,
@@ -549,7 +569,7 @@ pub fn conv2d_input_grad(
         return vec![0f32; plan.n * image];
     }
     if let Some(alg) = plan.winograd() {
-        return winograd::input_grad(alg, w, dy, x_dims, cout);
+        return winograd::input_grad(alg, w, kept, dy, x_dims, cout);
     }
     let mut dx = vec![0f32; plan.n * image];
     dx.par_chunks_mut(plan.per_group * image)
@@ -815,6 +835,9 @@ mod tests {
         for (n, cin, cout, hw, k, stride) in [
             (3, 4, 5, [9, 7], 3, 1),
             (16, 8, 6, [2, 5], 3, 1),
+            // A 4x4 stage (Winograd F(2x2)): the input gradient reads the
+            // forward's transformed kernels.
+            (16, 24, 40, [4, 4], 3, 1),
             (4, 6, 8, [9, 12], 3, 2),
             (5, 3, 4, [8, 8], 1, 2),
             (2, 2, 3, [16, 40], 7, 2),

@@ -418,12 +418,27 @@ fn dot3(g: &[f32; 3], x: [&Lanes; 3]) -> Lanes {
     acc
 }
 
+/// F(2x2)'s `G` with its kernel turned 180 degrees is its own rows in the
+/// order 3, 1, 2, 0: position `(i, j)` of a turned kernel's transform is
+/// position `(FLIP_F2[i], FLIP_F2[j])` of the kernel's.
+const FLIP_F2: [usize; 4] = [3, 1, 2, 0];
+
+/// The transformed kernels a convolution's GEMMs read.
+#[derive(Clone, Copy)]
+enum Taps<'a> {
+    /// `[rows][A²][cols]`, as [`transform_weights`] writes them.
+    Rows(&'a [f32]),
+    /// The forward's F(2x2) transform `[cout][16][cin]`, read as the input
+    /// gradient's `[cin][16][cout]` through [`FLIP_F2`].
+    Flipped(&'a [f32]),
+}
+
 /// `out[p]` `[rows, tiles] = taps[.][p]` `[rows, cols]` times `v[p]`
 /// `[cols, tiles]` for every one of the `pos` positions `p` (`taps`
 /// `[rows][pos][cols]`, `v` and `out` with rows `ld` apart), each GEMM
 /// whole on one thread, the positions on all threads when `parallel`.
 fn products(
-    taps: &[f32],
+    taps: &Taps,
     [pos, rows, cols]: [usize; 3],
     v: &[f32],
     t: &Tiles,
@@ -432,11 +447,17 @@ fn products(
 ) {
     let (tiles, ld) = (t.count(), t.ld());
     let one = |(p, m): (usize, &mut [f32])| {
-        let a = &taps[p * cols..];
+        let (a, a_strides) = match *taps {
+            Taps::Rows(taps) => (&taps[p * cols..], (1, pos * cols)),
+            Taps::Flipped(taps) => {
+                let q = FLIP_F2[p / F2::A] * F2::A + FLIP_F2[p % F2::A];
+                (&taps[q * rows..], (pos * rows, 1))
+            }
+        };
         let b = &v[p * cols * ld..][..cols * ld];
         let none = gemm::Parallelism::None;
         let shape = [rows, tiles, cols];
-        matmul_rows((m, ld), false, shape, a, (1, pos * cols), b, (1, ld), none);
+        matmul_rows((m, ld), false, shape, a, a_strides, b, (1, ld), none);
     };
     each_chunk(&mut out[..pos * rows * ld], rows * ld, parallel, one);
 }
@@ -509,12 +530,26 @@ fn convolve<V: Variant>(
     [cout, cin]: [usize; 2],
     flip: bool,
 ) -> Vec<f32> {
-    let rows = if flip { cin } else { cout };
+    let (rows, pos) = (if flip { cin } else { cout }, V::A * V::A);
+    with_scratch(rows * pos * c, |taps| {
+        transform_weights::<V>(w, [cout, cin], flip, taps);
+        convolve_taps::<V>(x, [n, c, h, wd], &Taps::Rows(taps), rows)
+    })
+}
+
+/// `x` `[n, c, h, w]` convolved with the transformed kernels `taps`, giving
+/// `[n, rows, h, w]`.
+fn convolve_taps<V: Variant>(
+    x: &[f32],
+    [n, c, h, wd]: [usize; 4],
+    taps: &Taps,
+    rows: usize,
+) -> Vec<f32> {
     let (hw, pos) = (h * wd, V::A * V::A);
     let (per, count) = blocks::<V>(n, Tiles::new(1, h, wd, V::M).per_image());
     let one = count == 1;
     // Block `bi`'s output planes, `fill` taking each in turn.
-    let block = |taps: &[f32], bi: usize, fill: &mut dyn FnMut(&Tiles, &[f32])| {
+    let block = |bi: usize, fill: &mut dyn FnMut(&Tiles, &[f32])| {
         let b0 = bi * per;
         let t = Tiles::new(per.min(n - b0), h, wd, V::M);
         let ld = t.ld();
@@ -526,51 +561,81 @@ fn convolve<V: Variant>(
             })
         })
     };
-    with_scratch(rows * pos * c, |taps| {
-        transform_weights::<V>(w, [cout, cin], flip, taps);
-        let taps = &*taps;
-        if one {
-            let mut y = Vec::new();
-            block(taps, 0, &mut |t, m| {
-                y = filled(n * rows * hw, hw, true, |plane, out| {
-                    transform_output::<V>(t, m, rows, plane, out);
-                });
+    if one {
+        let mut y = Vec::new();
+        block(0, &mut |t, m| {
+            y = filled(n * rows * hw, hw, true, |plane, out| {
+                transform_output::<V>(t, m, rows, plane, out);
             });
-            return y;
-        }
-        filled(n * rows * hw, per * rows * hw, true, |bi, out| {
-            block(taps, bi, &mut |t, m| {
-                for plane in 0..t.n * rows {
-                    transform_output::<V>(t, m, rows, plane, out);
-                }
-            });
-        })
+        });
+        return y;
+    }
+    filled(n * rows * hw, per * rows * hw, true, |bi, out| {
+        block(bi, &mut |t, m| {
+            for plane in 0..t.n * rows {
+                transform_output::<V>(t, m, rows, plane, out);
+            }
+        });
     })
 }
 
+/// What a forward keeps for its input gradient: an F(2x2) layer's
+/// transformed kernels `[cout][16][cin]`, which the input gradient reads
+/// turned (see [`FLIP_F2`]) instead of transforming the kernels again. On
+/// the face-crop network's 4x4 layers (512 channels) the transform is
+/// 16 MB written from 9.4 MB of kernels; reading the forward's ran their
+/// input gradient 1.6-1.8x as fast. F(4x4)'s `G` has no such symmetry.
+pub struct Kept {
+    taps: Vec<f32>,
+    channels: [usize; 2],
+}
+
+impl std::fmt::Debug for Kept {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [cout, cin] = self.channels;
+        write!(f, "Kept(F(2x2) kernels {cout}x{cin})")
+    }
+}
+
 /// The forward: `x` `[n, cin, h, w]` with `w` `[cout, cin, 3, 3]`, padding
-/// 1: `[n, cout, h, w]`.
-pub fn forward(alg: Algorithm, x: &[f32], x_dims: [usize; 4], w: &[f32], cout: usize) -> Vec<f32> {
+/// 1: `[n, cout, h, w]`, and what the input gradient can reuse.
+pub fn forward(
+    alg: Algorithm,
+    x: &[f32],
+    x_dims: [usize; 4],
+    w: &[f32],
+    cout: usize,
+) -> (Vec<f32>, Option<Kept>) {
     let channels = [cout, x_dims[1]];
     match alg {
-        Algorithm::F2 => convolve::<F2>(x, x_dims, w, channels, false),
-        Algorithm::F4 => convolve::<F4>(x, x_dims, w, channels, false),
+        Algorithm::F2 => {
+            let mut taps = vec![0f32; cout * 16 * channels[1]];
+            transform_weights::<F2>(w, channels, false, &mut taps);
+            let y = convolve_taps::<F2>(x, x_dims, &Taps::Rows(&taps), cout);
+            (y, Some(Kept { taps, channels }))
+        }
+        Algorithm::F4 => (convolve::<F4>(x, x_dims, w, channels, false), None),
     }
 }
 
 /// The input gradient `[n, cin, h, w]` from the output gradient `dy`
-/// `[n, cout, h, w]` and the weights `w` `[cout, cin, 3, 3]`.
+/// `[n, cout, h, w]` and the weights `w` `[cout, cin, 3, 3]`, or what the
+/// forward kept of them where it is of these channels.
 pub(crate) fn input_grad(
     alg: Algorithm,
     w: &[f32],
+    kept: Option<&Kept>,
     dy: &[f32],
     [n, cin, h, wd]: [usize; 4],
     cout: usize,
 ) -> Vec<f32> {
     let dims = [n, cout, h, wd];
-    match alg {
-        Algorithm::F2 => convolve::<F2>(dy, dims, w, [cout, cin], true),
-        Algorithm::F4 => convolve::<F4>(dy, dims, w, [cout, cin], true),
+    match (alg, kept) {
+        (Algorithm::F2, Some(k)) if k.channels == [cout, cin] => {
+            convolve_taps::<F2>(dy, dims, &Taps::Flipped(&k.taps), cin)
+        }
+        (Algorithm::F2, _) => convolve::<F2>(dy, dims, w, [cout, cin], true),
+        (Algorithm::F4, _) => convolve::<F4>(dy, dims, w, [cout, cin], true),
     }
 }
 
@@ -812,11 +877,20 @@ mod tests {
             // last place; a wrong coefficient or index is off by O(1).
             for (alg, tolerance) in [(Algorithm::F2, 1e-5), (Algorithm::F4, 4e-5)] {
                 let case = format!("{alg:?} {n}x{cin}x{h}x{w} -> {cout}");
-                let e = largest_difference(&forward(alg, &x, dims, &k, cout), &f32s(&want_y));
+                let (y, kept) = forward(alg, &x, dims, &k, cout);
+                let e = largest_difference(&y, &f32s(&want_y));
                 assert!(e < tolerance, "forward off by {e}, {case}");
-                let dx = input_grad(alg, &k, &dy, dims, cout);
-                let e = largest_difference(&dx, &f32s(&want_dx));
-                assert!(e < tolerance, "input gradient off by {e}, {case}");
+                assert_eq!(kept.is_some(), alg == Algorithm::F2, "{case}");
+                // From the kernels, and from what the forward kept of them.
+                for kept in [None, kept.as_ref()] {
+                    let dx = input_grad(alg, &k, kept, &dy, dims, cout);
+                    let e = largest_difference(&dx, &f32s(&want_dx));
+                    let from = if kept.is_some() { "kept" } else { "kernels" };
+                    assert!(
+                        e < tolerance,
+                        "input gradient from the {from} off by {e}, {case}"
+                    );
+                }
                 // A kernel's gradient sums over every pixel of the batch.
                 let dw = weight_grad(alg, &x, dims, &dy, cout);
                 let scale = want_dw.iter().fold(1.0f64, |m, v| m.max(v.abs())) as f32;
