@@ -554,7 +554,8 @@ pub fn conv2d_forward_keeping(
 
 /// The gradient of a convolution's input `[n, cin, h, w]` from the
 /// gradient of its output `dy` `[n, cout, oh, ow]` and its weights
-/// `[cout, cin, kh, kw]`, with what the forward on those weights kept.
+/// `[cout, cin, kh, kw]`, with what the forward on those same weights kept
+/// (`kept` from other weights of the same shape would give a wrong gradient).
 pub fn conv2d_input_grad(
     w: &[f32],
     w_dims: [usize; 4],
