@@ -609,7 +609,7 @@ pub fn forward(
     let channels = [cout, x_dims[1]];
     match alg {
         Algorithm::F2 => {
-            let mut taps = vec![0f32; cout * 16 * channels[1]];
+            let mut taps = vec![0f32; cout * F2::A * F2::A * channels[1]];
             transform_weights::<F2>(w, channels, false, &mut taps);
             let y = convolve_taps::<F2>(x, x_dims, &Taps::Rows(&taps), cout);
             (y, Some(Kept { taps, channels }))
