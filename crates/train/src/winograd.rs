@@ -234,6 +234,14 @@ impl Tiles {
         let lines = (self.count() + L - 1).div_ceil(16);
         16 * (lines | 1)
     }
+    /// Elements from one position of a transformed matrix (`rows` rows
+    /// `ld` apart) to the next: one cache line more than its rows. With
+    /// 64 or more channels `rows * ld` is a multiple of 4 KB, and the
+    /// transforms, which touch all `A²` positions of a tile at once, would
+    /// find them all in one L1 set.
+    fn stride(&self, rows: usize) -> usize {
+        rows * self.ld() + 16
+    }
     /// Rows of a padded plane: one of padding above, the tiles' extent,
     /// and the rows the last tile row's input block reaches below it.
     fn padded_rows(&self) -> usize {
@@ -273,12 +281,19 @@ fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
     }
 }
 
-/// `out` `[pos][c][ld]` cut into one set of `pos` rows per channel, so
-/// that the channels can be written on different threads.
-fn rows_by_channel(out: &mut [f32], pos: usize, c: usize, ld: usize) -> Vec<Vec<&mut [f32]>> {
+/// `out` `[pos][c][ld]` (positions [`Tiles::stride`] apart) cut into one
+/// set of `pos` rows per channel, so that the channels can be written on
+/// different threads.
+fn rows_by_channel<'a>(
+    out: &'a mut [f32],
+    pos: usize,
+    c: usize,
+    t: &Tiles,
+) -> Vec<Vec<&'a mut [f32]>> {
+    let (ld, stride) = (t.ld(), t.stride(c));
     let mut rows: Vec<Vec<&mut [f32]>> = (0..c).map(|_| Vec::with_capacity(pos)).collect();
-    for position in out[..pos * c * ld].chunks_exact_mut(c * ld) {
-        for (ci, row) in position.chunks_exact_mut(ld).enumerate() {
+    for position in out[..pos * stride].chunks_exact_mut(stride) {
+        for (ci, row) in position[..c * ld].chunks_exact_mut(ld).enumerate() {
             rows[ci].push(row);
         }
     }
@@ -348,7 +363,7 @@ fn transform_input<V: Variant>(
             }
         })
     };
-    let rows = rows_by_channel(out, a * a, c, t.ld());
+    let rows = rows_by_channel(out, a * a, c, t);
     if parallel {
         rows.into_par_iter().enumerate().for_each(channel);
     } else {
@@ -435,8 +450,9 @@ enum Taps<'a> {
 
 /// `out[p]` `[rows, tiles] = taps[.][p]` `[rows, cols]` times `v[p]`
 /// `[cols, tiles]` for every one of the `pos` positions `p` (`taps`
-/// `[rows][pos][cols]`, `v` and `out` with rows `ld` apart), each GEMM
-/// whole on one thread, the positions on all threads when `parallel`.
+/// `[rows][pos][cols]`, `v` and `out` with rows `ld` and positions
+/// [`Tiles::stride`] apart), each GEMM whole on one thread, the positions
+/// on all threads when `parallel`.
 fn products(
     taps: &Taps,
     [pos, rows, cols]: [usize; 3],
@@ -445,7 +461,7 @@ fn products(
     out: &mut [f32],
     parallel: bool,
 ) {
-    let (tiles, ld) = (t.count(), t.ld());
+    let (tiles, ld, vs, ms) = (t.count(), t.ld(), t.stride(cols), t.stride(rows));
     let one = |(p, m): (usize, &mut [f32])| {
         let (a, a_strides) = match *taps {
             Taps::Rows(taps) => (&taps[p * cols..], (1, pos * cols)),
@@ -454,19 +470,19 @@ fn products(
                 (&taps[q * rows..], (pos * rows, 1))
             }
         };
-        let b = &v[p * cols * ld..][..cols * ld];
+        let b = &v[p * vs..][..cols * ld];
         let none = gemm::Parallelism::None;
         let shape = [rows, tiles, cols];
         matmul_rows((m, ld), false, shape, a, a_strides, b, (1, ld), none);
     };
-    each_chunk(&mut out[..pos * rows * ld], rows * ld, parallel, one);
+    each_chunk(&mut out[..pos * ms], ms, parallel, one);
 }
 
 /// `Aᵀ m A` of every tile of plane `plane` (image `plane / rows`, row
 /// `plane % rows`) of `m` `[A²][rows][ld]`, written to `out` `[h, w]`.
 fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
     let (mt, a) = (V::M, V::A);
-    let (ld, per, tw) = (t.ld(), t.per_image(), t.tw);
+    let (ld, ms, per, tw) = (t.ld(), t.stride(rows), t.per_image(), t.tw);
     let (b, r) = (plane / rows, plane % rows);
     // The plane's tiles cover `m th x m tw` pixels, written tile by tile
     // into a scratch plane and then copied out row by row (`Fill` only
@@ -484,7 +500,7 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
                 *base = mt * ((tile / tw) * wide + tile % tw);
             }
             for (p, vp) in v.iter_mut().enumerate().take(a * a) {
-                vp.copy_from_slice(&m[p * rows * ld + at..][..L]);
+                vp.copy_from_slice(&m[p * ms + at..][..L]);
             }
             // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
             // (i, j) of each tile.
@@ -552,10 +568,9 @@ fn convolve_taps<V: Variant>(
     let block = |bi: usize, fill: &mut dyn FnMut(&Tiles, &[f32])| {
         let b0 = bi * per;
         let t = Tiles::new(per.min(n - b0), h, wd, V::M);
-        let ld = t.ld();
-        with_scratch(pos * c * ld, |v| {
+        with_scratch(pos * t.stride(c), |v| {
             transform_input::<V>(&t, &x[b0 * c * hw..], c, v, one);
-            with_scratch(pos * rows * ld, |m| {
+            with_scratch(pos * t.stride(rows), |m| {
                 products(taps, [pos, rows, c], v, &t, m, one);
                 fill(&t, m);
             })
@@ -699,7 +714,7 @@ fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f3
             }
         })
     };
-    let rows = rows_by_channel(out, a * a, c, t.ld());
+    let rows = rows_by_channel(out, a * a, c, t);
     rows.into_par_iter().enumerate().for_each(channel);
 }
 
@@ -733,19 +748,19 @@ fn weight_grad_of<V: Variant>(
     let mut du = vec![0f32; pos * cout * cin];
     for (bi, b0) in (0..n).step_by(per).enumerate() {
         let t = Tiles::new(per.min(n - b0), h, wd, V::M);
-        let ld = t.ld();
-        let tiles = t.count();
-        with_scratch(pos * cin * ld, |v| {
+        let (ld, tiles) = (t.ld(), t.count());
+        let (vs, gs) = (t.stride(cin), t.stride(cout));
+        with_scratch(pos * vs, |v| {
             transform_input::<V>(&t, &x[b0 * cin * hw..], cin, v, true);
-            with_scratch(pos * cout * ld, |g| {
+            with_scratch(pos * gs, |g| {
                 transform_grad::<V>(&t, &dy[b0 * cout * hw..], cout, g);
                 let (v, g) = (&*v, &*g);
                 du.par_chunks_mut(cout * cin)
                     .enumerate()
                     .for_each(|(p, du)| {
                         let none = gemm::Parallelism::None;
-                        let gp = &g[p * cout * ld..][..cout * ld];
-                        let vp = &v[p * cin * ld..][..cin * ld];
+                        let gp = &g[p * gs..][..cout * ld];
+                        let vp = &v[p * vs..][..cin * ld];
                         let shape = [cout, cin, tiles];
                         matmul_rows((du, cin), bi > 0, shape, gp, (1, ld), vp, (ld, 1), none);
                     });
