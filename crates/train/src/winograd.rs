@@ -79,15 +79,18 @@ trait Variant {
     fn a(y: [&Lanes; 4], o: [&mut Lanes; 6]);
 }
 
+#[inline(always)]
 fn add(a: &Lanes, b: &Lanes) -> Lanes {
     std::array::from_fn(|l| a[l] + b[l])
 }
 
+#[inline(always)]
 fn sub(a: &Lanes, b: &Lanes) -> Lanes {
     std::array::from_fn(|l| a[l] - b[l])
 }
 
 /// `a + k b`.
+#[inline(always)]
 fn add_k(a: &Lanes, k: f32, b: &Lanes) -> Lanes {
     std::array::from_fn(|l| a[l] + k * b[l])
 }
@@ -271,7 +274,27 @@ fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
     let (m, rows, half) = (V::M, t.padded_rows(), t.half());
     out.fill(0.0);
     for (y, line) in plane.chunks_exact(t.w).enumerate() {
-        for (k, chunk) in line.chunks(m).enumerate() {
+        let row = |phase: usize| (phase * rows + y + 1) * half;
+        // F(4x4): 16 pixels at a time by a transpose in registers, pixel
+        // `4 k + i` of four chunks `k` going to phase `(i + 1) % 4`; the
+        // store per pixel was 40% of the input transform.
+        let mut done = 0;
+        if m == 4 {
+            for (g, sixteen) in line.chunks_exact(16).enumerate() {
+                let k = 4 * g;
+                let quads = std::array::from_fn(|q| {
+                    let quad = &sixteen[4 * q..][..4];
+                    [quad[0], quad[1], quad[2], quad[3]]
+                });
+                let [p1, p2, p3, p0] = transpose4(quads);
+                out[row(1) + k..][..4].copy_from_slice(&p1);
+                out[row(2) + k..][..4].copy_from_slice(&p2);
+                out[row(3) + k..][..4].copy_from_slice(&p3);
+                out[row(0) + k + 1..][..4].copy_from_slice(&p0);
+                done = 16 * (g + 1);
+            }
+        }
+        for (k, chunk) in line.chunks(m).enumerate().skip(done / m) {
             for (q, &v) in chunk.iter().enumerate() {
                 // Plane column k m + q is padded column k m + q + 1.
                 let x = q + 1;
@@ -339,11 +362,23 @@ fn transform_input<V: Variant>(
                     for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
                         *s = start(first + l);
                     }
+                    // Four tiles of one tile row (the 16x16 stage's groups
+                    // span two): each element one run of 4.
+                    let whole = |l0: usize| l0 + 4 <= len && starts[l0 + 3] == starts[l0] + 3;
+                    let runs: [bool; L / 4] = std::array::from_fn(|h| whole(4 * h));
                     for (i, di) in d.iter_mut().enumerate().take(a) {
                         for (j, dij) in di.iter_mut().enumerate().take(a) {
                             let o = offset(i, j);
-                            for (v, s) in dij.iter_mut().zip(starts) {
-                                *v = phases[s + o];
+                            for (half, run) in runs.iter().enumerate() {
+                                let l0 = 4 * half;
+                                if *run {
+                                    let src = &phases[starts[l0] + o..][..4];
+                                    dij[l0..l0 + 4].copy_from_slice(src);
+                                } else {
+                                    for l in l0..l0 + 4 {
+                                        dij[l] = phases[starts[l] + o];
+                                    }
+                                }
                             }
                         }
                     }
@@ -478,6 +513,43 @@ fn products(
     each_chunk(&mut out[..pos * ms], ms, parallel, one);
 }
 
+/// Lanes `l0..l0 + 4` of `v`.
+#[inline(always)]
+fn quad(v: &Lanes, l0: usize) -> [f32; 4] {
+    [v[l0], v[l0 + 1], v[l0 + 2], v[l0 + 3]]
+}
+
+/// The 4 x 4 transpose of `r`, in registers.
+#[inline(always)]
+fn transpose4(r: [[f32; 4]; 4]) -> [[f32; 4]; 4] {
+    let mut out = [[0f32; 4]; 4];
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::*;
+        // SAFETY: SSE is part of every x86_64 CPU; each load and store
+        // moves one 4-element row of `r` or `out`.
+        unsafe {
+            let [a, b, c, d] = r.map(|row| _mm_loadu_ps(row.as_ptr()));
+            let (t0, t1) = (_mm_unpacklo_ps(a, b), _mm_unpacklo_ps(c, d));
+            let (t2, t3) = (_mm_unpackhi_ps(a, b), _mm_unpackhi_ps(c, d));
+            let rows = [
+                _mm_movelh_ps(t0, t1),
+                _mm_movehl_ps(t1, t0),
+                _mm_movelh_ps(t2, t3),
+                _mm_movehl_ps(t3, t2),
+            ];
+            for (o, v) in out.iter_mut().zip(rows) {
+                _mm_storeu_ps(o.as_mut_ptr(), v);
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = std::array::from_fn(|j| r[j][i]);
+    }
+    out
+}
+
 /// `Aᵀ m A` of every tile of plane `plane` (image `plane / rows`, row
 /// `plane % rows`) of `m` `[A²][rows][ld]`, written to `out` `[h, w]`.
 fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
@@ -489,7 +561,7 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
     // appends), dropping the rows and columns past `h x w`.
     let wide = mt * tw;
     with_scratch(mt * t.th * wide, |pixels| {
-        let mut v = [[0f32; L]; 36];
+        let zero = [0f32; L];
         for first in (0..per).step_by(L) {
             let len = L.min(per - first);
             let at = r * ld + b * per + first;
@@ -499,29 +571,51 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
                 let tile = first + l;
                 *base = mt * ((tile / tw) * wide + tile % tw);
             }
-            for (p, vp) in v.iter_mut().enumerate().take(a * a) {
-                vp.copy_from_slice(&m[p * ms + at..][..L]);
-            }
+            // Position `p` of the group's tiles, read in place.
+            let lanes = |p: usize| -> &Lanes {
+                m[p * ms + at..]
+                    .first_chunk::<L>()
+                    .expect("the transformed rows hold L lanes past their last tile")
+            };
             // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
             // (i, j) of each tile.
             let mut s = [[[0f32; L]; 6]; 4];
             for j in 0..a {
                 let [s0, s1, s2, s3] = s.each_mut();
                 let column = [&mut s0[j], &mut s1[j], &mut s2[j], &mut s3[j]];
-                V::at(std::array::from_fn(|i| &v[i * a + j]), column);
+                let v = std::array::from_fn(|i| if i < a { lanes(i * a + j) } else { &zero });
+                V::at(v, column);
             }
             let mut y = [[0f32; L]; 4];
             for (i, si) in s.iter().enumerate().take(mt) {
                 V::at(si.each_ref(), y.each_mut());
-                for (j, yj) in y.iter().enumerate().take(mt) {
-                    for (&y, base) in yj.iter().zip(bases).take(len) {
-                        pixels[base + i * wide + j] = y;
+                // Four tiles' rows at a time by a transpose in registers:
+                // scattered one value at a time, LLVM also computed this
+                // `Aᵀ` lane by lane, and the transform took 1.3x as long.
+                let mut l0 = 0;
+                if mt == 4 {
+                    while l0 + 4 <= len {
+                        let rows = transpose4(std::array::from_fn(|j| quad(&y[j], l0)));
+                        for (q, row) in rows.iter().enumerate() {
+                            pixels[bases[l0 + q] + i * wide..][..4].copy_from_slice(row);
+                        }
+                        l0 += 4;
+                    }
+                }
+                for (l, &base) in bases.iter().enumerate().take(len).skip(l0) {
+                    for (j, yj) in y.iter().enumerate().take(mt) {
+                        pixels[base + i * wide + j] = yj[l];
                     }
                 }
             }
         }
-        for line in pixels.chunks_exact(wide).take(t.h) {
-            out.copy(&line[..t.w]);
+        if wide == t.w {
+            // Whole rows: one copy, not one call per row.
+            out.copy(&pixels[..t.h * t.w]);
+        } else {
+            for line in pixels.chunks_exact(wide).take(t.h) {
+                out.copy(&line[..t.w]);
+            }
         }
     });
 }
