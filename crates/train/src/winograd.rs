@@ -557,8 +557,8 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
     let (ld, ms, per, tw) = (t.ld(), t.stride(rows), t.per_image(), t.tw);
     let (b, r) = (plane / rows, plane % rows);
     // The plane's tiles cover `m th x m tw` pixels, written tile by tile
-    // into a scratch plane and then copied out row by row (`Fill` only
-    // appends), dropping the rows and columns past `h x w`.
+    // into a scratch plane and then copied out (`Fill` only appends),
+    // dropping the rows and columns past `h x w`.
     let wide = mt * tw;
     with_scratch(mt * t.th * wide, |pixels| {
         let zero = [0f32; L];
