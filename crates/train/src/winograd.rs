@@ -406,18 +406,28 @@ fn transform_input<V: Variant>(
     }
 }
 
+/// Elements from one position of a row of transformed kernels to the
+/// next: the columns and one cache line more. The input gradient reads an
+/// F(2x2) forward's kept transform transposed, one of its rows every
+/// `A²` positions: at 512 channels exactly 32 KB apart without the line,
+/// which put the GEMM's reads down a column into one L1 set.
+fn taps_ld(cols: usize) -> usize {
+    cols + 16
+}
+
 /// `G g Gᵀ` of every kernel of `w` `[cout, cin, 3, 3]` into `out`
-/// `[rows][A²][cols]`: rows `cout` and columns `cin`, or, with `flip`, the
-/// kernels turned 180 degrees with rows `cin` and columns `cout` (the
-/// input gradient's).
+/// `[rows][A²][cols]` (positions [`taps_ld`] apart): rows `cout` and
+/// columns `cin`, or, with `flip`, the kernels turned 180 degrees with
+/// rows `cin` and columns `cout` (the input gradient's).
 fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool, out: &mut [f32]) {
     let (a, pos) = (V::A, V::A * V::A);
     let (rows, cols) = if flip { (cin, cout) } else { (cout, cin) };
+    let cs = taps_ld(cols);
     // [L] kernels at a time, one per lane, so that each transformed
     // position is stored as one run: one kernel at a time, storing `A²`
     // values `cols` apart, was 38% of an 8x8 layer's time.
-    out[..rows * pos * cols]
-        .par_chunks_mut(pos * cols)
+    out[..rows * pos * cs]
+        .par_chunks_mut(pos * cs)
         .enumerate()
         .for_each(|(r, out)| {
             for first in (0..cols).step_by(L) {
@@ -441,7 +451,7 @@ fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool,
                 for (i, row) in gg.iter().enumerate().take(a) {
                     for (j, g) in V::G.iter().enumerate().take(a) {
                         let v = dot3(g, row.each_ref());
-                        let dst = &mut out[(a * i + j) * cols + first..];
+                        let dst = &mut out[(a * i + j) * cs + first..];
                         if len == L {
                             dst[..L].copy_from_slice(&v);
                         } else {
@@ -499,10 +509,10 @@ fn products(
     let (tiles, ld, vs, ms) = (t.count(), t.ld(), t.stride(cols), t.stride(rows));
     let one = |(p, m): (usize, &mut [f32])| {
         let (a, a_strides) = match *taps {
-            Taps::Rows(taps) => (&taps[p * cols..], (1, pos * cols)),
+            Taps::Rows(taps) => (&taps[p * taps_ld(cols)..], (1, pos * taps_ld(cols))),
             Taps::Flipped(taps) => {
                 let q = FLIP_F2[p / F2::A] * F2::A + FLIP_F2[p % F2::A];
-                (&taps[q * rows..], (pos * rows, 1))
+                (&taps[q * taps_ld(rows)..], (pos * taps_ld(rows), 1))
             }
         };
         let b = &v[p * vs..][..cols * ld];
@@ -641,7 +651,7 @@ fn convolve<V: Variant>(
     flip: bool,
 ) -> Vec<f32> {
     let (rows, pos) = (if flip { cin } else { cout }, V::A * V::A);
-    with_scratch(rows * pos * c, |taps| {
+    with_scratch(rows * pos * taps_ld(c), |taps| {
         transform_weights::<V>(w, [cout, cin], flip, taps);
         convolve_taps::<V>(x, [n, c, h, wd], &Taps::Rows(taps), rows)
     })
@@ -718,7 +728,7 @@ pub fn forward(
     let channels = [cout, x_dims[1]];
     match alg {
         Algorithm::F2 => {
-            let mut taps = vec![0f32; cout * F2::A * F2::A * channels[1]];
+            let mut taps = vec![0f32; cout * F2::A * F2::A * taps_ld(channels[1])];
             transform_weights::<F2>(w, channels, false, &mut taps);
             let y = convolve_taps::<F2>(x, x_dims, &Taps::Rows(&taps), cout);
             (y, Some(Kept { taps, channels }))
