@@ -7,9 +7,7 @@
 //! with `FACEREEL_BENCH_NO_TORCH=1`). It says which layers keep face-crop
 //! training behind PyTorch; `cargo bench --bench train` gives the whole step.
 
-use facereel::train::conv::{
-    conv2d_forward, conv2d_forward_keeping, conv2d_input_grad, conv2d_weight_grad, ConvGeometry,
-};
+use facereel::train::conv::{conv2d_forward, conv2d_input_grad, conv2d_weight_grad, ConvGeometry};
 use std::collections::HashMap;
 use std::time::Instant;
 
@@ -91,10 +89,10 @@ fn main() {
         let dy = fill(BATCH * cout * oh * ow, 31);
         let (xd, wd) = ([BATCH, cin, h, w], [cout, cin, k, k]);
         let fwd = best_of_5(|| {
-            std::hint::black_box(conv2d_forward(&x, xd, &wt, wd, g));
+            std::hint::black_box(conv2d_forward(&x, xd, &wt, wd, g, true));
         });
         // As in training: with what the forward on the same weights kept.
-        let (_, kept) = conv2d_forward_keeping(&x, xd, &wt, wd, g);
+        let (_, kept) = conv2d_forward(&x, xd, &wt, wd, g, true);
         let dx = best_of_5(|| {
             std::hint::black_box(conv2d_input_grad(&wt, wd, kept.as_ref(), &dy, xd, g));
         });

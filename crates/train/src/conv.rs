@@ -75,7 +75,7 @@ impl TrainConv for Flex {
         stride: usize,
         padding: usize,
     ) -> FloatTensor<Self> {
-        forward(&x, &weight, ConvGeometry { stride, padding }).0
+        forward(&x, &weight, ConvGeometry { stride, padding }, false).0
     }
 }
 
@@ -129,12 +129,12 @@ impl<C: CheckpointStrategy> TrainConv for Autodiff<Flex, C> {
             OpsKind::Tracked(mut prep) => {
                 let x_state = prep.checkpoint(&x);
                 let weight_state = prep.checkpoint(&weight);
-                let (out, kept) = forward(x.primitive(), weight.primitive(), geometry);
+                let (out, kept) = forward(x.primitive(), weight.primitive(), geometry, true);
                 let state = (x_state, weight_state, geometry, kept.map(Arc::new));
                 prep.finish(state, out)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(forward(x.primitive(), weight.primitive(), geometry).0)
+                prep.finish(forward(x.primitive(), weight.primitive(), geometry, false).0)
             }
         }
     }
@@ -156,13 +156,19 @@ fn out_hw([h, w]: [usize; 2], k: [usize; 2], g: ConvGeometry) -> [usize; 2] {
     [o(h, k[0]), o(w, k[1])]
 }
 
-/// The output, and what the input gradient can reuse of the forward.
-fn forward(x: &FlexTensor, weight: &FlexTensor, g: ConvGeometry) -> (FlexTensor, Option<Kept>) {
+/// The output, and, with `keep` (a backward step to come), what the
+/// input gradient can reuse of the forward.
+fn forward(
+    x: &FlexTensor,
+    weight: &FlexTensor,
+    g: ConvGeometry,
+    keep: bool,
+) -> (FlexTensor, Option<Kept>) {
     let x_dims = dims4(x);
     let w_dims = dims4(weight);
     let [oh, ow] = out_hw([x_dims[2], x_dims[3]], [w_dims[2], w_dims[3]], g);
     let (y, kept) = with_f32(x, |x| {
-        with_f32(weight, |w| conv2d_forward_keeping(x, x_dims, w, w_dims, g))
+        with_f32(weight, |w| conv2d_forward(x, x_dims, w, w_dims, g, keep))
     });
     (tensor(y, [x_dims[0], w_dims[0], oh, ow]), kept)
 }
@@ -498,25 +504,16 @@ impl Plan {
 }
 
 /// `x` `[n, cin, h, w]` convolved with `w` `[cout, cin, kh, kw]`:
-/// `[n, cout, oh, ow]` (no bias, groups or dilation).
+/// `[n, cout, oh, ow]` (no bias, groups or dilation), and, with `keep`,
+/// what [`conv2d_input_grad`] can reuse of it for the same weights (see
+/// [`Kept`]).
 pub fn conv2d_forward(
     x: &[f32],
     x_dims: [usize; 4],
     w: &[f32],
     w_dims: [usize; 4],
     g: ConvGeometry,
-) -> Vec<f32> {
-    conv2d_forward_keeping(x, x_dims, w, w_dims, g).0
-}
-
-/// [`conv2d_forward`], with what [`conv2d_input_grad`] can reuse of it for
-/// the same weights (see [`Kept`]).
-pub fn conv2d_forward_keeping(
-    x: &[f32],
-    x_dims: [usize; 4],
-    w: &[f32],
-    w_dims: [usize; 4],
-    g: ConvGeometry,
+    keep: bool,
 ) -> (Vec<f32>, Option<Kept>) {
     let plan = Plan::new(x_dims, w_dims, g);
     let (k, p, cout) = (plan.k(), plan.p(), plan.cout);
@@ -524,7 +521,7 @@ pub fn conv2d_forward_keeping(
         return (vec![0f32; plan.n * cout * p], None);
     }
     if let Some(alg) = plan.winograd() {
-        return winograd::forward(alg, x, x_dims, w, cout);
+        return winograd::forward(alg, x, x_dims, w, cout, keep);
     }
     let mut y = vec![0f32; plan.n * cout * p];
     y.par_chunks_mut(plan.per_group * cout * p)

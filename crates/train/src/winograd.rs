@@ -717,22 +717,25 @@ impl std::fmt::Debug for Kept {
 }
 
 /// The forward: `x` `[n, cin, h, w]` with `w` `[cout, cin, 3, 3]`, padding
-/// 1: `[n, cout, h, w]`, and what the input gradient can reuse.
+/// 1: `[n, cout, h, w]`, and, with `keep`, what the input gradient can
+/// reuse.
 pub fn forward(
     alg: Algorithm,
     x: &[f32],
     x_dims: [usize; 4],
     w: &[f32],
     cout: usize,
+    keep: bool,
 ) -> (Vec<f32>, Option<Kept>) {
     let channels = [cout, x_dims[1]];
     match alg {
-        Algorithm::F2 => {
+        Algorithm::F2 if keep => {
             let mut taps = vec![0f32; cout * F2::A * F2::A * taps_ld(channels[1])];
             transform_weights::<F2>(w, channels, false, &mut taps);
             let y = convolve_taps::<F2>(x, x_dims, &Taps::Rows(&taps), cout);
             (y, Some(Kept { taps, channels }))
         }
+        Algorithm::F2 => (convolve::<F2>(x, x_dims, w, channels, false), None),
         Algorithm::F4 => (convolve::<F4>(x, x_dims, w, channels, false), None),
     }
 }
@@ -996,10 +999,14 @@ mod tests {
             // last place; a wrong coefficient or index is off by O(1).
             for (alg, tolerance) in [(Algorithm::F2, 1e-5), (Algorithm::F4, 4e-5)] {
                 let case = format!("{alg:?} {n}x{cin}x{h}x{w} -> {cout}");
-                let (y, kept) = forward(alg, &x, dims, &k, cout);
+                let (y, kept) = forward(alg, &x, dims, &k, cout, true);
                 let e = largest_difference(&y, &f32s(&want_y));
                 assert!(e < tolerance, "forward off by {e}, {case}");
                 assert_eq!(kept.is_some(), alg == Algorithm::F2, "{case}");
+                // Without a backward step to keep for: the same output.
+                let (plain, none) = forward(alg, &x, dims, &k, cout, false);
+                assert_eq!(plain, y, "{case}");
+                assert!(none.is_none(), "{case}");
                 // From the kernels, and from what the forward kept of them.
                 for kept in [None, kept.as_ref()] {
                     let dx = input_grad(alg, &k, kept, &dy, dims, cout);
