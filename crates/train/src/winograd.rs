@@ -278,21 +278,18 @@ fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
         // F(4x4): 16 pixels at a time by a transpose in registers, pixel
         // `4 k + i` of four chunks `k` going to phase `(i + 1) % 4`; the
         // store per pixel was 40% of the input transform.
-        let mut done = 0;
-        if m == 4 {
-            for (g, sixteen) in line.chunks_exact(16).enumerate() {
-                let k = 4 * g;
-                let quads = std::array::from_fn(|q| {
-                    let quad = &sixteen[4 * q..][..4];
-                    [quad[0], quad[1], quad[2], quad[3]]
-                });
-                let [p1, p2, p3, p0] = transpose4(quads);
-                out[row(1) + k..][..4].copy_from_slice(&p1);
-                out[row(2) + k..][..4].copy_from_slice(&p2);
-                out[row(3) + k..][..4].copy_from_slice(&p3);
-                out[row(0) + k + 1..][..4].copy_from_slice(&p0);
-                done = 16 * (g + 1);
-            }
+        let done = if m == 4 {
+            line.len() - line.len() % 16
+        } else {
+            0
+        };
+        for (g, sixteen) in line[..done].chunks_exact(16).enumerate() {
+            let k = 4 * g;
+            let [p1, p2, p3, p0] = transpose4(std::array::from_fn(|q| quad(sixteen, 4 * q)));
+            out[row(1) + k..][..4].copy_from_slice(&p1);
+            out[row(2) + k..][..4].copy_from_slice(&p2);
+            out[row(3) + k..][..4].copy_from_slice(&p3);
+            out[row(0) + k + 1..][..4].copy_from_slice(&p0);
         }
         for (k, chunk) in line.chunks(m).enumerate().skip(done / m) {
             for (q, &v) in chunk.iter().enumerate() {
@@ -523,10 +520,10 @@ fn products(
     each_chunk(&mut out[..pos * ms], ms, parallel, one);
 }
 
-/// Lanes `l0..l0 + 4` of `v`.
+/// Elements `at..at + 4` of `v`.
 #[inline(always)]
-fn quad(v: &Lanes, l0: usize) -> [f32; 4] {
-    [v[l0], v[l0 + 1], v[l0 + 2], v[l0 + 3]]
+fn quad(v: &[f32], at: usize) -> [f32; 4] {
+    [v[at], v[at + 1], v[at + 2], v[at + 3]]
 }
 
 /// The 4 x 4 transpose of `r`, in registers.
