@@ -429,37 +429,40 @@ fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool,
         .for_each(|(r, out)| {
             for first in (0..cols).step_by(L) {
                 let len = L.min(cols - first);
-                let mut k = [[0f32; L]; 9];
-                for l in 0..len {
-                    let col = first + l;
-                    let (co, ci) = if flip { (col, r) } else { (r, col) };
-                    let kernel = &w[(co * cin + ci) * 9..][..9];
-                    for (t, kt) in k.iter_mut().enumerate() {
-                        kt[l] = kernel[if flip { 8 - t } else { t }];
-                    }
-                }
+                // Built by `from_fn`, not zeroed and then filled: zeroing
+                // these arrays compiled to calls to `memset`.
+                let k: [Lanes; 9] = std::array::from_fn(|t| {
+                    let t = if flip { 8 - t } else { t };
+                    std::array::from_fn(|l| {
+                        let col = first + l.min(len - 1);
+                        let (co, ci) = if flip { (col, r) } else { (r, col) };
+                        w[(co * cin + ci) * 9 + t]
+                    })
+                });
                 // G g: A x 3, then (G g) Gᵀ: A x A.
-                let mut gg = [[[0f32; L]; 3]; 6];
-                for (row, g) in gg.iter_mut().zip(&V::G).take(a) {
-                    for (x, v) in row.iter_mut().enumerate() {
-                        *v = dot3(g, [&k[x], &k[3 + x], &k[6 + x]]);
-                    }
-                }
+                let gg: [[Lanes; 3]; 6] = std::array::from_fn(|i| {
+                    std::array::from_fn(|x| dot3(&V::G[i], [&k[x], &k[3 + x], &k[6 + x]]))
+                });
                 for (i, row) in gg.iter().enumerate().take(a) {
                     for (j, g) in V::G.iter().enumerate().take(a) {
                         let v = dot3(g, row.each_ref());
                         let dst = &mut out[(a * i + j) * cs + first..];
-                        if len == L {
-                            dst[..L].copy_from_slice(&v);
-                        } else {
-                            for (d, v) in dst.iter_mut().zip(&v[..len]) {
-                                *d = *v;
-                            }
+                        match dst.first_chunk_mut::<L>() {
+                            Some(d) if len == L => *d = v,
+                            _ => store_part(dst, &v[..len]),
                         }
                     }
                 }
             }
         });
+}
+
+/// The last, partial run of lanes. Apart from the whole runs' stores: with
+/// the two merged, LLVM called `memcpy` for every store of a position.
+#[cold]
+#[inline(never)]
+fn store_part(dst: &mut [f32], v: &[f32]) {
+    dst[..v.len()].copy_from_slice(v);
 }
 
 /// `g · x` lane by lane, skipping the zero coefficients (constants where
@@ -975,6 +978,8 @@ mod tests {
             (1, 2, 3, 1, 1),
             (2, 4, 3, 2, 3),
             (2, 3, 2, 9, 40),
+            // Kernels in whole runs of `L` lanes and a partial one.
+            (2, 9, 10, 6, 8),
             // Batches of several blocks (`BLOCK_TILES`), the last one short.
             (5, 2, 3, 16, 16),
             (9, 3, 2, 12, 11),
