@@ -429,23 +429,30 @@ fn transform_weights<V: Variant>(w: &[f32], [cout, cin]: [usize; 2], flip: bool,
         .for_each(|(r, out)| {
             for first in (0..cols).step_by(L) {
                 let len = L.min(cols - first);
-                // Built by `from_fn`, not zeroed and then filled: zeroing
-                // these arrays compiled to calls to `memset`.
+                // Each lane's kernel as one bounds-checked run of 9; lanes
+                // past the last kernel repeat it and are not stored. The
+                // arrays are built by `from_fn`, not zeroed and then
+                // filled: zeroing them compiled to calls to `memset`.
+                let kernels: [&[f32; 9]; L] = std::array::from_fn(|l| {
+                    let col = first + l.min(len - 1);
+                    let (co, ci) = if flip { (col, r) } else { (r, col) };
+                    let at = (co * cin + ci) * 9;
+                    w[at..at + 9].try_into().expect("a 3x3 kernel")
+                });
                 let k: [Lanes; 9] = std::array::from_fn(|t| {
                     let t = if flip { 8 - t } else { t };
-                    std::array::from_fn(|l| {
-                        let col = first + l.min(len - 1);
-                        let (co, ci) = if flip { (col, r) } else { (r, col) };
-                        w[(co * cin + ci) * 9 + t]
-                    })
+                    std::array::from_fn(|l| kernels[l][t])
                 });
                 // G g: A x 3, then (G g) Gᵀ: A x A.
                 let gg: [[Lanes; 3]; 6] = std::array::from_fn(|i| {
                     std::array::from_fn(|x| dot3(&V::G[i], [&k[x], &k[3 + x], &k[6 + x]]))
                 });
                 for (i, row) in gg.iter().enumerate().take(a) {
-                    for (j, g) in V::G.iter().enumerate().take(a) {
-                        let v = dot3(g, row.each_ref());
+                    // All six by `from_fn`, which unrolls, so that `G`'s
+                    // zeros are skipped when compiling, not tested when
+                    // running.
+                    let vs: [Lanes; 6] = std::array::from_fn(|j| dot3(&V::G[j], row.each_ref()));
+                    for (j, v) in vs.into_iter().enumerate().take(a) {
                         let dst = &mut out[(a * i + j) * cs + first..];
                         match dst.first_chunk_mut::<L>() {
                             Some(d) if len == L => *d = v,
