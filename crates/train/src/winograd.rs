@@ -851,7 +851,7 @@ fn weight_grad_of<V: Variant>(
     dy: &[f32],
     cout: usize,
 ) -> Vec<f32> {
-    let (a, pos, hw) = (V::A, V::A * V::A, h * wd);
+    let (pos, hw) = (V::A * V::A, h * wd);
     let per_image = Tiles::new(1, h, wd, V::M).per_image();
     let per = WEIGHT_GRAD_TILES
         .div_ceil(per_image.max(1))
@@ -881,26 +881,45 @@ fn weight_grad_of<V: Variant>(
             })
         });
     }
-    // Gᵀ dU G per kernel: dg[ky][kx] = Σ G[i][ky] dU[i][j] G[j][kx], [L]
-    // input channels at a time, reading the `A²` rows of an output channel
-    // front to back (one kernel at a time read them `cout cin` apart).
+    kernels_of_positions::<V>(&du, [cout, cin])
+}
+
+/// `Gᵀ dU G` per kernel of `du` `[A²][cout][cin]`, giving `[cout, cin, 3,
+/// 3]`: `dg[ky][kx] = Σ G[i][ky] dU[i][j] G[j][kx]`, [`L`] input channels at
+/// a time, reading the `A²` rows of an output channel front to back (one
+/// kernel at a time read them `cout cin` apart).
+fn kernels_of_positions<V: Variant>(du: &[f32], [cout, cin]: [usize; 2]) -> Vec<f32> {
+    let (a, pos) = (V::A, V::A * V::A);
     let mut dw = vec![0f32; cout * cin * 9];
     dw.par_chunks_mut(cin * 9).enumerate().for_each(|(co, dw)| {
         let row = |p: usize| &du[(p * cout + co) * cin..][..cin];
         for first in (0..cin).step_by(L) {
             let len = L.min(cin - first);
-            let mut u = [[0f32; L]; 36];
-            for (p, up) in u.iter_mut().enumerate().take(pos) {
-                up[..len].copy_from_slice(&row(p)[first..first + len]);
-            }
-            let mut gu = [[[0f32; L]; 6]; 3];
-            for (ky, gk) in gu.iter_mut().enumerate() {
-                for (j, v) in gk.iter_mut().enumerate().take(a) {
-                    for (i, g) in V::G.iter().enumerate().take(a) {
-                        *v = add_k(v, g[ky], &u[i * a + j]);
-                    }
+            // Built by `from_fn`, which unrolls: zeroed and then filled,
+            // with a copy of `len` values per position, these arrays
+            // compiled to calls to `memset` and `memcpy`. Lanes past the
+            // last kernel repeat it and are not stored.
+            let u: [Lanes; 36] = std::array::from_fn(|p| {
+                if p >= pos {
+                    return [0.0; L];
                 }
-            }
+                let r = &row(p)[first..];
+                match r.first_chunk::<L>() {
+                    Some(whole) if len == L => *whole,
+                    _ => std::array::from_fn(|l| r[l.min(len - 1)]),
+                }
+            });
+            let gu: [[Lanes; 6]; 3] = std::array::from_fn(|ky| {
+                std::array::from_fn(|j| {
+                    let mut v = [0f32; L];
+                    if j < a {
+                        for (i, g) in V::G.iter().enumerate().take(a) {
+                            v = add_k(&v, g[ky], &u[i * a + j]);
+                        }
+                    }
+                    v
+                })
+            });
             for (ky, gk) in gu.iter().enumerate() {
                 for kx in 0..3 {
                     let mut acc = [0f32; L];
