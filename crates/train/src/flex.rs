@@ -64,7 +64,15 @@ impl Fill<'_> {
     }
     /// Append `n` zeros.
     pub fn zeros(&mut self, n: usize) {
-        self.take(n).fill(MaybeUninit::new(0.0));
+        // im2col appends runs of none or one zero at most rows' ends; a
+        // `fill` of any length compiled to a call to `memset`.
+        match self.take(n) {
+            [] => {}
+            [d] => {
+                d.write(0.0);
+            }
+            run => run.fill(MaybeUninit::new(0.0)),
+        }
     }
     /// Append `src`.
     pub fn copy(&mut self, src: &[f32]) {
@@ -135,11 +143,17 @@ impl Fill<'_> {
         match stride {
             1 => self.copy(line),
             2 => {
+                // `line` ends on an element to take, which the pairs leave
+                // as `last`: written alone, not by `copy`, which compiled to
+                // a call to `memcpy` for it.
                 let (pairs, last) = line.as_chunks::<2>();
-                for (d, p) in self.take(pairs.len()).iter_mut().zip(pairs) {
+                let (body, tail) = self.take(count).split_at_mut(pairs.len());
+                for (d, p) in body.iter_mut().zip(pairs) {
                     d.write(p[0]);
                 }
-                self.copy(last);
+                if let (Some(d), Some(&v)) = (tail.first_mut(), last.first()) {
+                    d.write(v);
+                }
             }
             _ => {
                 for (i, d) in self.take(count).iter_mut().enumerate() {
