@@ -34,6 +34,7 @@
 //! `[cout, cin]` product each from a reduction over only 64 tiles.
 
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 use super::flex::{each_chunk, filled, Fill};
 use super::matmul::{matmul_rows, with_scratch};
@@ -716,6 +717,40 @@ pub struct Kept {
     channels: [usize; 2],
 }
 
+/// Kept transforms' buffers, handed back when a [`Kept`] is dropped and
+/// taken again by the next forward: a fresh 16 MB `Vec` per layer and step
+/// was zeroed and faulted in each time. The transform writes every element
+/// the GEMMs read, so what a reused buffer held before does not matter.
+static KEPT_BUFFERS: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+
+/// Buffers [`KEPT_BUFFERS`] holds at most: the face-crop network keeps one
+/// per 4x4 layer, three a step.
+const KEPT_POOL: usize = 4;
+
+fn kept_buffer(len: usize) -> Vec<f32> {
+    let reused = KEPT_BUFFERS.lock().ok().and_then(|mut pool| {
+        let fits = pool.iter().position(|b| b.capacity() >= len)?;
+        Some(pool.swap_remove(fits))
+    });
+    match reused {
+        Some(mut b) => {
+            b.resize(len, 0.0);
+            b
+        }
+        None => vec![0f32; len],
+    }
+}
+
+impl Drop for Kept {
+    fn drop(&mut self) {
+        if let Ok(mut pool) = KEPT_BUFFERS.lock() {
+            if pool.len() < KEPT_POOL {
+                pool.push(std::mem::take(&mut self.taps));
+            }
+        }
+    }
+}
+
 impl std::fmt::Debug for Kept {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         let [cout, cin] = self.channels;
@@ -737,7 +772,7 @@ pub fn forward(
     let channels = [cout, x_dims[1]];
     match alg {
         Algorithm::F2 if keep => {
-            let mut taps = vec![0f32; cout * F2::A * F2::A * taps_ld(channels[1])];
+            let mut taps = kept_buffer(cout * F2::A * F2::A * taps_ld(channels[1]));
             transform_weights::<F2>(w, channels, false, &mut taps);
             let y = convolve_taps::<F2>(x, x_dims, &Taps::Rows(&taps), cout);
             (y, Some(Kept { taps, channels }))
