@@ -31,15 +31,21 @@ mod winograd;
 /// of an eye-crop step went to page faults. Raising the mmap and trim
 /// thresholds makes freed blocks reusable; the process then keeps its peak
 /// footprint (a few hundred megabytes for the full ResNet-18) until it exits.
+/// With those two alone a face-crop step still faulted in about 10,000
+/// fresh pages (40 MB) as the heaps grew and shrank; a top pad of 64 MB,
+/// the most a thread's heap holds, took that to none, with a lower peak
+/// footprint.
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
         const LIMIT: libc::c_int = 1 << 30;
+        const TOP_PAD: libc::c_int = 64 << 20;
         // SAFETY: mallopt only changes allocator tuning parameters; it is
         // called with valid option names and values.
         unsafe {
             libc::mallopt(libc::M_MMAP_THRESHOLD, LIMIT);
             libc::mallopt(libc::M_TRIM_THRESHOLD, LIMIT);
+            libc::mallopt(libc::M_TOP_PAD, TOP_PAD);
         }
     }
 }
