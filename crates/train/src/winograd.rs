@@ -719,8 +719,11 @@ pub struct Kept {
 
 /// Kept transforms' buffers, handed back when a [`Kept`] is dropped and
 /// taken again by the next forward: a fresh 16 MB `Vec` per layer and step
-/// was zeroed and faulted in each time. The transform writes every element
-/// the GEMMs read, so what a reused buffer held before does not matter.
+/// was zeroed each time, and faulted in before the allocator's top pad
+/// (`keep_freed_memory`); with the top pad the pool still made three 4x4
+/// layers' forwards and input gradients 1.06x as fast. The transform
+/// writes every element the GEMMs read, so what a reused buffer held
+/// before does not matter.
 static KEPT_BUFFERS: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
 
 /// Buffers [`KEPT_BUFFERS`] holds at most: the face-crop network keeps one
