@@ -266,11 +266,40 @@ pub fn applies(kernel: [usize; 2], stride: usize, padding: usize) -> bool {
     kernel == [3, 3] && stride == 1 && padding == 1
 }
 
+/// `fn name(args) = portable;`: `name`, a function of `V: Variant` that
+/// runs `portable` (an `#[inline(always)]` one, with the same arguments)
+/// compiled for AVX2 where the CPU has it, else as the x86-64 baseline
+/// compiles it, with SSE's 128-bit vectors: two instructions for each
+/// operation on [`Lanes`]. Rust never fuses a multiply and an add on its
+/// own, so both give the same values to the bit. Only for work that stays
+/// on the calling thread: a closure handed to another function is compiled
+/// apart from it, without AVX2.
+macro_rules! avx2_or_portable {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) = $portable:ident;) => {
+        $(#[$doc])*
+        fn $name<V: Variant>($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                fn avx2<V: Variant>($($arg: $ty),*) {
+                    $portable::<V>($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2, checked just above.
+                    return unsafe { avx2::<V>($($arg),*) };
+                }
+            }
+            $portable::<V>($($arg),*)
+        }
+    };
+}
+
 /// `plane` `[h, w]`, zero-padded by one row and column before it and to
 /// the tiles' extent after it, into `out` `[m][rows][tw + 1]`: padded
 /// column `X` goes to phase `X % m`, index `X / m`. Split so that input
 /// element `j` of the tiles of a tile row is one contiguous run for every
 /// `j` (phase `j % m`, from index `j / m`).
+#[inline(always)]
 fn pad_split<V: Variant>(t: &Tiles, plane: &[f32], out: &mut [f32]) {
     let (m, rows, half) = (V::M, t.padded_rows(), t.half());
     out.fill(0.0);
@@ -330,77 +359,105 @@ fn transform_input<V: Variant>(
     out: &mut [f32],
     parallel: bool,
 ) {
-    let (m, a) = (V::M, V::A);
-    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
-    let (rows, half, split) = (t.padded_rows(), t.half(), t.split_plane());
-    // Input element (i, j) of a tile, from the tile's first element.
-    let offset = |i: usize, j: usize| ((j % m) * rows + i) * half + j / m;
+    let (hw, split) = (t.h * t.w, t.split_plane());
     let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
         with_scratch(t.n * split, |phases| {
-            for (b, image) in phases.chunks_exact_mut(split).enumerate() {
-                pad_split::<V>(t, &planes[(b * c + ci) * hw..][..hw], image);
-            }
-            let start = |tile: usize| {
-                let (b, r) = (tile / per, tile % per);
-                b * split + m * (r / t.tw) * half + r % t.tw
-            };
-            let mut d = [[[0f32; L]; 6]; 6];
-            for first in (0..count).step_by(L) {
-                let len = L.min(count - first);
-                let s0 = start(first);
-                if first % t.tw + L <= t.tw {
-                    // All in one tile row: each element one run of L.
-                    for (i, di) in d.iter_mut().enumerate().take(a) {
-                        for (j, dij) in di.iter_mut().enumerate().take(a) {
-                            dij.copy_from_slice(&phases[s0 + offset(i, j)..][..L]);
-                        }
-                    }
-                } else {
-                    let mut starts = [s0; L];
-                    for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
-                        *s = start(first + l);
-                    }
-                    // Four tiles of one tile row (the 16x16 stage's groups
-                    // span two): each element one run of 4.
-                    let whole = |l0: usize| l0 + 4 <= len && starts[l0 + 3] == starts[l0] + 3;
-                    let runs: [bool; L / 4] = std::array::from_fn(|h| whole(4 * h));
-                    for (i, di) in d.iter_mut().enumerate().take(a) {
-                        for (j, dij) in di.iter_mut().enumerate().take(a) {
-                            let o = offset(i, j);
-                            for (half, run) in runs.iter().enumerate() {
-                                let l0 = 4 * half;
-                                if *run {
-                                    let src = &phases[starts[l0] + o..][..4];
-                                    dij[l0..l0 + 4].copy_from_slice(src);
-                                } else {
-                                    for l in l0..l0 + 4 {
-                                        dij[l] = phases[starts[l] + o];
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                // d B along the rows, then Bᵀ down the columns.
-                let mut db = [[[0f32; L]; 6]; 6];
-                for (dbi, di) in db.iter_mut().zip(&d).take(a) {
-                    V::bt(di.each_ref(), dbi.each_mut());
-                }
-                let mut column = [[0f32; L]; 6];
-                for j in 0..a {
-                    V::bt(std::array::from_fn(|i| &db[i][j]), column.each_mut());
-                    for (i, v) in column.iter().enumerate().take(a) {
-                        out[i * a + j][first..first + L].copy_from_slice(v);
-                    }
-                }
-            }
+            input_tiles::<V>(t, &planes[ci * hw..], c, phases, &mut out);
         })
     };
-    let rows = rows_by_channel(out, a * a, c, t);
+    let rows = rows_by_channel(out, V::A * V::A, c, t);
     if parallel {
         rows.into_par_iter().enumerate().for_each(channel);
     } else {
         rows.into_iter().enumerate().for_each(channel);
+    }
+}
+
+avx2_or_portable! {
+    /// [`transform_input`] of one channel: its planes `planes` (images `c`
+    /// planes apart), padded and split into `phases`, then its tiles into
+    /// `out`, one row per position.
+    fn input_tiles(
+        t: &Tiles,
+        planes: &[f32],
+        c: usize,
+        phases: &mut [f32],
+        out: &mut [&mut [f32]],
+    ) = input_tiles_portable;
+}
+
+/// [`input_tiles`] as the x86-64 baseline compiles it.
+#[inline(always)]
+fn input_tiles_portable<V: Variant>(
+    t: &Tiles,
+    planes: &[f32],
+    c: usize,
+    phases: &mut [f32],
+    out: &mut [&mut [f32]],
+) {
+    let hw = t.h * t.w;
+    for (b, image) in phases.chunks_exact_mut(t.split_plane()).enumerate() {
+        pad_split::<V>(t, &planes[b * c * hw..][..hw], image);
+    }
+    let phases = &*phases;
+    let (m, a) = (V::M, V::A);
+    let (count, per) = (t.count(), t.per_image());
+    let (rows, half, split) = (t.padded_rows(), t.half(), t.split_plane());
+    // Input element (i, j) of a tile, from the tile's first element.
+    let offset = |i: usize, j: usize| ((j % m) * rows + i) * half + j / m;
+    let start = |tile: usize| {
+        let (b, r) = (tile / per, tile % per);
+        b * split + m * (r / t.tw) * half + r % t.tw
+    };
+    let mut d = [[[0f32; L]; 6]; 6];
+    for first in (0..count).step_by(L) {
+        let len = L.min(count - first);
+        let s0 = start(first);
+        if first % t.tw + L <= t.tw {
+            // All in one tile row: each element one run of L.
+            for (i, di) in d.iter_mut().enumerate().take(a) {
+                for (j, dij) in di.iter_mut().enumerate().take(a) {
+                    dij.copy_from_slice(&phases[s0 + offset(i, j)..][..L]);
+                }
+            }
+        } else {
+            let mut starts = [s0; L];
+            for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
+                *s = start(first + l);
+            }
+            // Four tiles of one tile row (the 16x16 stage's groups
+            // span two): each element one run of 4.
+            let whole = |l0: usize| l0 + 4 <= len && starts[l0 + 3] == starts[l0] + 3;
+            let runs: [bool; L / 4] = std::array::from_fn(|h| whole(4 * h));
+            for (i, di) in d.iter_mut().enumerate().take(a) {
+                for (j, dij) in di.iter_mut().enumerate().take(a) {
+                    let o = offset(i, j);
+                    for (half, run) in runs.iter().enumerate() {
+                        let l0 = 4 * half;
+                        if *run {
+                            let src = &phases[starts[l0] + o..][..4];
+                            dij[l0..l0 + 4].copy_from_slice(src);
+                        } else {
+                            for l in l0..l0 + 4 {
+                                dij[l] = phases[starts[l] + o];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        // d B along the rows, then Bᵀ down the columns.
+        let mut db = [[[0f32; L]; 6]; 6];
+        for (dbi, di) in db.iter_mut().zip(&d).take(a) {
+            V::bt(di.each_ref(), dbi.each_mut());
+        }
+        let mut column = [[0f32; L]; 6];
+        for j in 0..a {
+            V::bt(std::array::from_fn(|i| &db[i][j]), column.each_mut());
+            for (i, v) in column.iter().enumerate().take(a) {
+                out[i * a + j][first..first + L].copy_from_slice(v);
+            }
+        }
     }
 }
 
@@ -700,62 +757,12 @@ fn transpose4(r: [[f32; 4]; 4]) -> [[f32; 4]; 4] {
 /// `Aᵀ m A` of every tile of plane `plane` (image `plane / rows`, row
 /// `plane % rows`) of `m` `[A²][rows][ld]`, written to `out` `[h, w]`.
 fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize, out: &mut Fill) {
-    let (mt, a) = (V::M, V::A);
-    let (ld, ms, per, tw) = (t.ld(), t.stride(rows), t.per_image(), t.tw);
-    let (b, r) = (plane / rows, plane % rows);
     // The plane's tiles cover `m th x m tw` pixels, written tile by tile
     // into a scratch plane and then copied out (`Fill` only appends),
     // dropping the rows and columns past `h x w`.
-    let wide = mt * tw;
-    with_scratch(mt * t.th * wide, |pixels| {
-        let zero = [0f32; L];
-        for first in (0..per).step_by(L) {
-            let len = L.min(per - first);
-            let at = r * ld + b * per + first;
-            // Each tile's first pixel.
-            let mut bases = [0usize; L];
-            for (l, base) in bases.iter_mut().enumerate().take(len) {
-                let tile = first + l;
-                *base = mt * ((tile / tw) * wide + tile % tw);
-            }
-            // Position `p` of the group's tiles, read in place.
-            let lanes = |p: usize| -> &Lanes {
-                m[p * ms + at..]
-                    .first_chunk::<L>()
-                    .expect("the transformed rows hold L lanes past their last tile")
-            };
-            // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
-            // (i, j) of each tile.
-            let mut s = [[[0f32; L]; 6]; 4];
-            for j in 0..a {
-                let [s0, s1, s2, s3] = s.each_mut();
-                let column = [&mut s0[j], &mut s1[j], &mut s2[j], &mut s3[j]];
-                let v = std::array::from_fn(|i| if i < a { lanes(i * a + j) } else { &zero });
-                V::at(v, column);
-            }
-            let mut y = [[0f32; L]; 4];
-            for (i, si) in s.iter().enumerate().take(mt) {
-                V::at(si.each_ref(), y.each_mut());
-                // Four tiles' rows at a time by a transpose in registers:
-                // scattered one value at a time, LLVM also computed this
-                // `Aᵀ` lane by lane, and the transform took 1.3x as long.
-                let mut l0 = 0;
-                if mt == 4 {
-                    while l0 + 4 <= len {
-                        let rows = transpose4(std::array::from_fn(|j| quad(&y[j], l0)));
-                        for (q, row) in rows.iter().enumerate() {
-                            pixels[bases[l0 + q] + i * wide..][..4].copy_from_slice(row);
-                        }
-                        l0 += 4;
-                    }
-                }
-                for (l, &base) in bases.iter().enumerate().take(len).skip(l0) {
-                    for (j, yj) in y.iter().enumerate().take(mt) {
-                        pixels[base + i * wide + j] = yj[l];
-                    }
-                }
-            }
-        }
+    let wide = V::M * t.tw;
+    with_scratch(V::M * t.th * wide, |pixels| {
+        output_tiles::<V>(t, m, rows, plane, pixels);
         if wide == t.w {
             // Whole rows: one copy, not one call per row.
             out.copy(&pixels[..t.h * t.w]);
@@ -765,6 +772,76 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
             }
         }
     });
+}
+
+avx2_or_portable! {
+    /// The tiles of [`transform_output`]'s plane, written into `pixels`
+    /// (`M th x M tw`).
+    fn output_tiles(t: &Tiles, m: &[f32], rows: usize, plane: usize, pixels: &mut [f32]) =
+        output_tiles_portable;
+}
+
+/// [`output_tiles`] as the x86-64 baseline compiles it.
+#[inline(always)]
+fn output_tiles_portable<V: Variant>(
+    t: &Tiles,
+    m: &[f32],
+    rows: usize,
+    plane: usize,
+    pixels: &mut [f32],
+) {
+    let (mt, a) = (V::M, V::A);
+    let (ld, ms, per, tw) = (t.ld(), t.stride(rows), t.per_image(), t.tw);
+    let (b, r) = (plane / rows, plane % rows);
+    let wide = mt * tw;
+    let zero = [0f32; L];
+    for first in (0..per).step_by(L) {
+        let len = L.min(per - first);
+        let at = r * ld + b * per + first;
+        // Each tile's first pixel.
+        let mut bases = [0usize; L];
+        for (l, base) in bases.iter_mut().enumerate().take(len) {
+            let tile = first + l;
+            *base = mt * ((tile / tw) * wide + tile % tw);
+        }
+        // Position `p` of the group's tiles, read in place.
+        let lanes = |p: usize| -> &Lanes {
+            m[p * ms + at..]
+                .first_chunk::<L>()
+                .expect("the transformed rows hold L lanes past their last tile")
+        };
+        // Aᵀ down the columns, then A along the rows: y[i][j] is pixel
+        // (i, j) of each tile.
+        let mut s = [[[0f32; L]; 6]; 4];
+        for j in 0..a {
+            let [s0, s1, s2, s3] = s.each_mut();
+            let column = [&mut s0[j], &mut s1[j], &mut s2[j], &mut s3[j]];
+            let v = std::array::from_fn(|i| if i < a { lanes(i * a + j) } else { &zero });
+            V::at(v, column);
+        }
+        let mut y = [[0f32; L]; 4];
+        for (i, si) in s.iter().enumerate().take(mt) {
+            V::at(si.each_ref(), y.each_mut());
+            // Four tiles' rows at a time by a transpose in registers:
+            // scattered one value at a time, LLVM also computed this
+            // `Aᵀ` lane by lane, and the transform took 1.3x as long.
+            let mut l0 = 0;
+            if mt == 4 {
+                while l0 + 4 <= len {
+                    let rows = transpose4(std::array::from_fn(|j| quad(&y[j], l0)));
+                    for (q, row) in rows.iter().enumerate() {
+                        pixels[bases[l0 + q] + i * wide..][..4].copy_from_slice(row);
+                    }
+                    l0 += 4;
+                }
+            }
+            for (l, &base) in bases.iter().enumerate().take(len).skip(l0) {
+                for (j, yj) in y.iter().enumerate().take(mt) {
+                    pixels[base + i * wide + j] = yj[l];
+                }
+            }
+        }
+    }
 }
 
 /// Images per block, and the blocks of a batch of `n`.
@@ -941,62 +1018,88 @@ pub(crate) fn input_grad(
 /// `h x w` in the last tile row and column count as zero (the forward
 /// dropped them).
 fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32]) {
-    let (m, a) = (V::M, V::A);
-    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
+    let hw = t.h * t.w;
     // Each image's plane padded with zeros to whole tiles.
-    let wide = m * t.tw;
-    let plane = m * t.th * wide;
+    let plane = V::M * t.th * V::M * t.tw;
     let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
         with_scratch(t.n * plane, |padded| {
-            for (b, image) in padded.chunks_exact_mut(plane).enumerate() {
-                image.fill(0.0);
-                let src = &planes[(b * c + ci) * hw..][..hw];
-                for (dst, line) in image.chunks_exact_mut(wide).zip(src.chunks_exact(t.w)) {
-                    dst[..t.w].copy_from_slice(line);
-                }
-            }
-            let start = |tile: usize| {
-                let (b, r) = (tile / per, tile % per);
-                b * plane + m * ((r / t.tw) * wide + r % t.tw)
-            };
-            let zero = [0f32; L];
-            let mut y = [[[0f32; L]; 4]; 4];
-            for first in (0..count).step_by(L) {
-                let len = L.min(count - first);
-                let mut starts = [start(first); L];
-                for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
-                    *s = start(first + l);
-                }
-                for (i, yi) in y.iter_mut().enumerate().take(m) {
-                    for (j, yij) in yi.iter_mut().enumerate().take(m) {
-                        let o = i * wide + j;
-                        for (v, s) in yij.iter_mut().zip(starts) {
-                            *v = padded[s + o];
-                        }
-                    }
-                }
-                // y Aᵀ along the rows, then A down the columns.
-                let mut ya = [[[0f32; L]; 6]; 4];
-                let row = |i: usize| -> [&Lanes; 4] {
-                    std::array::from_fn(|j| if j < m { &y[i][j] } else { &zero })
-                };
-                for (i, yai) in ya.iter_mut().enumerate().take(m) {
-                    V::a(row(i), yai.each_mut());
-                }
-                let mut column = [[0f32; L]; 6];
-                for j in 0..a {
-                    let down: [&Lanes; 4] =
-                        std::array::from_fn(|i| if i < m { &ya[i][j] } else { &zero });
-                    V::a(down, column.each_mut());
-                    for (i, v) in column.iter().enumerate().take(a) {
-                        out[i * a + j][first..first + L].copy_from_slice(v);
-                    }
-                }
-            }
+            grad_tiles::<V>(t, &planes[ci * hw..], c, padded, &mut out);
         })
     };
-    let rows = rows_by_channel(out, a * a, c, t);
+    let rows = rows_by_channel(out, V::A * V::A, c, t);
     rows.into_par_iter().enumerate().for_each(channel);
+}
+
+avx2_or_portable! {
+    /// [`transform_grad`] of one channel: its planes `planes` (images `c`
+    /// planes apart), padded into `padded`, then its tiles into `out`, one
+    /// row per position.
+    fn grad_tiles(
+        t: &Tiles,
+        planes: &[f32],
+        c: usize,
+        padded: &mut [f32],
+        out: &mut [&mut [f32]],
+    ) = grad_tiles_portable;
+}
+
+/// [`grad_tiles`] as the x86-64 baseline compiles it.
+#[inline(always)]
+fn grad_tiles_portable<V: Variant>(
+    t: &Tiles,
+    planes: &[f32],
+    c: usize,
+    padded: &mut [f32],
+    out: &mut [&mut [f32]],
+) {
+    let (m, a) = (V::M, V::A);
+    let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
+    let wide = m * t.tw;
+    let plane = m * t.th * wide;
+    for (b, image) in padded.chunks_exact_mut(plane).enumerate() {
+        image.fill(0.0);
+        let src = &planes[b * c * hw..][..hw];
+        for (dst, line) in image.chunks_exact_mut(wide).zip(src.chunks_exact(t.w)) {
+            dst[..t.w].copy_from_slice(line);
+        }
+    }
+    let start = |tile: usize| {
+        let (b, r) = (tile / per, tile % per);
+        b * plane + m * ((r / t.tw) * wide + r % t.tw)
+    };
+    let zero = [0f32; L];
+    let mut y = [[[0f32; L]; 4]; 4];
+    for first in (0..count).step_by(L) {
+        let len = L.min(count - first);
+        let mut starts = [start(first); L];
+        for (l, s) in starts.iter_mut().enumerate().take(len).skip(1) {
+            *s = start(first + l);
+        }
+        for (i, yi) in y.iter_mut().enumerate().take(m) {
+            for (j, yij) in yi.iter_mut().enumerate().take(m) {
+                let o = i * wide + j;
+                for (v, s) in yij.iter_mut().zip(starts) {
+                    *v = padded[s + o];
+                }
+            }
+        }
+        // y Aᵀ along the rows, then A down the columns.
+        let mut ya = [[[0f32; L]; 6]; 4];
+        let row = |i: usize| -> [&Lanes; 4] {
+            std::array::from_fn(|j| if j < m { &y[i][j] } else { &zero })
+        };
+        for (i, yai) in ya.iter_mut().enumerate().take(m) {
+            V::a(row(i), yai.each_mut());
+        }
+        let mut column = [[0f32; L]; 6];
+        for j in 0..a {
+            let down: [&Lanes; 4] = std::array::from_fn(|i| if i < m { &ya[i][j] } else { &zero });
+            V::a(down, column.each_mut());
+            for (i, v) in column.iter().enumerate().take(a) {
+                out[i * a + j][first..first + L].copy_from_slice(v);
+            }
+        }
+    }
 }
 
 /// Tiles per block of images in the weight gradient: the transformed input
@@ -1224,6 +1327,79 @@ mod tests {
                     "weight gradient off by {e} of its largest, {case}"
                 );
             }
+        }
+    }
+
+    /// The tile transforms compiled for AVX2 give the portable builds'
+    /// values to the bit, on tile rows shorter and longer than the lanes
+    /// and planes of whole and partial tiles. On a CPU without AVX2 both
+    /// are the portable build, and this test checks nothing more than
+    /// `transforms_match_the_direct_convolution`.
+    #[test]
+    fn avx2_builds_match_the_portable_ones() {
+        #[cfg(target_arch = "x86_64")]
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: the AVX2 builds are not run");
+        }
+        /// One channel's transform: its planes, scratch, and rows out.
+        type Channel<'a> = &'a dyn Fn(&[f32], &mut [f32], &mut [&mut [f32]]);
+        fn check<V: Variant>([n, c, h, w]: [usize; 4], seed: usize) {
+            let case = format!("F({m}x{m}) {n}x{c}x{h}x{w}", m = V::M);
+            let t = Tiles::new(n, h, w, V::M);
+            let pos = V::A * V::A;
+            let planes = values(n * c * h * w, seed);
+            let (split, padded) = (t.n * t.split_plane(), t.n * V::M * t.th * V::M * t.tw);
+            let each_channel = |tiles: Channel| {
+                let mut out = vec![0f32; pos * t.stride(c)];
+                let mut scratch = vec![0f32; split.max(padded)];
+                let rows = rows_by_channel(&mut out, pos, c, &t);
+                for (ci, mut rows) in rows.into_iter().enumerate() {
+                    tiles(&planes[ci * h * w..], &mut scratch, &mut rows);
+                }
+                out
+            };
+            let [fast, portable] = [true, false].map(|fast| {
+                each_channel(&|p, s, rows| match fast {
+                    true => input_tiles::<V>(&t, p, c, &mut s[..split], rows),
+                    false => input_tiles_portable::<V>(&t, p, c, &mut s[..split], rows),
+                })
+            });
+            assert!(fast == portable, "input transform, {case}");
+            let [fast, portable] = [true, false].map(|fast| {
+                each_channel(&|p, s, rows| match fast {
+                    true => grad_tiles::<V>(&t, p, c, &mut s[..padded], rows),
+                    false => grad_tiles_portable::<V>(&t, p, c, &mut s[..padded], rows),
+                })
+            });
+            assert!(fast == portable, "output-gradient transform, {case}");
+            let m = values(pos * t.stride(c), seed + 1);
+            for plane in 0..n * c {
+                let [fast, portable] = [true, false].map(|fast| {
+                    let mut pixels = vec![0f32; padded / t.n];
+                    match fast {
+                        true => output_tiles::<V>(&t, &m, c, plane, &mut pixels),
+                        false => output_tiles_portable::<V>(&t, &m, c, plane, &mut pixels),
+                    }
+                    pixels
+                });
+                assert!(
+                    fast == portable,
+                    "output transform of plane {plane}, {case}"
+                );
+            }
+        }
+        for (seed, dims) in [
+            [2, 3, 6, 8],
+            [3, 2, 5, 7],
+            [1, 2, 1, 1],
+            [2, 3, 9, 40],
+            [3, 2, 16, 16],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            check::<F2>(dims, 20 + seed);
+            check::<F4>(dims, 30 + seed);
         }
     }
 
