@@ -362,7 +362,14 @@ fn transform_input<V: Variant>(
     let (hw, split) = (t.h * t.w, t.split_plane());
     let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
         with_scratch(t.n * split, |phases| {
-            input_tiles::<V>(t, &planes[ci * hw..], c, phases, &mut out);
+            let planes = &planes[ci * hw..];
+            input_tiles::<V>(Channel {
+                t,
+                planes,
+                c,
+                scratch: phases,
+                out: &mut out,
+            });
         })
     };
     let rows = rows_by_channel(out, V::A * V::A, c, t);
@@ -373,28 +380,35 @@ fn transform_input<V: Variant>(
     }
 }
 
+/// One channel of a block for a tile transform ([`input_tiles`],
+/// [`grad_tiles`]).
+struct Channel<'a, 'b> {
+    t: &'a Tiles,
+    /// The channel's planes, images `c` planes apart.
+    planes: &'a [f32],
+    c: usize,
+    /// Room for the planes padded (and split).
+    scratch: &'a mut [f32],
+    /// The rows of its transformed tiles, one per position.
+    out: &'a mut [&'b mut [f32]],
+}
+
 avx2_or_portable! {
-    /// [`transform_input`] of one channel: its planes `planes` (images `c`
-    /// planes apart), padded and split into `phases`, then its tiles into
-    /// `out`, one row per position.
-    fn input_tiles(
-        t: &Tiles,
-        planes: &[f32],
-        c: usize,
-        phases: &mut [f32],
-        out: &mut [&mut [f32]],
-    ) = input_tiles_portable;
+    /// [`transform_input`] of one channel: its planes padded and split into
+    /// phases, then its tiles.
+    fn input_tiles(job: Channel<'_, '_>) = input_tiles_portable;
 }
 
 /// [`input_tiles`] as the x86-64 baseline compiles it.
 #[inline(always)]
-fn input_tiles_portable<V: Variant>(
-    t: &Tiles,
-    planes: &[f32],
-    c: usize,
-    phases: &mut [f32],
-    out: &mut [&mut [f32]],
-) {
+fn input_tiles_portable<V: Variant>(job: Channel<'_, '_>) {
+    let Channel {
+        t,
+        planes,
+        c,
+        scratch: phases,
+        out,
+    } = job;
     let hw = t.h * t.w;
     for (b, image) in phases.chunks_exact_mut(t.split_plane()).enumerate() {
         pad_split::<V>(t, &planes[b * c * hw..][..hw], image);
@@ -1023,7 +1037,14 @@ fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f3
     let plane = V::M * t.th * V::M * t.tw;
     let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
         with_scratch(t.n * plane, |padded| {
-            grad_tiles::<V>(t, &planes[ci * hw..], c, padded, &mut out);
+            let planes = &planes[ci * hw..];
+            grad_tiles::<V>(Channel {
+                t,
+                planes,
+                c,
+                scratch: padded,
+                out: &mut out,
+            });
         })
     };
     let rows = rows_by_channel(out, V::A * V::A, c, t);
@@ -1031,27 +1052,21 @@ fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f3
 }
 
 avx2_or_portable! {
-    /// [`transform_grad`] of one channel: its planes `planes` (images `c`
-    /// planes apart), padded into `padded`, then its tiles into `out`, one
-    /// row per position.
-    fn grad_tiles(
-        t: &Tiles,
-        planes: &[f32],
-        c: usize,
-        padded: &mut [f32],
-        out: &mut [&mut [f32]],
-    ) = grad_tiles_portable;
+    /// [`transform_grad`] of one channel: its planes padded to whole tiles,
+    /// then its tiles.
+    fn grad_tiles(job: Channel<'_, '_>) = grad_tiles_portable;
 }
 
 /// [`grad_tiles`] as the x86-64 baseline compiles it.
 #[inline(always)]
-fn grad_tiles_portable<V: Variant>(
-    t: &Tiles,
-    planes: &[f32],
-    c: usize,
-    padded: &mut [f32],
-    out: &mut [&mut [f32]],
-) {
+fn grad_tiles_portable<V: Variant>(job: Channel<'_, '_>) {
+    let Channel {
+        t,
+        planes,
+        c,
+        scratch: padded,
+        out,
+    } = job;
     let (m, a) = (V::M, V::A);
     let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
     let wide = m * t.tw;
@@ -1341,37 +1356,44 @@ mod tests {
         if !std::is_x86_feature_detected!("avx2") {
             eprintln!("no AVX2 here: the AVX2 builds are not run");
         }
-        /// One channel's transform: its planes, scratch, and rows out.
-        type Channel<'a> = &'a dyn Fn(&[f32], &mut [f32], &mut [&mut [f32]]);
+        /// One channel's tile transform.
+        type Tiling = fn(Channel<'_, '_>);
         fn check<V: Variant>([n, c, h, w]: [usize; 4], seed: usize) {
             let case = format!("F({m}x{m}) {n}x{c}x{h}x{w}", m = V::M);
             let t = Tiles::new(n, h, w, V::M);
             let pos = V::A * V::A;
             let planes = values(n * c * h * w, seed);
             let (split, padded) = (t.n * t.split_plane(), t.n * V::M * t.th * V::M * t.tw);
-            let each_channel = |tiles: Channel| {
+            let each_channel = |tiles: Tiling, scratch: usize| {
                 let mut out = vec![0f32; pos * t.stride(c)];
-                let mut scratch = vec![0f32; split.max(padded)];
+                let mut scratch = vec![0f32; scratch];
                 let rows = rows_by_channel(&mut out, pos, c, &t);
                 for (ci, mut rows) in rows.into_iter().enumerate() {
-                    tiles(&planes[ci * h * w..], &mut scratch, &mut rows);
+                    let planes = &planes[ci * h * w..];
+                    let out = &mut rows;
+                    tiles(Channel {
+                        t: &t,
+                        planes,
+                        c,
+                        scratch: &mut scratch,
+                        out,
+                    });
                 }
                 out
             };
-            let [fast, portable] = [true, false].map(|fast| {
-                each_channel(&|p, s, rows| match fast {
-                    true => input_tiles::<V>(&t, p, c, &mut s[..split], rows),
-                    false => input_tiles_portable::<V>(&t, p, c, &mut s[..split], rows),
-                })
-            });
-            assert!(fast == portable, "input transform, {case}");
-            let [fast, portable] = [true, false].map(|fast| {
-                each_channel(&|p, s, rows| match fast {
-                    true => grad_tiles::<V>(&t, p, c, &mut s[..padded], rows),
-                    false => grad_tiles_portable::<V>(&t, p, c, &mut s[..padded], rows),
-                })
-            });
-            assert!(fast == portable, "output-gradient transform, {case}");
+            let pairs: [(&str, Tiling, Tiling, usize); 2] = [
+                ("input", input_tiles::<V>, input_tiles_portable::<V>, split),
+                (
+                    "output-gradient",
+                    grad_tiles::<V>,
+                    grad_tiles_portable::<V>,
+                    padded,
+                ),
+            ];
+            for (what, fast, portable, scratch) in pairs {
+                let same = each_channel(fast, scratch) == each_channel(portable, scratch);
+                assert!(same, "{what} transform, {case}");
+            }
             let m = values(pos * t.stride(c), seed + 1);
             for plane in 0..n * c {
                 let [fast, portable] = [true, false].map(|fast| {
