@@ -928,7 +928,7 @@ fn convolve_taps<V: Variant>(
 
 /// What a forward keeps for its input gradient: an F(2x2) layer's
 /// transformed kernels `[cout][16][cin]`, which the input gradient reads
-/// turned (see [`FLIP_F2`]) instead of transforming the kernels again. On
+/// turned (see `FLIP_F2`) instead of transforming the kernels again. On
 /// the face-crop network's 4x4 layers (512 channels) the transform is
 /// 16 MB written from 9.4 MB of kernels; reading the forward's ran their
 /// input gradient 1.6-1.8x as fast. F(4x4)'s `G` has no such symmetry.
