@@ -150,7 +150,12 @@ impl Variant for F4 {
         [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
         [0.0, 0.0, 1.0],
     ];
-    const BLOCK_TILES: usize = 128;
+    /// Four images of the face network's 16x16 stage: with eight, its
+    /// transformed block of 128 channels was 2.7 MB, and its forwards and
+    /// input gradients ran 1.03-1.21x as fast with four. The 32x32 stage
+    /// ran the same with 64 or 128, and the 8x8 stage's whole batch is 64
+    /// tiles.
+    const BLOCK_TILES: usize = 64;
     /// `Bᵀ` rows: `[4 0 -5 0 1 0]`, `[0 -4 -4 1 1 0]`, `[0 4 -4 -1 1 0]`,
     /// `[0 -2 -1 2 1 0]`, `[0 2 -1 -2 1 0]`, `[0 4 0 -5 0 1]`.
     #[inline(always)]
