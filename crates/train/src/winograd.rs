@@ -271,16 +271,16 @@ pub fn applies(kernel: [usize; 2], stride: usize, padding: usize) -> bool {
     kernel == [3, 3] && stride == 1 && padding == 1
 }
 
-/// `fn name(args) = portable;`: `name`, a function of `V: Variant` that
-/// runs `portable` (an `#[inline(always)]` one, with the same arguments)
-/// compiled for AVX2 where the CPU has it, else as the x86-64 baseline
-/// compiles it, with SSE's 128-bit vectors: two instructions for each
-/// operation on [`Lanes`]. Rust never fuses a multiply and an add on its
-/// own, so both give the same values to the bit. Only for work that stays
-/// on the calling thread: a closure handed to another function is compiled
-/// apart from it, without AVX2.
+/// `fn name(args) = portable;`, one or more: `name`, generic over a
+/// [`Variant`] `V`, runs `portable` (an `#[inline(always)]` function with
+/// the same arguments) compiled for AVX2 where the CPU has it, else as the x86-64
+/// baseline compiles it, with SSE's 128-bit vectors: two instructions for
+/// each operation on [`Lanes`]. Rust never fuses a multiply and an add on
+/// its own, so both give the same values to the bit. Only for work that
+/// stays on the calling thread: a closure handed to another function is
+/// compiled apart from it, without AVX2.
 macro_rules! avx2_or_portable {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) = $portable:ident;) => {
+    ($($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) = $portable:ident;)*) => {$(
         $(#[$doc])*
         fn $name<V: Variant>($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
@@ -296,7 +296,7 @@ macro_rules! avx2_or_portable {
             }
             $portable::<V>($($arg),*)
         }
-    };
+    )*};
 }
 
 /// `plane` `[h, w]`, zero-padded by one row and column before it and to
@@ -364,20 +364,45 @@ fn transform_input<V: Variant>(
     out: &mut [f32],
     parallel: bool,
 ) {
-    let (hw, split) = (t.h * t.w, t.split_plane());
-    let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
-        with_scratch(t.n * split, |phases| {
+    let scratch = t.n * t.split_plane();
+    each_channel(
+        t,
+        planes,
+        c,
+        out,
+        [scratch, V::A * V::A],
+        parallel,
+        input_tiles::<V>,
+    );
+}
+
+/// `tiles` on each channel of the planes `planes` (`[n, c, h, w]`), its
+/// rows of `out` (`[pos][c][ld]`) and `scratch` elements of scratch memory
+/// each, the channels on all threads when `parallel`.
+fn each_channel(
+    t: &Tiles,
+    planes: &[f32],
+    c: usize,
+    out: &mut [f32],
+    [scratch, pos]: [usize; 2],
+    parallel: bool,
+    tiles: fn(Channel<'_, '_>),
+) {
+    let hw = t.h * t.w;
+    let channel = |(ci, mut rows): (usize, Vec<&mut [f32]>)| {
+        with_scratch(scratch, |scratch| {
             let planes = &planes[ci * hw..];
-            input_tiles::<V>(Channel {
+            let out = &mut rows[..];
+            tiles(Channel {
                 t,
                 planes,
                 c,
-                scratch: phases,
-                out: &mut out,
+                scratch,
+                out,
             });
         })
     };
-    let rows = rows_by_channel(out, V::A * V::A, c, t);
+    let rows = rows_by_channel(out, pos, c, t);
     if parallel {
         rows.into_par_iter().enumerate().for_each(channel);
     } else {
@@ -402,18 +427,20 @@ avx2_or_portable! {
     /// [`transform_input`] of one channel: its planes padded and split into
     /// phases, then its tiles.
     fn input_tiles(job: Channel<'_, '_>) = input_tiles_portable;
+    /// [`transform_grad`] of one channel: its planes padded to whole tiles,
+    /// then its tiles.
+    fn grad_tiles(job: Channel<'_, '_>) = grad_tiles_portable;
+    /// The tiles of [`transform_output`]'s plane, written into `pixels`
+    /// (`M th x M tw`).
+    fn output_tiles(t: &Tiles, m: &[f32], rows: usize, plane: usize, pixels: &mut [f32]) =
+        output_tiles_portable;
 }
 
 /// [`input_tiles`] as the x86-64 baseline compiles it.
 #[inline(always)]
 fn input_tiles_portable<V: Variant>(job: Channel<'_, '_>) {
-    let Channel {
-        t,
-        planes,
-        c,
-        scratch: phases,
-        out,
-    } = job;
+    let (t, planes, c) = (job.t, job.planes, job.c);
+    let (phases, out) = (job.scratch, job.out);
     let hw = t.h * t.w;
     for (b, image) in phases.chunks_exact_mut(t.split_plane()).enumerate() {
         pad_split::<V>(t, &planes[b * c * hw..][..hw], image);
@@ -793,13 +820,6 @@ fn transform_output<V: Variant>(t: &Tiles, m: &[f32], rows: usize, plane: usize,
     });
 }
 
-avx2_or_portable! {
-    /// The tiles of [`transform_output`]'s plane, written into `pixels`
-    /// (`M th x M tw`).
-    fn output_tiles(t: &Tiles, m: &[f32], rows: usize, plane: usize, pixels: &mut [f32]) =
-        output_tiles_portable;
-}
-
 /// [`output_tiles`] as the x86-64 baseline compiles it.
 #[inline(always)]
 fn output_tiles_portable<V: Variant>(
@@ -1037,41 +1057,24 @@ pub(crate) fn input_grad(
 /// `h x w` in the last tile row and column count as zero (the forward
 /// dropped them).
 fn transform_grad<V: Variant>(t: &Tiles, planes: &[f32], c: usize, out: &mut [f32]) {
-    let hw = t.h * t.w;
     // Each image's plane padded with zeros to whole tiles.
-    let plane = V::M * t.th * V::M * t.tw;
-    let channel = |(ci, mut out): (usize, Vec<&mut [f32]>)| {
-        with_scratch(t.n * plane, |padded| {
-            let planes = &planes[ci * hw..];
-            grad_tiles::<V>(Channel {
-                t,
-                planes,
-                c,
-                scratch: padded,
-                out: &mut out,
-            });
-        })
-    };
-    let rows = rows_by_channel(out, V::A * V::A, c, t);
-    rows.into_par_iter().enumerate().for_each(channel);
-}
-
-avx2_or_portable! {
-    /// [`transform_grad`] of one channel: its planes padded to whole tiles,
-    /// then its tiles.
-    fn grad_tiles(job: Channel<'_, '_>) = grad_tiles_portable;
+    let scratch = t.n * V::M * t.th * V::M * t.tw;
+    each_channel(
+        t,
+        planes,
+        c,
+        out,
+        [scratch, V::A * V::A],
+        true,
+        grad_tiles::<V>,
+    );
 }
 
 /// [`grad_tiles`] as the x86-64 baseline compiles it.
 #[inline(always)]
 fn grad_tiles_portable<V: Variant>(job: Channel<'_, '_>) {
-    let Channel {
-        t,
-        planes,
-        c,
-        scratch: padded,
-        out,
-    } = job;
+    let (t, planes, c) = (job.t, job.planes, job.c);
+    let (padded, out) = (job.scratch, job.out);
     let (m, a) = (V::M, V::A);
     let (hw, count, per) = (t.h * t.w, t.count(), t.per_image());
     let wide = m * t.tw;
@@ -1369,7 +1372,7 @@ mod tests {
             let pos = V::A * V::A;
             let planes = values(n * c * h * w, seed);
             let (split, padded) = (t.n * t.split_plane(), t.n * V::M * t.th * V::M * t.tw);
-            let each_channel = |tiles: Tiling, scratch: usize| {
+            let run = |tiles: Tiling, scratch: usize| {
                 let mut out = vec![0f32; pos * t.stride(c)];
                 let mut scratch = vec![0f32; scratch];
                 let rows = rows_by_channel(&mut out, pos, c, &t);
@@ -1396,7 +1399,7 @@ mod tests {
                 ),
             ];
             for (what, fast, portable, scratch) in pairs {
-                let same = each_channel(fast, scratch) == each_channel(portable, scratch);
+                let same = run(fast, scratch) == run(portable, scratch);
                 assert!(same, "{what} transform, {case}");
             }
             let m = values(pos * t.stride(c), seed + 1);
