@@ -157,6 +157,13 @@ fn per_task(plane: usize) -> usize {
 
 /// The max-pool of `x` `[n, c, h, w]` on slices: the outputs and, for each,
 /// the position of its maximum in its plane (the first one on ties).
+///
+/// A window's candidates lie `stride` apart in the input row, so each
+/// input row is first split into its `stride` phases ([`Phases`]): then
+/// the `k`-th candidate of every window in an output row is one contiguous
+/// run of a phase, and an output row's comparisons and selects go four at
+/// a time ([`lanes`]). Walked window by window, they went one value at a
+/// time (3% of a face-crop step).
 pub(crate) fn max_pool_forward(
     x: &[f32],
     [n, c, h, w]: [usize; 4],
@@ -177,27 +184,182 @@ pub(crate) fn max_pool_forward(
         .zip(argmax.par_chunks_mut(oh * ow))
         .with_min_len(per_task(h * w))
         .enumerate()
-        .for_each(|(plane, (yp, ap))| {
-            let xp = &x[plane * h * w..][..h * w];
-            for oy in 0..oh {
-                let (y0, y1) = g.window(oy, h);
-                for ox in 0..ow {
-                    let (x0, x1) = g.window(ox, w);
-                    let (mut best, mut at) = (f32::NEG_INFINITY, y0 * w + x0);
+        .for_each_init(
+            || Phases::new(g, [h, w], ow),
+            |phases, (plane, (yp, ap))| {
+                phases.split(&x[plane * h * w..][..h * w], w);
+                for (oy, (best, at)) in yp
+                    .chunks_exact_mut(ow)
+                    .zip(ap.chunks_exact_mut(ow))
+                    .enumerate()
+                {
+                    let (y0, y1) = g.window(oy, h);
+                    // Where no candidate beats -inf (all -inf or NaN), the
+                    // window's first pixel, as the window walk kept.
+                    best.fill(f32::NEG_INFINITY);
+                    for (ox, a) in at.iter_mut().enumerate() {
+                        *a = (y0 * w + g.window(ox, w).0) as u32;
+                    }
                     for iy in y0..y1 {
-                        for (ix, &v) in xp[iy * w + x0..iy * w + x1].iter().enumerate() {
-                            if v > best {
-                                best = v;
-                                at = iy * w + x0 + ix;
-                            }
+                        for kx in 0..g.kernel {
+                            let (run, first) = phases.candidates(iy, kx, iy * w);
+                            select_larger(best, at, run, first, g.stride as u32);
                         }
                     }
-                    yp[oy * ow + ox] = best;
-                    ap[oy * ow + ox] = at as u32;
+                }
+            },
+        );
+    (y, argmax)
+}
+
+/// Where `run[i]` beats `best[i]`, it and its position `first + i step`
+/// replace them.
+fn select_larger(best: &mut [f32], at: &mut [u32], run: &[f32], first: u32, step: u32) {
+    let n = best.len();
+    let (at, run) = (&mut at[..n], &run[..n]);
+    let done = lanes::select_larger(best, at, run, first, step);
+    for i in done..n {
+        if run[i] > best[i] {
+            best[i] = run[i];
+            at[i] = first.wrapping_add(i as u32 * step);
+        }
+    }
+}
+
+/// The max-pool's loops four values at a time in SSE registers (part of
+/// every x86_64 CPU). The compiler kept them scalar: a comparison and a
+/// conditional move per value, and one store per value for the split.
+/// Each function returns how many leading values it did (none on other
+/// CPUs); the callers do the rest one by one.
+mod lanes {
+    #[cfg(target_arch = "x86_64")]
+    use std::arch::x86_64::*;
+
+    /// [`super::select_larger`] on the leading whole fours.
+    #[cfg(target_arch = "x86_64")]
+    pub(super) fn select_larger(
+        best: &mut [f32],
+        at: &mut [u32],
+        run: &[f32],
+        first: u32,
+        step: u32,
+    ) -> usize {
+        let (bc, _) = best.as_chunks_mut::<4>();
+        let (ac, _) = at.as_chunks_mut::<4>();
+        let (rc, _) = run.as_chunks::<4>();
+        let steps = [0, step, 2 * step, 3 * step].map(|v| v as i32);
+        // SAFETY: SSE2 is part of every x86_64 CPU; each load and store
+        // moves one chunk of 4 of a slice.
+        unsafe {
+            let mut here = _mm_add_epi32(
+                _mm_set1_epi32(first as i32),
+                _mm_loadu_si128(steps.as_ptr().cast()),
+            );
+            let four = _mm_set1_epi32((4 * step) as i32);
+            for ((b, a), r) in bc.iter_mut().zip(ac.iter_mut()).zip(rc) {
+                let (v, old) = (_mm_loadu_ps(r.as_ptr()), _mm_loadu_ps(b.as_ptr()));
+                let wins = _mm_castps_si128(_mm_cmpgt_ps(v, old));
+                // `maxps` gives its second operand on ties and NaNs: `v`
+                // only where `v > old`.
+                _mm_storeu_ps(b.as_mut_ptr(), _mm_max_ps(v, old));
+                let kept = _mm_loadu_si128(a.as_ptr().cast());
+                let pos = _mm_or_si128(_mm_and_si128(wins, here), _mm_andnot_si128(wins, kept));
+                _mm_storeu_si128(a.as_mut_ptr().cast(), pos);
+                here = _mm_add_epi32(here, four);
+            }
+        }
+        4 * bc.len().min(ac.len()).min(rc.len())
+    }
+
+    /// Row values `2 j` to `even[j]` and `2 j + 1` to `odd[j]`, for the
+    /// leading whole eights of `row`; returns how many values it moved.
+    #[cfg(target_arch = "x86_64")]
+    pub(super) fn split_pairs(row: &[f32], even: &mut [f32], odd: &mut [f32]) -> usize {
+        let (eights, _) = row.as_chunks::<8>();
+        for (q, eight) in eights.iter().enumerate() {
+            let (e, o) = (&mut even[4 * q..][..4], &mut odd[4 * q..][..4]);
+            // SAFETY: SSE is part of every x86_64 CPU; the loads read one
+            // chunk of 8, the stores write 4 each.
+            unsafe {
+                let (a, b) = (
+                    _mm_loadu_ps(eight.as_ptr()),
+                    _mm_loadu_ps(eight[4..].as_ptr()),
+                );
+                _mm_storeu_ps(e.as_mut_ptr(), _mm_shuffle_ps::<0b10_00_10_00>(a, b));
+                _mm_storeu_ps(o.as_mut_ptr(), _mm_shuffle_ps::<0b11_01_11_01>(a, b));
+            }
+        }
+        8 * eights.len()
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    pub(super) fn select_larger(_: &mut [f32], _: &mut [u32], _: &[f32], _: u32, _: u32) -> usize {
+        0
+    }
+
+    #[cfg(not(target_arch = "x86_64"))]
+    pub(super) fn split_pairs(_: &[f32], _: &mut [f32], _: &mut [f32]) -> usize {
+        0
+    }
+}
+
+/// A plane's rows, each split into its `stride` phases (phase `p` holds
+/// columns `p, p + stride, ...`) with -inf on both sides, so that every
+/// window's candidate, padding included, is one entry of a phase.
+struct Phases {
+    g: PoolGeometry,
+    /// Entries of -inf before a phase's first column.
+    margin: usize,
+    /// One phase's entries, margins included.
+    len: usize,
+    /// The output row's width.
+    ow: usize,
+    /// `[row][phase][len]`.
+    values: Vec<f32>,
+}
+
+impl Phases {
+    fn new(g: PoolGeometry, [h, w]: [usize; 2], ow: usize) -> Phases {
+        let margin = g.padding.div_ceil(g.stride);
+        let len = margin + ow + g.kernel.div_ceil(g.stride) + w.div_ceil(g.stride);
+        Phases {
+            g,
+            margin,
+            len,
+            ow,
+            values: vec![f32::NEG_INFINITY; h * g.stride * len],
+        }
+    }
+    /// Splits plane `x` (`[h, w]`); the entries outside its columns keep
+    /// their -inf.
+    fn split(&mut self, x: &[f32], w: usize) {
+        let (s, m, len) = (self.g.stride, self.margin, self.len);
+        for (row, phases) in x.chunks_exact(w).zip(self.values.chunks_exact_mut(s * len)) {
+            let done = if s == 2 {
+                let (even, odd) = phases.split_at_mut(len);
+                lanes::split_pairs(row, &mut even[m..], &mut odd[m..])
+            } else {
+                0
+            };
+            for (j, chunk) in row.chunks(s).enumerate().skip(done / s) {
+                for (p, &v) in chunk.iter().enumerate() {
+                    phases[p * len + m + j] = v;
                 }
             }
-        });
-    (y, argmax)
+        }
+    }
+    /// The `kx`-th candidate of each window over input row `iy`, and the
+    /// plane position of window 0's (windows `ox` lie `ox * stride`
+    /// further), where the row starts at `row_start`.
+    fn candidates(&self, iy: usize, kx: usize, row_start: usize) -> (&[f32], u32) {
+        let s = self.g.stride;
+        // Column `ox s + kx - padding`, as phase and index in it.
+        let shifted = self.margin * s + kx - self.g.padding;
+        let (p, at) = (shifted % s, shifted / s);
+        let run = &self.values[(iy * s + p) * self.len + at..][..self.ow];
+        let first = (row_start + kx) as u32;
+        (run, first.wrapping_sub(self.g.padding as u32))
+    }
 }
 
 /// The input gradient `[n, c, h, w]` of the max-pool from its output
@@ -229,6 +391,73 @@ mod tests {
     use burn::tensor::module::max_pool2d;
     use burn::tensor::ops::MaxPoolOptions;
     use burn::tensor::{Device, Distribution};
+
+    /// The max-pool walked window by window, each window's pixels in
+    /// order, the first of equal maxima kept.
+    fn by_windows(x: &[f32], [n, c, h, w]: [usize; 4], g: PoolGeometry) -> (Vec<f32>, Vec<u32>) {
+        let (oh, ow) = (g.out(h), g.out(w));
+        let (mut y, mut at) = (Vec::new(), Vec::new());
+        for plane in 0..n * c {
+            let xp = &x[plane * h * w..][..h * w];
+            for oy in 0..oh {
+                let (y0, y1) = g.window(oy, h);
+                for ox in 0..ow {
+                    let (x0, x1) = g.window(ox, w);
+                    let (mut best, mut pos) = (f32::NEG_INFINITY, y0 * w + x0);
+                    for iy in y0..y1 {
+                        for ix in x0..x1 {
+                            if xp[iy * w + ix] > best {
+                                (best, pos) = (xp[iy * w + ix], iy * w + ix);
+                            }
+                        }
+                    }
+                    y.push(best);
+                    at.push(pos as u32);
+                }
+            }
+        }
+        (y, at)
+    }
+
+    /// The phase-split max-pool keeps the window walk's outputs and
+    /// positions exactly (synthetic planes): values drawn from a few levels
+    /// so that windows tie, with -inf and NaN among them, for windows of 1
+    /// to 5 pixels, strides 1 to 3, padding up to the window less one, and
+    /// planes narrower than a window.
+    #[test]
+    fn keeps_the_window_walks_positions() {
+        let mut state = 0x9e37_79b9_u32;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        for case in 0..400 {
+            let kernel = 1 + (next() % 5) as usize;
+            let stride = 1 + (next() % 3) as usize;
+            let padding = (next() as usize) % kernel;
+            let g = PoolGeometry {
+                kernel,
+                stride,
+                padding,
+            };
+            let (h, w) = (1 + (next() % 13) as usize, 1 + (next() % 40) as usize);
+            let dims = [1 + (next() % 2) as usize, 1 + (next() % 3) as usize, h, w];
+            let x: Vec<f32> = (0..dims.iter().product())
+                .map(|_| match next() % 16 {
+                    0 => f32::NEG_INFINITY,
+                    1 => f32::NAN,
+                    v => (v % 4) as f32 - 1.5,
+                })
+                .collect();
+            let (y, at) = max_pool_forward(&x, dims, g);
+            let (want_y, want_at) = by_windows(&x, dims, g);
+            let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&y), bits(&want_y), "case {case}: {dims:?} {g:?}");
+            assert_eq!(at, want_at, "case {case}: {dims:?} {g:?}");
+        }
+    }
 
     /// The training max-pool gives burn's output and input gradient
     /// (synthetic tensors), for the stem's window and others, planes that
