@@ -104,6 +104,22 @@ impl Fill<'_> {
             d.write(f(u, v, w));
         }
     }
+    /// `f` of the elements of `a`, `b` and `c` (as long as `a`), its two
+    /// results appended to `self` and to `second`.
+    pub(crate) fn map3_pair(
+        &mut self,
+        second: &mut Fill,
+        [a, b, c]: [&[f32]; 3],
+        f: impl Fn(f32, f32, f32) -> (f32, f32),
+    ) {
+        let (b, c) = (&b[..a.len()], &c[..a.len()]);
+        let (first, second) = (self.take(a.len()), second.take(a.len()));
+        for ((((d, e), &u), &v), &w) in first.iter_mut().zip(second).zip(a).zip(b).zip(c) {
+            let (p, q) = f(u, v, w);
+            d.write(p);
+            e.write(q);
+        }
+    }
     /// `len` elements of `plane` from index `first` on (which may start
     /// before or run past it), zeros outside it and outside columns
     /// `ox0..ox1` of each `width`-element row: a stride-1 kernel position
@@ -194,6 +210,48 @@ pub fn filled(
     // unless its run was written in full.
     unsafe { v.set_len(len) };
     v
+}
+
+/// Two buffers of `len` elements, written in runs of `run` elements by
+/// `write(run index, first's fill, second's fill)`, the runs on all
+/// threads when `parallel`: [`filled`] for outputs computed together.
+pub(crate) fn filled_pair(
+    len: usize,
+    run: usize,
+    parallel: bool,
+    write: impl Fn(usize, &mut Fill, &mut Fill) + Sync,
+) -> (Vec<f32>, Vec<f32>) {
+    type Runs<'a> = (&'a mut [MaybeUninit<f32>], &'a mut [MaybeUninit<f32>]);
+    let (mut a, mut b) = (Vec::with_capacity(len), Vec::with_capacity(len));
+    let one = |(i, (x, y)): (usize, Runs)| {
+        let (mut fx, mut fy) = (Fill { out: x, at: 0 }, Fill { out: y, at: 0 });
+        write(i, &mut fx, &mut fy);
+        let full = fx.at == fx.out.len() && fy.at == fy.out.len();
+        assert!(full, "run {i} left partly unwritten");
+    };
+    let (xs, ys) = (
+        &mut a.spare_capacity_mut()[..len],
+        &mut b.spare_capacity_mut()[..len],
+    );
+    let run = run.max(1);
+    if parallel {
+        xs.par_chunks_mut(run)
+            .zip(ys.par_chunks_mut(run))
+            .enumerate()
+            .for_each(one);
+    } else {
+        xs.chunks_mut(run)
+            .zip(ys.chunks_mut(run))
+            .enumerate()
+            .for_each(one);
+    }
+    // SAFETY: as in `filled`: every run of both went through `one`, which
+    // panics unless both of its runs were written in full.
+    unsafe {
+        a.set_len(len);
+        b.set_len(len);
+    }
+    (a, b)
 }
 
 /// `f((index, chunk))` over the `size`-element chunks of `s` (the last

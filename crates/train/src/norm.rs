@@ -25,7 +25,7 @@ use burn::backend::{backend_extension, Autodiff, AutodiffBackend, Backend, Dispa
 use burn::tensor::Tensor;
 use rayon::prelude::*;
 
-use super::flex::{dims4, filled, tensor, with_f32, Fill};
+use super::flex::{dims4, filled, filled_pair, tensor, with_f32, Fill};
 
 // burn's extension macro takes no optional tensors, so the residual add is
 // a second operation.
@@ -392,6 +392,19 @@ impl Planes {
             }
         })
     }
+    /// Two new `[n, c, hw]` buffers, written plane by plane together, as
+    /// [`Planes::each_plane`] writes one.
+    fn each_plane_pair(
+        &self,
+        write: impl Fn(usize, &mut Fill, &mut Fill) + Sync,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let (per_task, planes) = (self.per_task(), self.n * self.c);
+        filled_pair(planes * self.hw, per_task * self.hw, true, |t, a, b| {
+            for plane in t * per_task..((t + 1) * per_task).min(planes) {
+                write(plane, a, b);
+            }
+        })
+    }
 }
 
 /// Lanes of the per-plane sums: eight `f32` partial sums, which the
@@ -595,28 +608,16 @@ pub(crate) fn norm_backward(
         (k, c, -k * mean_dz - c * m)
     };
     let (dx, dr) = match (want_dx, want_dr) {
-        // Both from one pass over x, y and dy: into zeroed buffers, as
-        // two write-once passes would read the inputs twice.
-        (true, true) => {
-            let (mut dx, mut dr) = (vec![0f32; len], vec![0f32; len]);
-            if l.hw > 0 {
-                dx.par_chunks_mut(l.hw)
-                    .zip(dr.par_chunks_mut(l.hw))
-                    .with_min_len(l.per_task())
-                    .enumerate()
-                    .for_each(|(i, (dxp, drp))| {
-                        let (k, c, c0) = coefficients(i % l.c);
-                        let (xp, yp, dp) = (l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i));
-                        for ((((o, r), &xv), &yv), &dv) in
-                            dxp.iter_mut().zip(drp.iter_mut()).zip(xp).zip(yp).zip(dp)
-                        {
-                            *r = through_act(yv, dv, slope);
-                            *o = k * *r + c * xv + c0;
-                        }
-                    });
-            }
-            (dx, dr)
-        }
+        // Both from one pass over x, y and dy, as two passes would read
+        // the inputs twice.
+        (true, true) => l.each_plane_pair(|i, dx, dr| {
+            let (k, c, c0) = coefficients(i % l.c);
+            let planes = [l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i)];
+            dx.map3_pair(dr, planes, |xv, yv, dv| {
+                let r = through_act(yv, dv, slope);
+                (k * r + c * xv + c0, r)
+            });
+        }),
         (true, false) => {
             let dx = l.each_plane(|i, out| {
                 let (k, c, c0) = coefficients(i % l.c);
