@@ -1144,7 +1144,7 @@ fn weight_grad_of<V: Variant>(
     dy: &[f32],
     cout: usize,
 ) -> Vec<f32> {
-    let (pos, hw) = (V::A * V::A, h * wd);
+    let pos = V::A * V::A;
     let per_image = Tiles::new(1, h, wd, V::M).per_image();
     let per = WEIGHT_GRAD_TILES
         .div_ceil(per_image.max(1))
@@ -1152,7 +1152,30 @@ fn weight_grad_of<V: Variant>(
     if cin == 0 || cout == 0 {
         return Vec::new();
     }
-    let mut du = vec![0f32; pos * cout * cin];
+    if n == 0 {
+        return vec![0f32; cout * cin * 9];
+    }
+    // Reused memory: the first block's GEMMs write it in full. A zeroed
+    // `Vec` cost a memset of up to 9.4 MB on one thread (the Winograd
+    // layers' weight gradients ran 1.03x without it).
+    with_scratch(pos * cout * cin, |du| {
+        weight_grad_blocks::<V>(x, [n, cin, h, wd], dy, cout, per, du);
+        kernels_of_positions::<V>(du, [cout, cin])
+    })
+}
+
+/// [`weight_grad_of`]'s sums over the images' blocks of `per`, each
+/// position's `[cout, cin]` into `du` (`[A²][cout][cin]`), the first
+/// block's written over whatever `du` held.
+fn weight_grad_blocks<V: Variant>(
+    x: &[f32],
+    [n, cin, h, wd]: [usize; 4],
+    dy: &[f32],
+    cout: usize,
+    per: usize,
+    du: &mut [f32],
+) {
+    let (pos, hw) = (V::A * V::A, h * wd);
     for (bi, b0) in (0..n).step_by(per).enumerate() {
         let t = Tiles::new(per.min(n - b0), h, wd, V::M);
         let (ld, tiles) = (t.ld(), t.count());
@@ -1174,7 +1197,6 @@ fn weight_grad_of<V: Variant>(
             })
         });
     }
-    kernels_of_positions::<V>(&du, [cout, cin])
 }
 
 /// `Gᵀ dU G` per kernel of `du` `[A²][cout][cin]`, giving `[cout, cin, 3,
