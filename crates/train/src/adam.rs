@@ -10,6 +10,7 @@
 
 use burn::optim::{AdamState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer};
 use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 
 /// Adam with L2 weight decay added to the gradient, as burn's
 /// `AdamConfig::with_weight_decay` does.
@@ -98,20 +99,17 @@ impl Optimizer for FusedAdam {
         let eps_scaled = self.eps * bc2_sqrt;
         let lr = lr as f32;
         if w.len() >= PARALLEL_MIN {
-            let threads = std::thread::available_parallelism()
-                .map(|n| n.get())
-                .unwrap_or(1);
-            let chunk = w.len().div_ceil(threads);
-            std::thread::scope(|s| {
-                for (((w, g), m), v) in w
-                    .chunks_mut(chunk)
-                    .zip(g.chunks(chunk))
-                    .zip(m.chunks_mut(chunk))
-                    .zip(v.chunks_mut(chunk))
-                {
-                    s.spawn(move || step_slices(w, g, m, v, first, self, lr, combined, eps_scaled));
-                }
-            });
+            // On rayon's threads, in runs small enough to balance them: a
+            // thread spawned for each half of each large tensor made the
+            // update of the face network's weights 1.25x as slow.
+            let run = PARALLEL_MIN / 2;
+            w.par_chunks_mut(run)
+                .zip(g.par_chunks(run))
+                .zip(m.par_chunks_mut(run))
+                .zip(v.par_chunks_mut(run))
+                .for_each(|(((w, g), m), v)| {
+                    step_slices(w, g, m, v, first, self, lr, combined, eps_scaled);
+                });
         } else {
             step_slices(
                 &mut w, &g, &mut m, &mut v, first, self, lr, combined, eps_scaled,
