@@ -70,27 +70,49 @@ pub(crate) fn max_shift(h: usize) -> i64 {
     }
 }
 
-/// Augment one crop in place: `x` is `c` planes of `h` x `w` values in [0, 1].
-/// The same brightness, contrast and shift apply to every plane.
-pub fn augment(x: &mut [f32], c: usize, h: usize, w: usize, rng: &mut Rng) {
-    let b = rng.range(-0.08, 0.08);
-    let k = rng.range(0.85, 1.15);
-    let m = max_shift(h);
-    let (dx, dy) = (rng.offset(m), rng.offset(m));
-    let plane = h * w;
-    let mut tmp = vec![0f32; plane];
-    for ch in 0..c {
-        let p = &mut x[ch * plane..(ch + 1) * plane];
-        let mean = p.iter().sum::<f32>() / plane as f32;
-        for y in 0..h {
-            let sy = (y as i64 - dy).clamp(0, h as i64 - 1) as usize;
-            for xx in 0..w {
-                let sx = (xx as i64 - dx).clamp(0, w as i64 - 1) as usize;
-                let v = (p[sy * w + sx] - mean) * k + mean + b;
-                tmp[y * w + xx] = v.clamp(0.0, 1.0);
-            }
+/// One crop's augmentation: its brightness offset, contrast factor and
+/// shift, drawn in that order.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Draw {
+    brightness: f32,
+    contrast: f32,
+    shift: (i64, i64),
+}
+
+impl Draw {
+    /// The next crop's draws from `rng`, for a crop of height `h`.
+    pub fn new(h: usize, rng: &mut Rng) -> Draw {
+        let brightness = rng.range(-0.08, 0.08);
+        let contrast = rng.range(0.85, 1.15);
+        let m = max_shift(h);
+        let shift = (rng.offset(m), rng.offset(m));
+        Draw {
+            brightness,
+            contrast,
+            shift,
         }
-        p.copy_from_slice(&tmp);
+    }
+
+    /// Applies them to one crop in place: `x` is `c` planes of `h` x `w`
+    /// values in [0, 1]. The same brightness, contrast and shift apply to
+    /// every plane.
+    pub fn apply(&self, x: &mut [f32], c: usize, h: usize, w: usize) {
+        let (b, k, (dx, dy)) = (self.brightness, self.contrast, self.shift);
+        let plane = h * w;
+        let mut tmp = vec![0f32; plane];
+        for ch in 0..c {
+            let p = &mut x[ch * plane..(ch + 1) * plane];
+            let mean = p.iter().sum::<f32>() / plane as f32;
+            for y in 0..h {
+                let sy = (y as i64 - dy).clamp(0, h as i64 - 1) as usize;
+                for xx in 0..w {
+                    let sx = (xx as i64 - dx).clamp(0, w as i64 - 1) as usize;
+                    let v = (p[sy * w + sx] - mean) * k + mean + b;
+                    tmp[y * w + xx] = v.clamp(0.0, 1.0);
+                }
+            }
+            p.copy_from_slice(&tmp);
+        }
     }
 }
 
@@ -108,7 +130,7 @@ mod tests {
         assert_ne!(x, z);
         let mut img: Vec<f32> = (0..2 * 16 * 40).map(|i| (i % 40) as f32 / 40.0).collect();
         let orig = img.clone();
-        augment(&mut img, 2, 16, 40, &mut a);
+        Draw::new(16, &mut a).apply(&mut img, 2, 16, 40);
         assert!(img.iter().all(|v| (0.0..=1.0).contains(v)));
         assert_ne!(img, orig);
         let mut v: Vec<u32> = (0..10).collect();

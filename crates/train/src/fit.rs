@@ -13,12 +13,13 @@ use anyhow::{anyhow, bail, Result};
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use super::adam::FusedAdam;
-use super::augment::{augment, Rng};
+use super::augment::{Draw, Rng};
 pub use super::checkpoint::{read_record, save_module, EpochReport};
 use super::checkpoint::{read_state, Progress, RunState};
 use super::epochs::{self, Schedule, Trainer, Validation};
@@ -193,19 +194,28 @@ fn make_batch(
         ModelKind::Special => (c_all, 2),
     };
     let plane = c * h * w;
+    // The draws in the crops' order, as one generator gives them; then the
+    // crops on all threads (crop by crop, the batch was made on one thread
+    // while the other waited).
+    let draws: Vec<Option<Draw>> = match rng {
+        Some(r) => picked.iter().map(|_| Some(Draw::new(h, r))).collect(),
+        None => vec![None; picked.len()],
+    };
     let mut x = vec![0f32; picked.len() * plane];
+    x.par_chunks_mut(plane.max(1))
+        .zip(picked.par_iter().zip(&draws))
+        .for_each(|(dst, (&(si, eye), draw))| {
+            let src = &samples[si].pixels[eye * plane..(eye + 1) * plane];
+            for (d, v) in dst.iter_mut().zip(src) {
+                *d = *v as f32 / 255.0;
+            }
+            if let Some(draw) = draw {
+                draw.apply(dst, c, h, w);
+            }
+        });
     let (mut t, mut m, mut a) = (Vec::new(), Vec::new(), Vec::new());
-    let mut rng = rng;
-    for (bi, &(si, eye)) in picked.iter().enumerate() {
+    for &(si, eye) in picked {
         let s = samples[si];
-        let src = &s.pixels[eye * plane..(eye + 1) * plane];
-        let dst = &mut x[bi * plane..(bi + 1) * plane];
-        for (d, v) in dst.iter_mut().zip(src) {
-            *d = *v as f32 / 255.0;
-        }
-        if let Some(r) = rng.as_deref_mut() {
-            augment(dst, c, h, w, r);
-        }
         let ks: Vec<usize> = match kind {
             ModelKind::Blink => vec![eye],
             ModelKind::Special => vec![0, 1],
