@@ -25,8 +25,8 @@ use std::time::Instant;
 
 mod common;
 
-use common::run;
 use common::screen::{draw, terminal};
+use common::{median, run};
 
 const FRAMES_PER_CLIP: i64 = 500;
 const LABELS: [&str; 6] = ["closed", "open", "wink", "partial", "puff", "sneer"];
@@ -118,11 +118,6 @@ fn build(bench: &Path, name: &str, clips: i64, actors: i64) -> PathBuf {
     drop(conn);
     std::fs::rename(&tmp, &db).unwrap();
     db
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
 }
 
 fn time_ms(f: &mut dyn FnMut()) -> f64 {

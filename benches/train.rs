@@ -22,7 +22,7 @@ use std::time::Instant;
 
 mod common;
 
-use common::{run, sample_catalog};
+use common::{median, run, sample_catalog};
 const EPOCH: f64 = 17_000.0;
 
 /// Timed rounds per side. The rounds alternate (burn, PyTorch, burn, ...)
@@ -92,14 +92,24 @@ fn main() {
     // on the same shapes, with the machine to itself).
     let mut best = [0f64; 2];
     let mut torch: Result<HashMap<String, f64>, String> = Ok(HashMap::new());
+    // Each round's ratio of the two sides, run back to back: a second
+    // estimate beside the ratio of the bests, less exposed to a fast
+    // spell that only one side's best caught.
+    let mut paired: [Vec<f64>; 2] = Default::default();
     for _ in 0..ROUNDS {
+        let mut ours = [0f64; 2];
         for (i, (kind, _)) in sets.iter().enumerate() {
-            let rate = throughput(&TrainConfig::paper(*kind), &samples[i], steps).unwrap();
-            best[i] = best[i].max(rate);
+            ours[i] = throughput(&TrainConfig::paper(*kind), &samples[i], steps).unwrap();
+            best[i] = best[i].max(ours[i]);
         }
         if let Ok(so_far) = &mut torch {
             match torch_rates(steps, cores) {
                 Ok(round) => {
+                    for (i, (kind, _)) in sets.iter().enumerate() {
+                        if let Some(r) = round.get(kind.name()) {
+                            paired[i].push(ours[i] / r);
+                        }
+                    }
                     for (k, r) in round {
                         let b = so_far.entry(k).or_insert(0.0);
                         *b = b.max(r);
@@ -111,7 +121,17 @@ fn main() {
     }
     // Batch 16 keeps every kernel small; a larger batch shows what that costs.
     let mut burn_rates = Vec::new();
+    let mut round_ratios = Vec::new();
     for (i, (kind, _)) in sets.iter().enumerate() {
+        if !paired[i].is_empty() {
+            let each: Vec<String> = paired[i].iter().map(|r| format!("{r:.2}x")).collect();
+            round_ratios.push(format!(
+                "{}: {} (median {:.2}x)",
+                kind.name(),
+                each.join(", "),
+                median(paired[i].clone())
+            ));
+        }
         let big = TrainConfig {
             batch: 64,
             ..TrainConfig::paper(*kind)
@@ -152,6 +172,12 @@ fn main() {
         ),
         Ok(_) => println!("(PyTorch printed no figures)"),
         Err(why) => println!("(PyTorch: {why})"),
+    }
+    if !round_ratios.is_empty() {
+        println!(
+            "(ratio of each round, the two sides back to back: {})",
+            round_ratios.join("; ")
+        );
     }
     println!();
     eval_through_ort(&db, dir.path(), cores);

@@ -11,6 +11,13 @@ pub const BIN: &str = env!("CARGO_BIN_EXE_facereel");
 
 pub mod screen;
 
+/// The middle value of `v` (the upper of the two middle ones for an even
+/// count); `v` is not empty.
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 /// Run `facereel ARGS` on the catalog `db`, requiring success; its standard output.
 pub fn run(db: &Path, args: &[&str]) -> String {
     let o = Command::new(BIN)
