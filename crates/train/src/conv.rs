@@ -30,7 +30,7 @@ use rayon::prelude::*;
 use std::borrow::Cow;
 use std::sync::{Arc, Mutex};
 
-use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32};
+use super::flex::{dims4, each_chunk, filled, overlap, tensor, with_f32, Fill};
 use super::matmul::{matmul, with_scratch};
 use super::winograd;
 pub use super::winograd::Kept;
@@ -404,6 +404,16 @@ impl Plan {
         // One run per input channel: its kh * kw rows.
         let rows = self.kh * self.kw * ld;
         filled(self.cin * rows, rows, self.split_inside(nb), |ci, cols| {
+            if self.phased() {
+                let per = s * s * self.p();
+                with_scratch(nb * per, |phases| {
+                    for (bl, out) in phases.chunks_exact_mut(per).enumerate() {
+                        self.split_phases(&x[((b0 + bl) * self.cin + ci) * hw..][..hw], out);
+                    }
+                    self.phase_columns(phases, nb, cols);
+                });
+                return;
+            }
             for ky in 0..self.kh {
                 let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
                 for kx in 0..self.kw {
@@ -434,6 +444,69 @@ impl Plan {
                 }
             }
         })
+    }
+
+    /// Stride above 1, at least 4 kernel positions per phase, and outputs
+    /// at least `ceil(h / stride)` by `ceil(w / stride)` (the 7x7 stem):
+    /// split into its stride's phases ([`Plan::split_phases`]), an image
+    /// gives each kernel position's pixels as one shifted run of a phase,
+    /// as a [`Plan::flat`] plan's plane does, instead of one strided copy
+    /// per row. The split is one more pass over the plane: the stem's
+    /// im2col ran 1.4-1.7x (12 positions per phase), the 3x3 stride-2
+    /// layers' 0.8-1.2x (2.25) and the 1x1 ones' 0.2x.
+    fn phased(&self) -> bool {
+        let s = self.g.stride;
+        s > 1
+            && self.kh * self.kw >= 4 * s * s
+            && self.oh >= self.h.div_ceil(s)
+            && self.ow >= self.w.div_ceil(s)
+    }
+    /// Plane `plane` (`[h, w]`) as its stride's `s²` phases into `out`,
+    /// each `[oh, ow]`: row `r`, column `c` of phase `(py, px)` is pixel
+    /// `(r s + py, c s + px)`, zero past the plane.
+    fn split_phases(&self, plane: &[f32], out: &mut [f32]) {
+        let s = self.g.stride;
+        for (q, phase) in out.chunks_exact_mut(self.p()).enumerate() {
+            let (py, px) = (q / s, q % s);
+            for (r, row) in phase.chunks_exact_mut(self.ow).enumerate() {
+                let iy = r * s + py;
+                let mut taken = 0;
+                if iy < self.h && px < self.w {
+                    let line = &plane[iy * self.w + px..(iy + 1) * self.w];
+                    for (d, run) in row.iter_mut().zip(line.chunks(s)) {
+                        *d = run[0];
+                        taken += 1;
+                    }
+                }
+                row[taken..].fill(0.0);
+            }
+        }
+    }
+    /// [`Plan::im2col`]'s rows of one input channel, from its `nb` images'
+    /// phases (`[nb][s²][oh, ow]`, [`Plan::split_phases`]).
+    fn phase_columns(&self, phases: &[f32], nb: usize, cols: &mut Fill) {
+        let (s, pad, p, ow) = (self.g.stride, self.g.padding as isize, self.p(), self.ow);
+        // A kernel offset's phase and its shift in phase pixels.
+        let phase_of = |k: usize| {
+            let o = k as isize - pad;
+            (o.rem_euclid(s as isize) as usize, o.div_euclid(s as isize))
+        };
+        for ky in 0..self.kh {
+            let (oy0, oy1) = valid(self.oh, s, self.g.padding, ky, self.h);
+            let (py, dy) = phase_of(ky);
+            for kx in 0..self.kw {
+                let (ox0, ox1) = valid(ow, s, self.g.padding, kx, self.w);
+                let (px, dx) = phase_of(kx);
+                for bl in 0..nb {
+                    let phase = &phases[((bl * s + py) * s + px) * p..][..p];
+                    let first = dy * ow as isize + dx + (oy0 * ow) as isize;
+                    cols.zeros(oy0 * ow);
+                    cols.shifted(phase, first, (oy1 - oy0) * ow, ow, (ox0, ox1));
+                    cols.zeros((self.oh - oy1) * ow);
+                }
+                cols.zeros(self.ld(nb) - nb * p);
+            }
+        }
     }
 
     /// Add columns `[k, nb * p]` back into images `[nb, cin, h, w]`: the
@@ -824,6 +897,64 @@ mod tests {
     /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
     /// strides, batches that make one and several image groups, and both
     /// weight-gradient products (fewer and more than 256 output channels).
+    /// im2col's columns equal indexing into the images, exactly (synthetic
+    /// values), over 300 random geometries: kernels of 1 to 7, strides 1
+    /// to 3, padding up to the kernel less one, images of 1 to 20 pixels a
+    /// side, so that each path runs (whole rows, phases, row by row), on
+    /// images smaller than a kernel too. The cases run in sequence on the
+    /// same threads, so the reused phase buffers hold stale values.
+    #[test]
+    fn im2col_matches_indexing() {
+        let mut state = 0x2545_f491_u32;
+        let mut next = move |m: usize| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state as usize % m
+        };
+        for case in 0..300 {
+            let k = 1 + next(7);
+            let g = ConvGeometry {
+                stride: 1 + next(3),
+                padding: next(k),
+            };
+            let (n, cin, h, w) = (1 + next(3), 1 + next(3), 1 + next(20), 1 + next(20));
+            let x: Vec<f32> = (0..n * cin * h * w).map(|i| i as f32 + 1.0).collect();
+            let plan = Plan::new([n, cin, h, w], [2, cin, k, k], g);
+            if plan.empty() {
+                continue;
+            }
+            let (oh, ow, p) = (plan.oh, plan.ow, plan.p());
+            let b0 = next(n);
+            let nb = 1 + next(n - b0);
+            let (cols, ld) = (plan.im2col(&x, b0, nb), plan.ld(nb));
+            assert_eq!(cols.len(), cin * k * k * ld, "case {case}");
+            for (row, line) in cols.chunks_exact(ld).enumerate() {
+                let (ci, ky, kx) = (row / (k * k), row / k % k, row % k);
+                for (j, &v) in line.iter().enumerate() {
+                    let want = if j >= nb * p {
+                        0.0
+                    } else {
+                        let (bl, oy, ox) = (j / p, j % p / ow, j % ow);
+                        let iy = (oy * g.stride + ky) as isize - g.padding as isize;
+                        let ix = (ox * g.stride + kx) as isize - g.padding as isize;
+                        let inside = (0..h as isize).contains(&iy) && (0..w as isize).contains(&ix);
+                        let at = ((b0 + bl) * cin + ci) * h * w;
+                        if inside {
+                            x[at + iy as usize * w + ix as usize]
+                        } else {
+                            0.0
+                        }
+                    };
+                    assert_eq!(
+                        v, want,
+                        "case {case}: {n}x{cin}x{h}x{w} k{k} {g:?}, images {b0}+{nb}, row {row}, column {j} ({oh}x{ow})"
+                    );
+                }
+            }
+        }
+    }
+
     /// The shapes run one after another on the same threads, so the reused
     /// GEMM buffers (`with_scratch`) hold the previous shape's values.
     #[test]
