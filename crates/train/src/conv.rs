@@ -231,7 +231,7 @@ fn take_partial(len: usize) -> Vec<f32> {
 }
 
 /// Add `src` into every `stride`-th element of `line` from the first: the
-/// adjoint of [`Fill::strided`](crate::flex::Fill::strided), vectorised the same way.
+/// adjoint of [`Fill::strided`], vectorised the same way.
 fn strided_add(line: &mut [f32], stride: usize, src: &[f32]) {
     if src.is_empty() {
         return;
