@@ -16,6 +16,7 @@ pub mod l2w;
 mod matmul;
 pub mod net;
 mod norm;
+mod norm_pool;
 pub mod onnx;
 mod onnx_fuse;
 mod pool;

@@ -23,6 +23,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::conv::{conv2d_train, ConvGeometry};
 use super::norm::norm_train;
+use super::norm_pool::norm_pool_train;
 use super::pool::{max_pool_train, PoolGeometry};
 
 /// The slope of the Leaky ReLUs (§4.2).
@@ -116,10 +117,17 @@ fn norm(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, activate: boo
         bn.epsilon,
         slope,
     );
+    update_running(bn, out.mean, out.variance, &device);
+    out.output
+}
+
+/// The batch's statistics blended into `bn`'s running ones, as burn's
+/// `BatchNorm` blends them.
+fn update_running(bn: &BatchNorm, mean: Tensor<1>, variance: Tensor<1>, device: &Device) {
     let m = bn.momentum;
     let blend = |running: Tensor<1>, batch: Tensor<1>| {
         running
-            .to_device(&device)
+            .to_device(device)
             .mul_scalar(1.0 - m)
             .add(batch.detach().mul_scalar(m))
             .detach()
@@ -128,19 +136,41 @@ fn norm(bn: &BatchNorm, x: Tensor<4>, residual: Option<Tensor<4>>, activate: boo
     // thread that has one reads the value; a training step may run on any
     // of rayon's threads (`fit::step`), so each update is folded in on its
     // own thread at once: the statistics do not depend on the threads.
-    for (running, batch) in [
-        (&bn.running_mean, out.mean),
-        (&bn.running_var, out.variance),
-    ] {
+    for (running, batch) in [(&bn.running_mean, mean), (&bn.running_var, variance)] {
         running.update(blend(running.value_sync(), batch));
         running.value_sync();
     }
-    out.output
+}
+
+/// Batch norm, Leaky ReLU and the max-pool, the stem's end: while training
+/// (on the flex autodiff device) fused as [`norm_pool_train`], elsewhere as
+/// [`norm`] then [`pool_forward`].
+fn norm_pool(bn: &BatchNorm, x: Tensor<4>, pool: &MaxPool2d) -> Tensor<4> {
+    let device = x.device();
+    match train_pool(pool, &x) {
+        Some(g) if bn.training.is_enabled() => {
+            let (gamma, beta) = (bn.gamma.val(), bn.beta.val());
+            let out = norm_pool_train(x, gamma, beta, bn.epsilon, LEAKY_SLOPE, g);
+            update_running(bn, out.mean, out.variance, &device);
+            out.output
+        }
+        _ => pool_forward(pool, norm(bn, x, None, true)),
+    }
 }
 
 /// The max-pool of the network: while training (on the flex autodiff
 /// device) as [`max_pool_train`], elsewhere as burn's `MaxPool2d`.
 fn pool_forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
+    match train_pool(pool, &x) {
+        Some(g) => max_pool_train(x, g),
+        None => pool.forward(x),
+    }
+}
+
+/// The geometry of `pool` where the training kernels take it: on the
+/// flex autodiff device, square, undilated, with equal padding on every
+/// side smaller than the window.
+fn train_pool(pool: &MaxPool2d, x: &Tensor<4>) -> Option<PoolGeometry> {
     let [k, stride] = [pool.kernel_size[0], pool.stride[0]];
     let fits = x.device() == Device::flex().autodiff()
         && pool.kernel_size == [k, k]
@@ -149,14 +179,13 @@ fn pool_forward(pool: &MaxPool2d, x: Tensor<4>) -> Tensor<4> {
         && !pool.ceil_mode;
     match pool.padding {
         PaddingConfig2d::Explicit(a, b, c, d) if fits && a == b && b == c && c == d && a < k => {
-            let g = PoolGeometry {
+            Some(PoolGeometry {
                 kernel: k,
                 stride,
                 padding: a,
-            };
-            max_pool_train(x, g)
+            })
         }
-        _ => pool.forward(x),
+        _ => None,
     }
 }
 
@@ -335,8 +364,7 @@ impl<C> ResNet<C> {
 impl<C: Convolution> ResNet<C> {
     /// `[n, channels, h, w]` in [0, 1] -> `[n, outputs]` in (0, 1).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<2> {
-        let stem = norm(&self.bn1, self.conv1.apply(x), None, true);
-        let mut x = pool_forward(&self.maxpool, stem);
+        let mut x = norm_pool(&self.bn1, self.conv1.apply(x), &self.maxpool);
         for b in &self.blocks {
             x = b.forward(x);
         }
@@ -434,6 +462,51 @@ mod tests {
         ] {
             assert_eq!(flat(a), flat(b));
         }
+    }
+
+    /// The fused stem end (batch norm, Leaky ReLU, max-pool) gives the
+    /// separate training operations' output, input, gamma and beta
+    /// gradients and running statistics to the bit, through burn's
+    /// autodiff (synthetic tensors).
+    #[test]
+    fn fused_stem_end_matches_the_separate_operations() {
+        use burn::tensor::Distribution;
+        let device = Device::flex().autodiff();
+        device.seed(12);
+        let pool = MaxPool2dConfig::new([3, 3])
+            .with_strides([2, 2])
+            .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+            .init();
+        let x0 = Tensor::<4>::random([3, 4, 11, 8], Distribution::Normal(0.3, 1.5), &device);
+        let gamma0 = Tensor::<1>::random([4], Distribution::Uniform(-1.0, 1.5), &device);
+        let beta0 = Tensor::<1>::random([4], Distribution::Uniform(-0.5, 0.5), &device);
+        let flat = |t: Tensor<1>| -> Vec<f32> { t.into_data().try_into_vec().unwrap() };
+        let run = |fused: bool| {
+            let x = x0.clone().detach().require_grad();
+            let mut bn = BatchNormConfig::new(4).init(&device);
+            bn.gamma = bn.gamma.map(|_| gamma0.clone().detach().require_grad());
+            bn.beta = bn.beta.map(|_| beta0.clone().detach().require_grad());
+            let y = if fused {
+                norm_pool(&bn, x.clone(), &pool)
+            } else {
+                pool_forward(&pool, norm(&bn, x.clone(), None, true))
+            };
+            let weights = y.clone().detach().cos();
+            let out: Vec<f32> = y.clone().into_data().try_into_vec().unwrap();
+            let grads = (y * weights).sum().backward();
+            let dx: Vec<f32> = x.grad(&grads).unwrap().into_data().try_into_vec().unwrap();
+            let dgamma = flat(bn.gamma.val().grad(&grads).unwrap());
+            let dbeta = flat(bn.beta.val().grad(&grads).unwrap());
+            let running = (
+                flat(bn.running_mean.value_sync()),
+                flat(bn.running_var.value_sync()),
+            );
+            (out, dx, dgamma, dbeta, running)
+        };
+        let (fused, apart) = (run(true), run(false));
+        assert_eq!(fused.0.len(), 3 * 4 * 6 * 4);
+        assert_eq!(fused, apart);
+        assert!(fused.1.iter().any(|v| *v != 0.0) && fused.2.iter().all(|v| *v != 0.0));
     }
 
     #[test]

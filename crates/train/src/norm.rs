@@ -252,6 +252,21 @@ pub(crate) struct NormOutput {
     pub variance: Tensor<1>,
 }
 
+impl NormOutput {
+    /// The output and statistics a backend operation returned.
+    pub(crate) fn of(
+        y: FloatTensor<Dispatch>,
+        mean: FloatTensor<Dispatch>,
+        var: FloatTensor<Dispatch>,
+    ) -> NormOutput {
+        NormOutput {
+            output: Tensor::from_dispatch(y),
+            mean: Tensor::from_dispatch(mean),
+            variance: Tensor::from_dispatch(var),
+        }
+    }
+}
+
 /// [`TrainNorm::norm_train`] (or, with a residual,
 /// [`TrainNorm::norm_add_train`]) on burn tensors.
 pub(crate) fn norm_train(
@@ -278,11 +293,7 @@ pub(crate) fn norm_train(
             slope,
         ),
     };
-    NormOutput {
-        output: Tensor::from_dispatch(y),
-        mean: Tensor::from_dispatch(mean),
-        variance: Tensor::from_dispatch(var),
-    }
+    NormOutput::of(y, mean, var)
 }
 
 fn forward(
@@ -379,12 +390,12 @@ impl Planes {
         (self.n * self.hw) as f64
     }
     /// Plane `i` (image `i / c`, channel `i % c`) of `t`.
-    fn plane<'a>(&self, t: &'a [f32], i: usize) -> &'a [f32] {
+    pub(crate) fn plane<'a>(&self, t: &'a [f32], i: usize) -> &'a [f32] {
         &t[i * self.hw..][..self.hw]
     }
     /// A new `[n, c, hw]` buffer, each plane written by `write(plane index,
     /// fill)` (`hw` elements), [`Planes::per_task`] planes to a task.
-    fn each_plane(&self, write: impl Fn(usize, &mut Fill) + Sync) -> Vec<f32> {
+    pub(crate) fn each_plane(&self, write: impl Fn(usize, &mut Fill) + Sync) -> Vec<f32> {
         let (per_task, planes) = (self.per_task(), self.n * self.c);
         filled(planes * self.hw, per_task * self.hw, true, |t, out| {
             for plane in t * per_task..((t + 1) * per_task).min(planes) {
@@ -441,7 +452,7 @@ fn plane_sq_dev(p: &[f32], m: f32) -> f64 {
 
 /// Leaky ReLU of slope `slope`.
 #[inline(always)]
-fn leaky(z: f32, slope: f32) -> f32 {
+pub(crate) fn leaky(z: f32, slope: f32) -> f32 {
     // A select of factors, not a branch: the loops stay vectorised.
     z * if z < 0.0 { slope } else { 1.0 }
 }
@@ -449,12 +460,12 @@ fn leaky(z: f32, slope: f32) -> f32 {
 /// The gradient at the activation's input from the gradient `d` at its
 /// output `y`: the output's sign is the input's, since the slope is positive.
 #[inline(always)]
-fn through_act(y: f32, d: f32, slope: f32) -> f32 {
+pub(crate) fn through_act(y: f32, d: f32, slope: f32) -> f32 {
     d * if y < 0.0 { slope } else { 1.0 }
 }
 
 /// Over a plane: the sums of `dz` and of `dz (x - m)`.
-fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64, f64) {
+pub(crate) fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64, f64) {
     let (xc, xr) = x.as_chunks::<LANES>();
     let (yc, yr) = y.as_chunks::<LANES>();
     let (dc, dr) = d.as_chunks::<LANES>();
@@ -484,6 +495,39 @@ fn plane_grad_sums(x: &[f32], y: &[f32], d: &[f32], m: f32, slope: f32) -> (f64,
     (add_lanes(s, s_rest), add_lanes(t, t_rest))
 }
 
+/// The per-channel mean and biased variance of `x` `[n, c, hw]`.
+pub(crate) fn statistics(x: &[f32], l: Planes) -> (Vec<f32>, Vec<f32>) {
+    // Mean first, then the mean squared deviation from it (as burn does):
+    // one pass of sums and squares would lose digits when |mean| >> std.
+    (0..l.c)
+        .into_par_iter()
+        .map(|ch| {
+            let mean = l.channel(x, ch).map(plane_sum).sum::<f64>() / l.count();
+            let m = mean as f32;
+            let var = l.channel(x, ch).map(|p| plane_sq_dev(p, m)).sum::<f64>() / l.count();
+            (m, var as f32)
+        })
+        .unzip()
+}
+
+/// The per-channel factor and offset that normalise, scale and shift:
+/// `gamma (x - mean) / sqrt(var + epsilon) + beta = x scale + shift`.
+pub(crate) fn scale_and_shift(
+    gamma: &[f32],
+    beta: &[f32],
+    mean: &[f32],
+    var: &[f32],
+    epsilon: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let scale: Vec<f32> = (0..gamma.len())
+        .map(|ch| gamma[ch] / (var[ch] + epsilon).sqrt())
+        .collect();
+    let shift = (0..gamma.len())
+        .map(|ch| beta[ch] - mean[ch] * scale[ch])
+        .collect();
+    (scale, shift)
+}
+
 /// The forward pass on slices.
 pub(crate) struct Forward {
     /// The output.
@@ -507,21 +551,8 @@ pub(crate) fn norm_forward(
 ) -> Forward {
     assert!(x.len() == l.n * l.c * l.hw && gamma.len() == l.c && beta.len() == l.c);
     assert!(residual.is_none_or(|r| r.len() == x.len()));
-    // Mean first, then the mean squared deviation from it (as burn does):
-    // one pass of sums and squares would lose digits when |mean| >> std.
-    let (mean, var): (Vec<f32>, Vec<f32>) = (0..l.c)
-        .into_par_iter()
-        .map(|ch| {
-            let mean = l.channel(x, ch).map(plane_sum).sum::<f64>() / l.count();
-            let m = mean as f32;
-            let var = l.channel(x, ch).map(|p| plane_sq_dev(p, m)).sum::<f64>() / l.count();
-            (m, var as f32)
-        })
-        .unzip();
-    let scale: Vec<f32> = (0..l.c)
-        .map(|ch| gamma[ch] / (var[ch] + epsilon).sqrt())
-        .collect();
-    let shift: Vec<f32> = (0..l.c).map(|ch| beta[ch] - mean[ch] * scale[ch]).collect();
+    let (mean, var) = statistics(x, l);
+    let (scale, shift) = scale_and_shift(gamma, beta, &mean, &var, epsilon);
     // Written once, not over zeros (a memset of every output was 0.7% of
     // a face-crop step).
     let y = l.each_plane(|plane, out| {
@@ -566,6 +597,55 @@ pub(crate) struct Gradient {
     pub dresidual: Option<Vec<f32>>,
 }
 
+/// `1 / sqrt(var + epsilon)` per channel.
+pub(crate) fn inverse_std(var: &[f32], epsilon: f32) -> Vec<f32> {
+    var.iter().map(|v| 1.0 / (v + epsilon).sqrt()).collect()
+}
+
+/// The backward pass's first pass: per channel, the sums of `dz` (beta's
+/// gradient) and of `dz x_hat` (gamma's), from `plane_sums(plane)`, the
+/// sums of `dz` and `dz (x - mean)` over one plane, added in image order.
+pub(crate) fn gradient_sums(
+    l: Planes,
+    inv_std: &[f32],
+    plane_sums: impl Fn(usize) -> (f64, f64) + Sync,
+) -> (Vec<f32>, Vec<f32>) {
+    (0..l.c)
+        .into_par_iter()
+        .map(|ch| {
+            let (mut sum, mut sum_centred) = (0f64, 0f64);
+            for b in 0..l.n {
+                let (a, c) = plane_sums(b * l.c + ch);
+                sum += a;
+                sum_centred += c;
+            }
+            (sum as f32, (sum_centred * f64::from(inv_std[ch])) as f32)
+        })
+        .unzip()
+}
+
+/// Per channel, `[k, c, c0]` of the input gradient `dx = k dz + c x + c0`
+/// (`gamma / std (dz - mean(dz) - x_hat mean(dz x_hat))`), from the sums of
+/// [`gradient_sums`], `[dbeta, dgamma]`.
+pub(crate) fn gradient_coefficients(
+    l: Planes,
+    gamma: &[f32],
+    mean: &[f32],
+    inv_std: &[f32],
+    [dbeta, dgamma]: [&[f32]; 2],
+) -> Vec<(f32, f32, f32)> {
+    let count = l.count() as f32;
+    (0..l.c)
+        .map(|ch| {
+            let (m, is) = (mean[ch], inv_std[ch]);
+            let k = gamma[ch] * is;
+            let (mean_dz, mean_hat) = (dbeta[ch] / count, dgamma[ch] / count);
+            let c = -k * is * mean_hat;
+            (k, c, -k * mean_dz - c * m)
+        })
+        .collect()
+}
+
 /// The backward pass on slices, from the output gradient `dy`; the input
 /// and residual gradients only where `[input, residual]` asks for them.
 pub(crate) fn norm_backward(
@@ -577,41 +657,18 @@ pub(crate) fn norm_backward(
     let len = l.n * l.c * l.hw;
     assert!(s.x.len() == len && s.y.len() == len && dy.len() == len);
     assert!(s.gamma.len() == l.c && s.mean.len() == l.c && s.var.len() == l.c);
-    let inv_std: Vec<f32> = s.var.iter().map(|v| 1.0 / (v + s.epsilon).sqrt()).collect();
+    let inv_std = inverse_std(s.var, s.epsilon);
     let slope = s.slope;
-    // Pass 1: per channel, the sums of dz (beta's gradient) and of
-    // dz * x_hat (gamma's gradient).
-    let (dbeta, dgamma): (Vec<f32>, Vec<f32>) = (0..l.c)
-        .into_par_iter()
-        .map(|ch| {
-            let (mut sum, mut sum_centred) = (0f64, 0f64);
-            for ((xp, yp), dp) in l
-                .channel(s.x, ch)
-                .zip(l.channel(s.y, ch))
-                .zip(l.channel(dy, ch))
-            {
-                let (a, b) = plane_grad_sums(xp, yp, dp, s.mean[ch], slope);
-                sum += a;
-                sum_centred += b;
-            }
-            (sum as f32, (sum_centred * f64::from(inv_std[ch])) as f32)
-        })
-        .unzip();
-    // Pass 2: dx = gamma / std * (dz - mean(dz) - x_hat * mean(dz x_hat)),
-    // written as dx = k dz + c x + c0 per channel.
-    let count = l.count() as f32;
-    let coefficients = |ch: usize| {
-        let (m, is) = (s.mean[ch], inv_std[ch]);
-        let k = s.gamma[ch] * is;
-        let (mean_dz, mean_hat) = (dbeta[ch] / count, dgamma[ch] / count);
-        let c = -k * is * mean_hat;
-        (k, c, -k * mean_dz - c * m)
-    };
+    let (dbeta, dgamma) = gradient_sums(l, &inv_std, |plane| {
+        let (x, y, d) = (l.plane(s.x, plane), l.plane(s.y, plane), l.plane(dy, plane));
+        plane_grad_sums(x, y, d, s.mean[plane % l.c], slope)
+    });
+    let coefficients = gradient_coefficients(l, s.gamma, s.mean, &inv_std, [&dbeta, &dgamma]);
     let (dx, dr) = match (want_dx, want_dr) {
         // Both from one pass over x, y and dy, as two passes would read
         // the inputs twice.
         (true, true) => l.each_plane_pair(|i, dx, dr| {
-            let (k, c, c0) = coefficients(i % l.c);
+            let (k, c, c0) = coefficients[i % l.c];
             let planes = [l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i)];
             dx.map3_pair(dr, planes, |xv, yv, dv| {
                 let r = through_act(yv, dv, slope);
@@ -620,7 +677,7 @@ pub(crate) fn norm_backward(
         }),
         (true, false) => {
             let dx = l.each_plane(|i, out| {
-                let (k, c, c0) = coefficients(i % l.c);
+                let (k, c, c0) = coefficients[i % l.c];
                 let (xp, yp, dp) = (l.plane(s.x, i), l.plane(s.y, i), l.plane(dy, i));
                 out.map3(xp, yp, dp, |xv, yv, dv| {
                     k * through_act(yv, dv, slope) + c * xv + c0

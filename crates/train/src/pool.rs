@@ -37,7 +37,8 @@ pub(crate) struct PoolGeometry {
 }
 
 impl PoolGeometry {
-    fn out(&self, len: usize) -> usize {
+    /// Output positions along an input side of `len`.
+    pub(crate) fn out(&self, len: usize) -> usize {
         (len + 2 * self.padding).saturating_sub(self.kernel) / self.stride + 1
     }
     /// The input positions `lo..hi` of the window at output position `o`.
@@ -151,7 +152,7 @@ fn forward(x: &FlexTensor, g: PoolGeometry) -> (FlexTensor, Vec<u32>) {
 }
 
 /// Planes (images x channels) one task takes at least.
-fn per_task(plane: usize) -> usize {
+pub(crate) fn per_task(plane: usize) -> usize {
     (16 * 1024 / plane.max(1)).max(1)
 }
 
@@ -187,26 +188,7 @@ pub(crate) fn max_pool_forward(
         .for_each_init(
             || Phases::new(g, [h, w], ow),
             |phases, (plane, (yp, ap))| {
-                phases.split(&x[plane * h * w..][..h * w], w);
-                for (oy, (best, at)) in yp
-                    .chunks_exact_mut(ow)
-                    .zip(ap.chunks_exact_mut(ow))
-                    .enumerate()
-                {
-                    let (y0, y1) = g.window(oy, h);
-                    // Where no candidate beats -inf (all -inf or NaN), the
-                    // window's first pixel, as the window walk kept.
-                    best.fill(f32::NEG_INFINITY);
-                    for (ox, a) in at.iter_mut().enumerate() {
-                        *a = (y0 * w + g.window(ox, w).0) as u32;
-                    }
-                    for iy in y0..y1 {
-                        for kx in 0..g.kernel {
-                            let (run, first) = phases.candidates(iy, kx, iy * w);
-                            select_larger(best, at, run, first, g.stride as u32);
-                        }
-                    }
-                }
+                phases.pool_plane(&x[plane * h * w..][..h * w], [h, w], yp, ap);
             },
         );
     (y, argmax)
@@ -306,7 +288,7 @@ mod lanes {
 /// A plane's rows, each split into its `stride` phases (phase `p` holds
 /// columns `p, p + stride, ...`) with -inf on both sides, so that every
 /// window's candidate, padding included, is one entry of a phase.
-struct Phases {
+pub(crate) struct Phases {
     g: PoolGeometry,
     /// Entries of -inf before a phase's first column.
     margin: usize,
@@ -319,7 +301,7 @@ struct Phases {
 }
 
 impl Phases {
-    fn new(g: PoolGeometry, [h, w]: [usize; 2], ow: usize) -> Phases {
+    pub(crate) fn new(g: PoolGeometry, [h, w]: [usize; 2], ow: usize) -> Phases {
         let margin = g.padding.div_ceil(g.stride);
         let len = margin + ow + g.kernel.div_ceil(g.stride) + w.div_ceil(g.stride);
         Phases {
@@ -328,6 +310,37 @@ impl Phases {
             len,
             ow,
             values: vec![f32::NEG_INFINITY; h * g.stride * len],
+        }
+    }
+    /// The max-pool of plane `x` (`[h, w]`): its outputs into `yp` and
+    /// the positions of their maxima into `ap` (`[oh, ow]` each).
+    pub(crate) fn pool_plane(
+        &mut self,
+        x: &[f32],
+        [h, w]: [usize; 2],
+        yp: &mut [f32],
+        ap: &mut [u32],
+    ) {
+        let (g, ow) = (self.g, self.ow);
+        self.split(x, w);
+        for (oy, (best, at)) in yp
+            .chunks_exact_mut(ow)
+            .zip(ap.chunks_exact_mut(ow))
+            .enumerate()
+        {
+            let (y0, y1) = g.window(oy, h);
+            // Where no candidate beats -inf (all -inf or NaN), the
+            // window's first pixel, as the window walk kept.
+            best.fill(f32::NEG_INFINITY);
+            for (ox, a) in at.iter_mut().enumerate() {
+                *a = (y0 * w + g.window(ox, w).0) as u32;
+            }
+            for iy in y0..y1 {
+                for kx in 0..g.kernel {
+                    let (run, first) = self.candidates(iy, kx, iy * w);
+                    select_larger(best, at, run, first, g.stride as u32);
+                }
+            }
         }
     }
     /// Splits plane `x` (`[h, w]`); the entries outside its columns keep
@@ -377,11 +390,17 @@ pub(crate) fn max_pool_backward(dy: &[f32], argmax: &[u32], [n, c, h, w]: [usize
         .enumerate()
         .for_each(|(plane, dxp)| {
             let (dyp, ap) = (&dy[plane * out..][..out], &argmax[plane * out..][..out]);
-            for (&d, &at) in dyp.iter().zip(ap) {
-                dxp[at as usize] += d;
-            }
+            unpool_plane(dyp, ap, dxp);
         });
     dx
+}
+
+/// Adds each output gradient of a plane `dyp` at the position of its
+/// maximum `ap` in the input gradient's plane `dxp`, in output order.
+pub(crate) fn unpool_plane(dyp: &[f32], ap: &[u32], dxp: &mut [f32]) {
+    for (&d, &at) in dyp.iter().zip(ap) {
+        dxp[at as usize] += d;
+    }
 }
 
 #[cfg(test)]
