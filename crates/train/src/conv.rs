@@ -893,10 +893,6 @@ mod tests {
         }
     }
 
-    /// The training convolution gives burn's own output and gradients
-    /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
-    /// strides, batches that make one and several image groups, and both
-    /// weight-gradient products (fewer and more than 256 output channels).
     /// im2col's columns equal indexing into the images, exactly (synthetic
     /// values), over 300 random geometries: kernels of 1 to 7, strides 1
     /// to 3, padding up to the kernel less one, images of 1 to 20 pixels a
@@ -955,6 +951,10 @@ mod tests {
         }
     }
 
+    /// The training convolution gives burn's own output and gradients
+    /// (synthetic tensors): output, input and weight gradients, for the ResNet's kernel shapes and
+    /// strides, batches that make one and several image groups, and both
+    /// weight-gradient products (fewer and more than 256 output channels).
     /// The shapes run one after another on the same threads, so the reused
     /// GEMM buffers (`with_scratch`) hold the previous shape's values.
     #[test]
