@@ -320,10 +320,10 @@ pub(crate) struct Saved<'a> {
 }
 
 /// The backward pass on slices, from the output gradient `dy` `[n, c, oh,
-/// ow]`: the gradients of the input (where `want_dx`), gamma and beta. Each plane's gradient at the activation's output is the pooled
-/// gradient spread to the maxima, and its activation is recomputed, into
-/// two planes of scratch memory, once for the sums and once for the input
-/// gradient.
+/// ow]`: the gradients of the input (where `want_dx`), gamma and beta.
+/// Each plane's gradient at the activation's output is the pooled gradient
+/// spread to the maxima, and its activation is recomputed, into two planes
+/// of scratch memory, once for the sums and once for the input gradient.
 pub(crate) fn norm_pool_backward(
     s: Saved,
     [n, c, h, w]: [usize; 4],
