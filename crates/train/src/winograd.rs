@@ -524,9 +524,9 @@ fn transform_weights<V: Variant>(w: &[f32], channels: [usize; 2], flip: bool, ou
     transform_weights_by::<V>(w, channels, flip, out, true);
 }
 
-/// [`transform_weights`], its whole runs of [`gathered::RUN`] columns
-/// through [`gathered::kernel_runs`] where `gathers` is set and the CPU has
-/// AVX-512.
+/// [`transform_weights`], its whole runs of 16 or 8 columns through
+/// [`gathered::kernel_runs`] where `gathers` is set and the CPU has
+/// AVX-512 or AVX2.
 fn transform_weights_by<V: Variant>(
     w: &[f32],
     [cout, cin]: [usize; 2],
@@ -585,23 +585,23 @@ fn transform_weights_by<V: Variant>(
         });
 }
 
-/// The kernel transform's whole runs of columns with AVX-512, where the
-/// CPU has it. [`transform_weights`]'s lanes are kernels 9 values apart (or,
-/// turned, a row of kernels apart); built one value at a time, they cost
-/// more than the arithmetic on them. Gathered 16 at a time by the CPU's
-/// gather, the transforms of the face-crop network's layers ran 1.3-1.6x
-/// (F(2x2), 512 channels) and 2.2-3.6x (F(4x4)) as fast.
+/// The kernel transform's whole runs of columns by the CPU's gathers, where
+/// it has AVX-512 or AVX2. [`transform_weights`]'s lanes are kernels 9
+/// values apart (or, turned, a row of kernels apart); built one value at a
+/// time, they cost more than the arithmetic on them. Gathered 16 at a time
+/// with AVX-512, the transforms of the face-crop network's layers ran
+/// 1.3-1.6x (F(2x2), 512 channels) and 2.2-3.6x (F(4x4)) as fast on a Zen
+/// 5; 8 at a time with AVX2, 2.1-4.5x on a Zen 3 (F(2x2) at 512 channels
+/// 2.3-3.2 against 8.3-9.2 ms, F(4x4) at 256 0.8-1.6 against 3.0-3.6).
 mod gathered {
     use super::Variant;
 
-    /// Columns per run: one 512-bit register of `f32`.
-    pub(super) const RUN: usize = 16;
-
-    /// The whole runs of [`RUN`] columns of row `r` (of `cols`) of
-    /// [`transform_weights`](super::transform_weights)'s output `out` (its
-    /// positions `cs` apart), computed by the same operations in the same
-    /// order (no fused multiply-adds), so to the same bit. Returns how many
-    /// columns it wrote: none where the CPU lacks AVX-512.
+    /// The whole runs of columns (16 with AVX-512, else 8 with AVX2) of
+    /// row `r` (of `cols`) of [`transform_weights`](super::transform_weights)'s
+    /// output `out` (its positions `cs` apart), computed by the same
+    /// operations in the same order (no fused multiply-adds), so to the same
+    /// bit. Returns how many columns it wrote: none where the CPU has
+    /// neither.
     pub(super) fn kernel_runs<V: Variant>(
         w: &[f32],
         cin: usize,
@@ -611,9 +611,15 @@ mod gathered {
         cs: usize,
     ) -> usize {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F, checked just above.
-            return unsafe { x86::kernel_runs::<V>(w, cin, [r, cols], flip, out, cs) };
+        {
+            if std::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F, checked just above.
+                return unsafe { x86::runs16::<V>(w, cin, [r, cols], flip, out, cs) };
+            }
+            if std::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2, checked just above.
+                return unsafe { x86::runs8::<V>(w, cin, [r, cols], flip, out, cs) };
+            }
         }
         let _ = (w, cin, r, cols, flip, out, cs);
         0
@@ -621,79 +627,133 @@ mod gathered {
 
     #[cfg(target_arch = "x86_64")]
     mod x86 {
-        use super::{Variant, RUN};
+        use super::Variant;
         use std::arch::x86_64::*;
 
-        /// `g · x` as [`dot3`](super::super::dot3) computes it: the
-        /// products of the non-zero coefficients added to zero in turn.
-        #[inline]
-        #[target_feature(enable = "avx512f")]
-        fn dot3(g: &[f32; 3], x: [__m512; 3]) -> __m512 {
-            let mut acc = _mm512_setzero_ps();
-            for (&gk, xk) in g.iter().zip(x) {
-                if gk != 0.0 {
-                    acc = _mm512_add_ps(acc, _mm512_mul_ps(_mm512_set1_ps(gk), xk));
+        /// `runs16` and `runs8`, one body for both register widths:
+        /// `$v` of `$run` lanes, `$i` its integer register, and the
+        /// width's intrinsics.
+        macro_rules! kernel_runs {
+            ($name:ident, $feature:literal, $run:literal, $v:ty, $i:ty,
+             $zero:ident, $add:ident, $mul:ident, $set1:ident, $load:ident, $store:ident,
+             $gather:ident) => {
+                #[target_feature(enable = $feature)]
+                pub(super) fn $name<V: Variant>(
+                    w: &[f32],
+                    cin: usize,
+                    [r, cols]: [usize; 2],
+                    flip: bool,
+                    out: &mut [f32],
+                    cs: usize,
+                ) -> usize {
+                    const RUN: usize = $run;
+                    /// `g · x` as [`dot3`](super::super::dot3) computes it:
+                    /// the products of the non-zero coefficients added to
+                    /// zero in turn.
+                    #[inline]
+                    #[target_feature(enable = $feature)]
+                    fn dot3(g: &[f32; 3], x: [$v; 3]) -> $v {
+                        let mut acc = $zero();
+                        for (&gk, xk) in g.iter().zip(x) {
+                            if gk != 0.0 {
+                                acc = $add(acc, $mul($set1(gk), xk));
+                            }
+                        }
+                        acc
+                    }
+                    let a = V::A;
+                    let whole = cols / RUN * RUN;
+                    // The lanes' kernels are 9 values apart, or, turned, a
+                    // row of kernels apart; the gathers' offsets are 32-bit.
+                    let step = if flip { cin * 9 } else { 9 };
+                    let fits = (RUN - 1)
+                        .checked_mul(step)
+                        .is_some_and(|last| i32::try_from(last).is_ok());
+                    if whole == 0 || !fits {
+                        return 0;
+                    }
+                    let lanes: [i32; RUN] = std::array::from_fn(|l| (l * step) as i32);
+                    // SAFETY: `lanes` holds RUN values.
+                    let offsets = unsafe { $load(lanes.as_ptr().cast::<$i>()) };
+                    for first in (0..whole).step_by(RUN) {
+                        let base = if flip {
+                            (first * cin + r) * 9
+                        } else {
+                            (r * cin + first) * 9
+                        };
+                        // The gathers read `base + t + l step` for the taps
+                        // `t` under 9 and the lanes `l` under RUN.
+                        assert!(
+                            base + (RUN - 1) * step + 8 < w.len(),
+                            "kernels past the weights"
+                        );
+                        let k: [$v; 9] = std::array::from_fn(|t| {
+                            let t = if flip { 8 - t } else { t };
+                            // SAFETY: every value read is inside `w`
+                            // (asserted above), and the CPU has the feature.
+                            unsafe { $gather(w.as_ptr().add(base + t), offsets) }
+                        });
+                        // G g: A x 3, then (G g) Gᵀ: A x A.
+                        let gg: [[$v; 3]; 6] = std::array::from_fn(|i| {
+                            std::array::from_fn(|x| dot3(&V::G[i], [k[x], k[3 + x], k[6 + x]]))
+                        });
+                        for (i, row) in gg.iter().enumerate().take(a) {
+                            let vs: [$v; 6] = std::array::from_fn(|j| dot3(&V::G[j], *row));
+                            for (j, v) in vs.into_iter().enumerate().take(a) {
+                                let dst = &mut out[(a * i + j) * cs + first..][..RUN];
+                                // SAFETY: `dst` holds RUN values.
+                                unsafe { $store(dst.as_mut_ptr(), v) };
+                            }
+                        }
+                    }
+                    whole
                 }
-            }
-            acc
+            };
         }
 
+        /// The gathers with their arguments in one order.
+        #[inline]
         #[target_feature(enable = "avx512f")]
-        pub(super) fn kernel_runs<V: Variant>(
-            w: &[f32],
-            cin: usize,
-            [r, cols]: [usize; 2],
-            flip: bool,
-            out: &mut [f32],
-            cs: usize,
-        ) -> usize {
-            let a = V::A;
-            let whole = cols / RUN * RUN;
-            // The lanes' kernels are 9 values apart, or, turned, a row of
-            // kernels apart; the gathers' offsets are 32-bit.
-            let step = if flip { cin * 9 } else { 9 };
-            let fits = (RUN - 1)
-                .checked_mul(step)
-                .is_some_and(|last| i32::try_from(last).is_ok());
-            if whole == 0 || !fits {
-                return 0;
-            }
-            let lanes: [i32; RUN] = std::array::from_fn(|l| (l * step) as i32);
-            // SAFETY: `lanes` holds RUN values.
-            let offsets = unsafe { _mm512_loadu_si512(lanes.as_ptr().cast()) };
-            for first in (0..whole).step_by(RUN) {
-                let base = if flip {
-                    (first * cin + r) * 9
-                } else {
-                    (r * cin + first) * 9
-                };
-                // The gathers read `base + t + l step` for the taps `t`
-                // under 9 and the lanes `l` under RUN.
-                assert!(
-                    base + (RUN - 1) * step + 8 < w.len(),
-                    "kernels past the weights"
-                );
-                let k: [__m512; 9] = std::array::from_fn(|t| {
-                    let t = if flip { 8 - t } else { t };
-                    // SAFETY: every value read is inside `w` (asserted
-                    // above), and the CPU has AVX-512F.
-                    unsafe { _mm512_i32gather_ps::<4>(offsets, w.as_ptr().add(base + t)) }
-                });
-                // G g: A x 3, then (G g) Gᵀ: A x A.
-                let gg: [[__m512; 3]; 6] = std::array::from_fn(|i| {
-                    std::array::from_fn(|x| dot3(&V::G[i], [k[x], k[3 + x], k[6 + x]]))
-                });
-                for (i, row) in gg.iter().enumerate().take(a) {
-                    let vs: [__m512; 6] = std::array::from_fn(|j| dot3(&V::G[j], *row));
-                    for (j, v) in vs.into_iter().enumerate().take(a) {
-                        let dst = &mut out[(a * i + j) * cs + first..][..RUN];
-                        // SAFETY: `dst` holds RUN values.
-                        unsafe { _mm512_storeu_ps(dst.as_mut_ptr(), v) };
-                    }
-                }
-            }
-            whole
+        unsafe fn gather16(base: *const f32, offsets: __m512i) -> __m512 {
+            // SAFETY: the caller's.
+            unsafe { _mm512_i32gather_ps::<4>(offsets, base) }
         }
+
+        #[inline]
+        #[target_feature(enable = "avx2")]
+        unsafe fn gather8(base: *const f32, offsets: __m256i) -> __m256 {
+            // SAFETY: the caller's.
+            unsafe { _mm256_i32gather_ps::<4>(base, offsets) }
+        }
+
+        kernel_runs!(
+            runs16,
+            "avx512f",
+            16,
+            __m512,
+            __m512i,
+            _mm512_setzero_ps,
+            _mm512_add_ps,
+            _mm512_mul_ps,
+            _mm512_set1_ps,
+            _mm512_loadu_si512,
+            _mm512_storeu_ps,
+            gather16
+        );
+        kernel_runs!(
+            runs8,
+            "avx2",
+            8,
+            __m256,
+            __m256i,
+            _mm256_setzero_ps,
+            _mm256_add_ps,
+            _mm256_mul_ps,
+            _mm256_set1_ps,
+            _mm256_loadu_si256,
+            _mm256_storeu_ps,
+            gather8
+        );
     }
 }
 
@@ -1321,7 +1381,7 @@ mod tests {
             (2, 3, 2, 9, 40),
             // Kernels in whole runs of `L` lanes and a partial one.
             (2, 9, 10, 6, 8),
-            // And in whole runs of `gathered::RUN` and a partial one.
+            // And in whole runs of the gathers' 16 or 8 and a partial one.
             (1, 17, 18, 4, 5),
             (2, 33, 20, 6, 6),
             // Batches of several blocks (`BLOCK_TILES`), the last one short.
@@ -1455,16 +1515,16 @@ mod tests {
         }
     }
 
-    /// The kernel transform through AVX-512's gathers gives the portable
-    /// one's values to the bit, for whole runs of 16 columns, partial ones,
-    /// and kernels turned. On a CPU without AVX-512 both are the portable
-    /// one, and this test checks nothing more than
-    /// `transforms_match_the_direct_convolution`.
+    /// The kernel transform through the CPU's gathers (AVX-512's, else
+    /// AVX2's) gives the portable one's values to the bit, for whole runs of
+    /// 16 or 8 columns, partial ones, and kernels turned. On a CPU with
+    /// neither both are the portable one, and this test checks nothing more
+    /// than `transforms_match_the_direct_convolution`.
     #[test]
     fn gathered_kernel_transform_matches_the_portable_one() {
         #[cfg(target_arch = "x86_64")]
-        if !std::is_x86_feature_detected!("avx512f") {
-            eprintln!("no AVX-512 here: the gathered kernel transform is not run");
+        if !std::is_x86_feature_detected!("avx2") {
+            eprintln!("no AVX2 here: the gathered kernel transform is not run");
         }
         fn both<V: Variant>(k: &[f32], channels: [usize; 2], flip: bool) -> [Vec<f32>; 2] {
             let rows = if flip { channels[1] } else { channels[0] };
